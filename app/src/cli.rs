@@ -1,0 +1,112 @@
+//! The command line (clap).
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+/// ttt-studio: a workbench for feed-forward 3D reconstruction.
+#[derive(Parser, Debug)]
+#[command(name = "ttt-studio", version, about)]
+pub struct Cli {
+    /// More logging (-v info, -vv debug); RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    pub verbose: u8,
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+/// Which renderer draws.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Backend {
+    /// The CPU reference rasterizer (gsplat classic).
+    Cpu,
+    /// The wgpu renderer (any adapter, lavapipe included).
+    Gpu,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Open the viewer window (the default without a subcommand).
+    View {
+        /// A .ply scene to open.
+        file: Option<PathBuf>,
+    },
+    /// Render one camera of an opencv_cameras.json to an 8-bit RGB PNG.
+    Render {
+        /// The scene (.ply).
+        #[arg(long)]
+        scene: PathBuf,
+        /// Cameras in the opencv_cameras.json format.
+        #[arg(long)]
+        cameras: PathBuf,
+        /// Which frame of the camera file.
+        #[arg(long, default_value_t = 0)]
+        frame: usize,
+        /// Output width (default: the frame's w; height follows the aspect if only one is given).
+        #[arg(long)]
+        width: Option<u32>,
+        /// Output height (default: the frame's h).
+        #[arg(long)]
+        height: Option<u32>,
+        /// Background colour as r,g,b in 0..1.
+        #[arg(long, default_value = "0,0,0", value_parser = parse_rgb)]
+        background: [f32; 3],
+        /// Highest SH degree to evaluate.
+        #[arg(long, default_value_t = 3)]
+        sh_degree: u32,
+        #[arg(long, value_enum, default_value_t = Backend::Cpu)]
+        backend: Backend,
+        /// The PNG to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Convert a Gaussian scene (any PLY variant in, INRIA PLY out).
+    Convert {
+        input: PathBuf,
+        output: PathBuf,
+    },
+    /// Write the procedural demo scene as a PLY.
+    DemoScene {
+        #[arg(long)]
+        out: PathBuf,
+        /// Number of Gaussians.
+        #[arg(long, default_value_t = 30_000)]
+        count: usize,
+    },
+}
+
+/// Parses "r,g,b" with components in 0..=1.
+pub fn parse_rgb(s: &str) -> Result<[f32; 3], String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != 3 {
+        return Err(format!("expected three comma-separated numbers like 1,1,1, got \"{s}\""));
+    }
+    let mut out = [0.0; 3];
+    for (o, p) in out.iter_mut().zip(&parts) {
+        let v: f32 = p.parse().map_err(|_| format!("\"{p}\" is not a number"))?;
+        if !(0.0..=1.0).contains(&v) {
+            return Err(format!("{v} is outside 0..1 (colours are given as fractions, e.g. 1,1,1 for white)"));
+        }
+        *o = v;
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rgb_parsing() {
+        assert_eq!(parse_rgb("1, 0.5,0"), Ok([1.0, 0.5, 0.0]));
+        assert!(parse_rgb("255,0,0").unwrap_err().contains("outside"));
+        assert!(parse_rgb("1,1").is_err());
+        assert!(parse_rgb("a,1,1").unwrap_err().contains("not a number"));
+    }
+
+    #[test]
+    fn cli_is_well_formed() {
+        use clap::CommandFactory;
+        Cli::command().debug_assert();
+    }
+}

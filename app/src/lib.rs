@@ -1,0 +1,8 @@
+//! `ttt-studio`: the desktop workbench (eframe) and its command line.
+
+pub mod app;
+pub mod cli;
+pub mod commands;
+pub mod worker;
+
+pub use app::{StudioApp, StudioOptions};

@@ -1,0 +1,15 @@
+//! `ttt-recon`: everything in ttt-studio that is not drawing.
+//!
+//! Cameras, Gaussian scenes and their file formats. This crate never depends
+//! on egui or wgpu: data flows files -> `recon` -> `render` -> `ui`.
+
+pub mod atomic_write;
+pub mod camera;
+pub mod cameras_json;
+pub mod demo;
+pub mod gaussians;
+pub mod ply;
+pub mod sh;
+
+pub use camera::{Camera, Intrinsics};
+pub use gaussians::GaussianSet;

@@ -1,0 +1,108 @@
+//! Projection of 3D Gaussians to screen-space splats (gsplat `fully_fused_projection`).
+
+use glam::{Mat3, Vec3};
+use rayon::prelude::*;
+use ttt_recon::gaussians::quat_to_matrix;
+use ttt_recon::sh::eval_sh;
+use ttt_recon::{Camera, GaussianSet};
+
+use crate::consts::{CLAMP_MARGIN, EPS_2D, FAR_PLANE, NEAR_PLANE};
+
+/// A Gaussian projected to the image.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ProjectedSplat {
+    /// Centre in pixels (x right, y down).
+    pub mean: [f32; 2],
+    /// Inverse 2D covariance, upper triangle (a, b, c) of [[a, b], [b, c]].
+    pub conic: [f32; 3],
+    /// Screen radius in pixels, 3 sigma of the larger axis, rounded up.
+    pub radius: f32,
+    /// View-space depth z.
+    pub depth: f32,
+    /// Activated opacity.
+    pub opacity: f32,
+    /// Colour: SH in the view direction + 0.5, clamped at 0.
+    pub color: [f32; 3],
+}
+
+/// Projects every Gaussian; `None` for those culled (behind, degenerate, off-screen).
+pub fn project_gaussians(set: &GaussianSet, camera: &Camera, sh_degree_cap: u32) -> Vec<Option<ProjectedSplat>> {
+    let rot = camera.rotation();
+    let center = camera.center();
+    let degree = set.sh_degree.min(sh_degree_cap);
+    (0..set.len())
+        .into_par_iter()
+        .map(|i| project_one(set, i, camera, rot, center, degree))
+        .collect()
+}
+
+/// 3D covariance `R S S^T R^T` from a (w,x,y,z) quaternion and scales.
+fn covariance_3d(quat: [f32; 4], scale: [f32; 3]) -> Mat3 {
+    let r = quat_to_matrix(quat);
+    let r = Mat3::from_cols(
+        Vec3::new(r[0][0], r[1][0], r[2][0]),
+        Vec3::new(r[0][1], r[1][1], r[2][1]),
+        Vec3::new(r[0][2], r[1][2], r[2][2]),
+    );
+    let m = r * Mat3::from_diagonal(Vec3::from(scale));
+    m * m.transpose()
+}
+
+/// EWA: `J W Sigma W^T J^T` with gsplat's frustum clamp on the Jacobian; returns (a, b, c).
+fn covariance_2d(cov_cam: Mat3, p: Vec3, camera: &Camera) -> [f32; 3] {
+    let k = camera.intrinsics;
+    let (w, h) = (camera.width as f32, camera.height as f32);
+    let tan_x = 0.5 * w / k.fx;
+    let tan_y = 0.5 * h / k.fy;
+    let lim_x_pos = (w - k.cx) / k.fx + CLAMP_MARGIN * tan_x;
+    let lim_x_neg = k.cx / k.fx + CLAMP_MARGIN * tan_x;
+    let lim_y_pos = (h - k.cy) / k.fy + CLAMP_MARGIN * tan_y;
+    let lim_y_neg = k.cy / k.fy + CLAMP_MARGIN * tan_y;
+    let z = p.z;
+    let tx = z * (p.x / z).clamp(-lim_x_neg, lim_x_pos);
+    let ty = z * (p.y / z).clamp(-lim_y_neg, lim_y_pos);
+    // Rows of the 2x3 Jacobian.
+    let j0 = Vec3::new(k.fx / z, 0.0, -k.fx * tx / (z * z));
+    let j1 = Vec3::new(0.0, k.fy / z, -k.fy * ty / (z * z));
+    let s0 = cov_cam * j0;
+    let s1 = cov_cam * j1;
+    [j0.dot(s0), j0.dot(s1), j1.dot(s1)]
+}
+
+fn project_one(set: &GaussianSet, i: usize, camera: &Camera, rot: Mat3, center: Vec3, degree: u32) -> Option<ProjectedSplat> {
+    let mean = Vec3::from(set.means[i]);
+    let p = camera.to_camera(mean);
+    if !(p.z > NEAR_PLANE && p.z < FAR_PLANE) {
+        return None;
+    }
+    let cov_cam = rot * covariance_3d(set.rotation(i), set.scale(i)) * rot.transpose();
+    let [a, b, c] = covariance_2d(cov_cam, p, camera);
+    let (a, c) = (a + EPS_2D, c + EPS_2D);
+    let det = a * c - b * b;
+    if !(det > 0.0) {
+        return None;
+    }
+    let conic = [c / det, -b / det, a / det];
+    let mid = 0.5 * (a + c);
+    let lambda_max = mid + (mid * mid - det).max(0.01).sqrt();
+    let radius = (3.0 * lambda_max.sqrt()).ceil();
+    if !(radius > 0.0) {
+        return None;
+    }
+    let k = camera.intrinsics;
+    let m2 = [k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy];
+    let (w, h) = (camera.width as f32, camera.height as f32);
+    if m2[0] + radius <= 0.0 || m2[0] - radius >= w || m2[1] + radius <= 0.0 || m2[1] - radius >= h {
+        return None;
+    }
+    let dir = (mean - center).normalize_or_zero();
+    let sh = eval_sh(set.sh_of(i), degree, dir.to_array());
+    Some(ProjectedSplat {
+        mean: m2,
+        conic,
+        radius,
+        depth: p.z,
+        opacity: set.opacity(i),
+        color: sh.map(|v| (v + 0.5).max(0.0)),
+    })
+}

@@ -1,0 +1,14 @@
+//! `ttt-ui`: the egui panels and widgets of ttt-studio.
+//!
+//! Each panel is a small struct with a `ui(&mut self, ui)` method. No model
+//! code lives here and no wgpu pipelines: the viewport only hands the
+//! renderer of `ttt-render` to egui through a paint callback.
+
+pub mod help;
+pub mod orbit;
+pub mod status_bar;
+pub mod view_settings;
+pub mod viewport;
+
+pub use orbit::{OrbitCamera, UpAxis};
+pub use viewport::{SceneHandle, Viewport};
