@@ -1,1 +1,69 @@
+//! Shared helpers for the integration and snapshot tests.
 
+use std::path::PathBuf;
+
+/// A path under the project's `../shared` folder (fixtures and data, read-only).
+pub fn shared(rel: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared").join(rel)
+}
+
+/// A path under the repository root.
+pub fn repo(rel: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
+}
+
+/// A fresh scratch folder for one test.
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("ttt-studio-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("creating a scratch folder");
+    dir
+}
+
+/// The gsplat reference fixture `tiny_case`: Gaussians, camera and the expected RGBA.
+pub mod gsplat_fixture {
+    use glam::Mat4;
+    use safetensors::SafeTensors;
+    use ttt_recon::{Camera, GaussianSet, Intrinsics};
+
+    /// The fixture's scene, camera (see its README) and expected image [H][W][RGBA].
+    pub struct Case {
+        pub scene: GaussianSet,
+        pub camera: Camera,
+        pub expected: Vec<[f32; 4]>,
+    }
+
+    fn floats(st: &SafeTensors, name: &str) -> Vec<f32> {
+        let t = st.tensor(name).unwrap_or_else(|e| panic!("fixture tensor {name}: {e}"));
+        t.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
+    }
+
+    /// Loads `tiny_case.safetensors`.
+    pub fn tiny_case() -> Case {
+        let bytes = std::fs::read(super::shared("fixtures/gsplat-reference/tiny_case.safetensors")).expect("reading the gsplat fixture");
+        let st = SafeTensors::deserialize(&bytes).expect("parsing the gsplat fixture");
+        let means = floats(&st, "means");
+        let scales = floats(&st, "scales");
+        let quats = floats(&st, "quats");
+        let coeffs = floats(&st, "coeffs");
+        let opac = floats(&st, "opacities");
+        let n = opac.len();
+        let mut scene = GaussianSet::empty(3);
+        for i in 0..n {
+            let sh: Vec<[f32; 3]> = (0..16).map(|k| [0, 1, 2].map(|c| coeffs[(i * 16 + k) * 3 + c])).collect();
+            scene.push(
+                [means[3 * i], means[3 * i + 1], means[3 * i + 2]],
+                [scales[3 * i], scales[3 * i + 1], scales[3 * i + 2]],
+                [quats[4 * i], quats[4 * i + 1], quats[4 * i + 2], quats[4 * i + 3]],
+                opac[i],
+                &sh,
+            );
+        }
+        let w2c = Mat4::from_cols_array_2d(&[[1.0, 0.0, 0.0, -0.123], [0.0, 1.0, 0.0, -0.456], [0.0, 0.0, 1.0, 8.0], [0.0, 0.0, 0.0, 1.0]]).transpose();
+        let camera = Camera::new(123, 82, Intrinsics { fx: 61.5, fy: 61.5, cx: 61.5, cy: 41.0 }, w2c);
+        let img = floats(&st, "out_img");
+        assert_eq!(img.len(), 82 * 123 * 4);
+        let expected = img.chunks_exact(4).map(|p| [p[0], p[1], p[2], p[3]]).collect();
+        Case { scene, camera, expected }
+    }
+}

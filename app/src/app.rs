@@ -139,10 +139,11 @@ impl StudioApp {
     }
 
     fn handle_shortcuts(&mut self, ctx: &egui::Context) {
+        let typing = ctx.egui_wants_keyboard_input();
         let (open, help, reset, dropped) = ctx.input_mut(|i| {
             let open = i.consume_key(egui::Modifiers::COMMAND, egui::Key::O);
             let help = i.consume_key(egui::Modifiers::NONE, egui::Key::F1);
-            let reset = !ctx.egui_wants_keyboard_input() && i.consume_key(egui::Modifiers::NONE, egui::Key::R);
+            let reset = !typing && i.consume_key(egui::Modifiers::NONE, egui::Key::R);
             let dropped: Vec<PathBuf> = i.raw.dropped_files.iter().map(|f| f.path().to_path_buf()).filter(|p| !p.as_os_str().is_empty()).collect();
             (open, help, reset, dropped)
         });
@@ -170,7 +171,7 @@ impl StudioApp {
     fn menu_bar(&mut self, ui: &mut egui::Ui) {
         egui::MenuBar::new().ui(ui, |ui| {
             ui.menu_button("File", |ui| {
-                if ui.add(egui::Button::new("Open…").shortcut_text("Ctrl+O")).clicked() {
+                if ui.add(egui::Button::new("Open...").shortcut_text("Ctrl+O")).clicked() {
                     self.open_dialog();
                 }
                 ui.separator();
@@ -200,7 +201,7 @@ impl StudioApp {
             .corner_radius(4.0)
             .show(ui, |ui| {
                 ui.horizontal(|ui| {
-                    ui.colored_label(ui.visuals().error_fg_color, "⚠");
+                    ui.colored_label(ui.visuals().error_fg_color, "Error:");
                     ui.label(egui::RichText::new(&error).strong());
                     ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
                         if ui.button("Dismiss").clicked() {
@@ -256,7 +257,7 @@ impl eframe::App for StudioApp {
                 painter.text(
                     response.rect.center(),
                     egui::Align2::CENTER_CENTER,
-                    format!("Loading {name}… {:.0}%", fraction * 100.0),
+                    format!("Loading {name}... {:.0}%", fraction * 100.0),
                     egui::FontId::proportional(18.0),
                     ui.visuals().strong_text_color(),
                 );

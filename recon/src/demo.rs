@@ -96,7 +96,7 @@ pub fn demo_scene(n: usize) -> GaussianSet {
         let phi = golden * i as f32;
         let nrm = Vec3::new(r * phi.cos(), y, r * phi.sin());
         let band = (((y + 1.0) * 4.0) as i32 % 2) as f32;
-        let rgb = hue(phi / std::f32::consts::TAU) * (0.75 + 0.25 * band);
+        let rgb = hue(nrm.z.atan2(nrm.x) / std::f32::consts::TAU) * (0.75 + 0.25 * band);
         surfel(&mut set, nrm, nrm, 0.035, rgb, 0.15);
     }
     let (major, minor) = (1.7, 0.16);

@@ -74,7 +74,7 @@ impl OrbitCamera {
         let centre = finite.clone().fold(Vec3::ZERO, |a, m| a + Vec3::from(*m)) / n;
         // RMS spread is robust to a few far-away floaters, unlike the bounding box.
         let rms = (finite.fold(0.0, |a, m| a + (Vec3::from(*m) - centre).length_squared()) / n).sqrt();
-        let mut cam = Self::new(centre, (2.2 * rms).max(0.1) / (0.5 * 50f32.to_radians()).tan() * 0.6);
+        let mut cam = Self::new(centre, 1.6 * rms.max(0.05) / (0.5 * 50f32.to_radians()).tan());
         cam.up = up;
         cam
     }

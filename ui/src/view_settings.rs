@@ -15,36 +15,26 @@ pub struct ViewSettings<'a> {
 impl ViewSettings<'_> {
     /// Draws the panel.
     pub fn ui(&mut self, ui: &mut egui::Ui) {
-        egui::Grid::new("view_settings").num_columns(2).spacing([12.0, 6.0]).show(ui, |ui| {
-            ui.label("Background");
+        ui.spacing_mut().slider_width = 110.0;
+        ui.horizontal(|ui| {
             ui.color_edit_button_rgb(&mut self.settings.background);
-            ui.end_row();
-
-            ui.label("SH degree");
-            ui.add(egui::Slider::new(&mut self.settings.sh_degree_cap, 0..=3))
-                .on_hover_text("Highest spherical-harmonics degree evaluated (view-dependent colour).");
-            ui.end_row();
-            if let Some(d) = self.scene_sh_degree {
-                ui.label("");
-                ui.weak(format!("scene has degree {d}"));
-                ui.end_row();
-            }
-
-            ui.label("Up axis");
-            egui::ComboBox::from_id_salt("up_axis").selected_text(self.orbit.up.label()).show_ui(ui, |ui| {
-                for axis in UpAxis::ALL {
-                    ui.selectable_value(&mut self.orbit.up, axis, axis.label());
-                }
-            });
-            ui.end_row();
-
-            ui.label("Field of view");
-            let mut deg = self.orbit.fov_y.to_degrees();
-            if ui.add(egui::Slider::new(&mut deg, 20.0..=100.0).suffix("°")).changed() {
-                self.orbit.fov_y = deg.to_radians();
-            }
-            ui.end_row();
+            ui.label("Background");
         });
+        ui.add(egui::Slider::new(&mut self.settings.sh_degree_cap, 0..=3).text("SH degree"))
+            .on_hover_text("Highest spherical-harmonics degree evaluated (view-dependent colour).");
+        if let Some(d) = self.scene_sh_degree {
+            ui.weak(format!("the scene has SH degree {d}"));
+        }
+        egui::ComboBox::from_label("Up axis").selected_text(self.orbit.up.label()).show_ui(ui, |ui| {
+            for axis in UpAxis::ALL {
+                ui.selectable_value(&mut self.orbit.up, axis, axis.label());
+            }
+        });
+        let mut deg = self.orbit.fov_y.to_degrees();
+        if ui.add(egui::Slider::new(&mut deg, 20.0..=100.0).suffix("°").text("Field of view")).changed() {
+            self.orbit.fov_y = deg.to_radians();
+        }
+        ui.add_space(4.0);
         if ui.button("Reset view").clicked() {
             self.orbit.reset();
         }

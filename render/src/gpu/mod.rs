@@ -21,3 +21,4 @@ mod renderer;
 pub use context::{wanted_features, wanted_limits, GpuContext, GpuError};
 pub use offscreen::render_offscreen;
 pub use renderer::SplatRenderer;
+pub use wgpu::Features;

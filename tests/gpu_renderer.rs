@@ -1,0 +1,63 @@
+//! The wgpu renderer (lavapipe in CI) against the CPU reference.
+//!
+//! Tolerance: the GPU composites the same splats in the same order, but
+//! without the early stop (at most 1e-4 of colour per pixel) and, where the
+//! device lacks float32 blending, in half floats (about 1e-3 per blend step,
+//! accumulated over the splats of a pixel). Bounds: mean abs RGB 2e-3 and
+//! max abs RGB 4e-2 with half floats; 1e-4 and 2e-3 with float32.
+
+use glam::Vec3;
+use ttt_recon::demo::{demo_scene, random_scene};
+use ttt_recon::Camera;
+use ttt_render::gpu::{render_offscreen, GpuContext};
+use ttt_render::{cpu, RenderSettings};
+use ttt_studio_tests::gsplat_fixture::tiny_case;
+
+fn context() -> GpuContext {
+    GpuContext::headless().expect("a wgpu adapter (lavapipe: apt-get install mesa-vulkan-drivers libvulkan1)")
+}
+
+fn bounds(ctx: &GpuContext) -> (f32, f32) {
+    if ctx.device.features().contains(wgpu_feature()) { (1e-4, 2e-3) } else { (2e-3, 4e-2) }
+}
+
+fn wgpu_feature() -> ttt_render::gpu::Features {
+    ttt_render::gpu::Features::FLOAT32_BLENDABLE
+}
+
+fn compare(ctx: &GpuContext, scene: &ttt_recon::GaussianSet, cam: &Camera, settings: &RenderSettings, what: &str) {
+    let cpu_img = cpu::render(scene, cam, settings);
+    let gpu_img = render_offscreen(ctx, scene, cam, settings).expect("GPU render");
+    let (mean, max) = (gpu_img.mean_abs_rgb_diff(&cpu_img), gpu_img.max_abs_rgb_diff(&cpu_img));
+    let (mean_bound, max_bound) = bounds(ctx);
+    println!("{what} on {}: mean |gpu - cpu| = {mean:.2e}, max = {max:.2e}", ctx.adapter_info.name);
+    assert!(mean <= mean_bound, "{what}: mean difference {mean} > {mean_bound}");
+    assert!(max <= max_bound, "{what}: max difference {max} > {max_bound}");
+    let alpha_max = gpu_img.alpha.iter().zip(&cpu_img.alpha).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+    assert!(alpha_max <= max_bound, "{what}: alpha differs by {alpha_max}");
+}
+
+#[test]
+fn gpu_matches_cpu_on_the_gsplat_fixture() {
+    let ctx = context();
+    let case = tiny_case();
+    compare(&ctx, &case.scene, &case.camera, &RenderSettings { background: [0.0; 3], sh_degree_cap: 3 }, "tiny_case");
+}
+
+#[test]
+fn gpu_matches_cpu_on_random_and_demo_scenes() {
+    let ctx = context();
+    let cam = Camera::look_at(160, 120, 0.9, Vec3::new(2.0, -2.5, -6.0), Vec3::ZERO, Vec3::NEG_Y);
+    let settings = RenderSettings { background: [1.0, 1.0, 1.0], sh_degree_cap: 3 };
+    compare(&ctx, &random_scene(3000, 3, 11), &cam, &settings, "random SH3");
+    let demo_cam = Camera::look_at(200, 130, 0.9, Vec3::new(3.0, -2.0, -4.0), Vec3::ZERO, Vec3::NEG_Y);
+    compare(&ctx, &demo_scene(20_000), &demo_cam, &RenderSettings { background: [0.1, 0.2, 0.3], sh_degree_cap: 1 }, "demo");
+}
+
+#[test]
+fn gpu_handles_empty_scenes() {
+    let ctx = context();
+    let cam = Camera::look_at(32, 16, 0.9, Vec3::new(0.0, 0.0, -3.0), Vec3::ZERO, Vec3::NEG_Y);
+    let img = render_offscreen(&ctx, &ttt_recon::GaussianSet::empty(0), &cam, &RenderSettings { background: [0.5, 0.25, 1.0], sh_degree_cap: 3 }).unwrap();
+    assert!(img.rgb.iter().all(|c| *c == [0.5, 0.25, 1.0]));
+}

@@ -1,0 +1,43 @@
+//! The CPU reference rasterizer against gsplat 1.5's own render of `tiny_case`
+//! (../shared/fixtures/gsplat-reference). Bound: 1e-4 max abs on RGB and alpha.
+
+use ttt_render::{cpu, RenderSettings};
+use ttt_studio_tests::gsplat_fixture::tiny_case;
+
+const BOUND: f32 = 1e-4;
+
+#[test]
+fn cpu_rasterizer_matches_gsplat_tiny_case() {
+    let case = tiny_case();
+    // gsplat composited over transparent black: a black background gives the same sums.
+    let img = cpu::render(&case.scene, &case.camera, &RenderSettings { background: [0.0; 3], sh_degree_cap: 3 });
+    let mut max_rgb = 0.0f32;
+    let mut max_a = 0.0f32;
+    for (p, e) in img.rgb.iter().zip(&img.alpha).zip(&case.expected) {
+        let ((rgb, a), e) = ((p.0, p.1), e);
+        for c in 0..3 {
+            max_rgb = max_rgb.max((rgb[c] - e[c]).abs());
+        }
+        max_a = max_a.max((a - e[3]).abs());
+    }
+    println!("tiny_case: max |rgb - gsplat| = {max_rgb:.3e}, max |alpha - gsplat| = {max_a:.3e}");
+    assert!(max_rgb <= BOUND, "RGB differs from gsplat by {max_rgb}");
+    assert!(max_a <= BOUND, "alpha differs from gsplat by {max_a}");
+    // The fixture is not trivial: it covers a good part of the image.
+    assert!(case.expected.iter().filter(|e| e[3] > 0.1).count() > 1000);
+}
+
+#[test]
+fn tiny_case_is_sensitive_to_the_low_pass() {
+    // Guards the test itself: without the 0.3 blur the README reports a 0.033 error.
+    let case = tiny_case();
+    let mut scene = case.scene.clone();
+    for s in &mut scene.log_scales {
+        for v in s.iter_mut() {
+            *v += 0.2;
+        }
+    }
+    let img = cpu::render(&scene, &case.camera, &RenderSettings::default());
+    let max = img.rgb.iter().zip(&case.expected).map(|(p, e)| (p[0] - e[0]).abs()).fold(0.0, f32::max);
+    assert!(max > 1e-2, "a visibly different scene must fail the bound ({max})");
+}

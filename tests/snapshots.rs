@@ -1,0 +1,87 @@
+//! Headless snapshot tests of the whole viewer window, rendered through wgpu
+//! (lavapipe in CI) with egui_kittest and compared with `screenshots/*.png`.
+//!
+//! Run with `UPDATE_SNAPSHOTS=1` to rewrite the baselines after an intended change.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use egui_kittest::{Harness, SnapshotOptions};
+use ttt_studio::{StudioApp, StudioOptions};
+use ttt_studio_tests::repo;
+
+const SIZE: [f32; 2] = [1100.0, 700.0];
+
+fn options() -> SnapshotOptions {
+    // Lavapipe is deterministic; the threshold absorbs tiny rasterisation
+    // differences across Mesa versions, and a few hundred pixels may differ
+    // (anti-aliased text edges).
+    SnapshotOptions::new().output_path(repo("screenshots")).threshold(0.6).max_failed_pixels(400)
+}
+
+fn harness(opts: StudioOptions) -> Harness<'static, StudioApp> {
+    Harness::builder().with_size(SIZE).wgpu().build_eframe(move |cc| StudioApp::new(cc, opts))
+}
+
+/// Steps the app until its background load finishes.
+fn wait_for_load(h: &mut Harness<'static, StudioApp>) {
+    let start = Instant::now();
+    while h.state().is_loading() {
+        assert!(start.elapsed() < Duration::from_secs(60), "loading did not finish");
+        h.step();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    h.run();
+}
+
+fn demo_ply() -> PathBuf {
+    repo("assets/demo.ply")
+}
+
+#[test]
+fn empty_window() {
+    let mut h = harness(StudioOptions { hide_frame_time: true, ..Default::default() });
+    h.run();
+    h.snapshot_options("viewer_empty", &options());
+}
+
+#[test]
+fn demo_scene_loaded_from_disk() {
+    let mut h = harness(StudioOptions { open: Some(demo_ply()), hide_frame_time: true, ..Default::default() });
+    wait_for_load(&mut h);
+    assert!(h.state().error().is_none(), "{:?}", h.state().error());
+    assert_eq!(h.state().scene().map(|s| s.len()), Some(30_000));
+    h.snapshot_options("viewer_demo", &options());
+}
+
+#[test]
+fn orbit_changes_the_view_and_help_overlay_opens() {
+    let mut h = harness(StudioOptions {
+        scene: Some((ttt_recon::demo::demo_scene(30_000), "demo (in memory)".into())),
+        hide_frame_time: true,
+        ..Default::default()
+    });
+    h.run();
+    h.state_mut().orbit_mut().orbit(-260.0, 60.0);
+    h.key_press(egui::Key::F1);
+    h.run();
+    h.snapshot_options("viewer_orbit_help", &options());
+}
+
+#[test]
+fn load_error_is_shown_and_the_app_stays_usable() {
+    // A relative path keeps the message (and so the snapshot) independent of the checkout.
+    let bad = PathBuf::from("data/truncated.ply");
+    assert!(bad.exists(), "run from the tests/ crate folder (cargo test does)");
+    let mut h = harness(StudioOptions { open: Some(bad), hide_frame_time: true, ..Default::default() });
+    wait_for_load(&mut h);
+    let error = h.state().error().expect("the error is shown").to_string();
+    assert!(error.contains("truncated.ply") && error.contains("declares 50 vertices"), "{error}");
+    h.snapshot_options("viewer_load_error", &options());
+
+    // The app keeps working: the next file loads and clears the error.
+    h.state_mut().open(demo_ply());
+    wait_for_load(&mut h);
+    assert!(h.state().error().is_none());
+    assert_eq!(h.state().scene().map(|s| s.len()), Some(30_000));
+}
