@@ -85,3 +85,61 @@ fn load_error_is_shown_and_the_app_stays_usable() {
     assert!(h.state().error().is_none());
     assert_eq!(h.state().scene().map(|s| s.len()), Some(30_000));
 }
+
+#[test]
+fn mouse_and_keys_drive_the_camera() {
+    let mut h = harness(StudioOptions {
+        scene: Some((ttt_recon::demo::demo_scene(2_000), "small".into())),
+        hide_frame_time: true,
+        ..Default::default()
+    });
+    h.run();
+    let start = h.state().orbit().clone();
+    let centre = egui::pos2(700.0, 350.0);
+    let button = |pos, button, pressed| egui::Event::PointerButton { pos, button, pressed, modifiers: Default::default() };
+
+    // Left drag orbits.
+    h.event(egui::Event::PointerMoved(centre));
+    h.event(button(centre, egui::PointerButton::Primary, true));
+    h.step();
+    h.event(egui::Event::PointerMoved(centre + egui::vec2(80.0, 0.0)));
+    h.step();
+    h.event(button(centre + egui::vec2(80.0, 0.0), egui::PointerButton::Primary, false));
+    h.run();
+    let after_orbit = h.state().orbit().clone();
+    assert_ne!(after_orbit.yaw, start.yaw, "left drag orbits");
+    assert_eq!(after_orbit.target, start.target);
+
+    // Right drag pans.
+    h.event(button(centre, egui::PointerButton::Secondary, true));
+    h.step();
+    h.event(egui::Event::PointerMoved(centre + egui::vec2(0.0, 40.0)));
+    h.step();
+    h.event(button(centre + egui::vec2(0.0, 40.0), egui::PointerButton::Secondary, false));
+    h.run();
+    assert_ne!(h.state().orbit().target, after_orbit.target, "right drag pans");
+
+    // The wheel zooms in.
+    let before = h.state().orbit().distance;
+    h.event(egui::Event::MouseWheel {
+        unit: egui::MouseWheelUnit::Point,
+        delta: egui::vec2(0.0, 120.0),
+        phase: egui::TouchPhase::Move,
+        source: egui::MouseWheelSource::Unknown,
+        modifiers: Default::default(),
+    });
+    h.run();
+    assert!(h.state().orbit().distance < before, "wheel zooms");
+
+    // W flies forward; R resets.
+    let before = h.state().orbit().target;
+    h.key_down(egui::Key::W);
+    h.step();
+    h.step();
+    h.key_up(egui::Key::W);
+    h.run();
+    assert_ne!(h.state().orbit().target, before, "W flies");
+    h.key_press(egui::Key::R);
+    h.run();
+    assert_eq!(h.state().orbit(), &start, "R resets the view");
+}

@@ -88,7 +88,12 @@ impl StudioApp {
         self.scene.as_ref().map(|s| &*s.set)
     }
 
-    /// The viewer camera (for tests and scripted views).
+    /// The viewer camera.
+    pub fn orbit(&self) -> &OrbitCamera {
+        &self.viewport.orbit
+    }
+
+    /// The viewer camera, to script views (tests, snapshots).
     pub fn orbit_mut(&mut self) -> &mut OrbitCamera {
         &mut self.viewport.orbit
     }
@@ -218,12 +223,14 @@ fn display_name(path: &Path) -> String {
 }
 
 impl eframe::App for StudioApp {
-    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+    fn ui(&mut self, ui: &mut egui::Ui, frame: &mut eframe::Frame) {
         let ctx = ui.ctx().clone();
         self.poll_workers();
         self.handle_shortcuts(&ctx);
-        if !self.hide_frame_time {
-            self.status.record_frame(ctx.input(|i| i.unstable_dt));
+        // CPU time of the previous frame (UI and rendering, which is all CPU on lavapipe);
+        // idle time between frames does not count.
+        if let (false, Some(seconds)) = (self.hide_frame_time, frame.info().cpu_usage) {
+            self.status.record_frame(seconds);
         }
         if self.loading.is_some() || self.dialog_open {
             // Workers never touch egui, so poll their channel while they run.

@@ -1,0 +1,111 @@
+//! The `ttt-studio` command line, run as a user would: exit codes and messages.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn studio(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ttt-studio")).args(args).output().expect("running ttt-studio")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("ttt-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn assert_clean_failure(o: &Output, needles: &[&str]) {
+    let e = stderr(o);
+    assert!(!o.status.success(), "expected failure, got success: {e}");
+    assert!(!e.contains("panicked"), "panicked: {e}");
+    for n in needles {
+        assert!(e.contains(n), "message lacks \"{n}\": {e}");
+    }
+}
+
+/// A camera file with one frame looking at the origin from -z.
+fn write_cameras(path: &Path, w: u32, h: u32) {
+    let json = format!(
+        r#"{{"frames":[{{"file_path":"a.png","w":{w},"h":{h},"fx":{f},"fy":{f},"cx":{cx},"cy":{cy},
+        "w2c":[[1,0,0,0],[0,1,0,0.3],[0,0,1,7],[0,0,0,1]]}}]}}"#,
+        f = 0.8 * w as f32,
+        cx = w as f32 / 2.0,
+        cy = h as f32 / 2.0
+    );
+    std::fs::write(path, json).unwrap();
+}
+
+fn demo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/demo.ply")
+}
+
+#[test]
+fn render_writes_a_png_of_the_frame_size_on_both_backends() {
+    let dir = scratch("render");
+    let cams = dir.join("cams.json");
+    write_cameras(&cams, 96, 64);
+    let mut images = Vec::new();
+    for backend in ["cpu", "gpu"] {
+        let out = dir.join(format!("{backend}.png"));
+        let o = studio(&[
+            "render", "--scene", demo().to_str().unwrap(), "--cameras", cams.to_str().unwrap(),
+            "--background", "1,1,1", "--backend", backend, "--out", out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let img = image::open(&out).unwrap().to_rgb8();
+        assert_eq!(img.dimensions(), (96, 64));
+        images.push(img);
+    }
+    // The scene is visible (not all background) and both backends agree to within 8-bit rounding.
+    assert!(images[0].pixels().filter(|p| p.0 != [255, 255, 255]).count() > 1000);
+    let max = images[0].as_raw().iter().zip(images[1].as_raw()).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
+    assert!(max <= 2, "cpu and gpu PNGs differ by {max}/255");
+    // --width alone keeps the aspect ratio.
+    let out = dir.join("wide.png");
+    let o = studio(&["render", "--scene", demo().to_str().unwrap(), "--cameras", cams.to_str().unwrap(), "--width", "48", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(image::open(&out).unwrap().to_rgb8().dimensions(), (48, 32));
+}
+
+#[test]
+fn convert_round_trips_exactly() {
+    let dir = scratch("convert");
+    let a = dir.join("a.ply");
+    let b = dir.join("b.ply");
+    assert!(studio(&["convert", demo().to_str().unwrap(), a.to_str().unwrap()]).status.success());
+    assert!(studio(&["convert", a.to_str().unwrap(), b.to_str().unwrap()]).status.success());
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(demo()).unwrap());
+}
+
+#[test]
+fn bad_input_fails_cleanly() {
+    let dir = scratch("bad");
+    let cams = dir.join("cams.json");
+    write_cameras(&cams, 32, 32);
+    let out = dir.join("o.png");
+    let (c, o) = (cams.to_str().unwrap(), out.to_str().unwrap());
+    let missing = dir.join("missing.ply");
+    assert_clean_failure(&studio(&["render", "--scene", missing.to_str().unwrap(), "--cameras", c, "--out", o]), &["missing.ply"]);
+    let not_ply = dir.join("not.ply");
+    std::fs::write(&not_ply, "hello").unwrap();
+    assert_clean_failure(&studio(&["convert", not_ply.to_str().unwrap(), o]), &["not.ply", "not a PLY"]);
+    let empty = dir.join("empty.ply");
+    std::fs::write(&empty, "").unwrap();
+    assert_clean_failure(&studio(&["convert", empty.to_str().unwrap(), o]), &["empty.ply", "empty"]);
+    let d = demo();
+    let demo = d.to_str().unwrap();
+    assert_clean_failure(&studio(&["render", "--scene", demo, "--cameras", c, "--frame", "5", "--out", o]), &["cams.json", "no frame 5"]);
+    let bad_json = dir.join("bad.json");
+    std::fs::write(&bad_json, "{\"frames\": [{\"w\": 3}]}").unwrap();
+    assert_clean_failure(&studio(&["render", "--scene", demo, "--cameras", bad_json.to_str().unwrap(), "--out", o]), &["bad.json", "missing field"]);
+    assert_clean_failure(&studio(&["render", "--scene", demo, "--cameras", c, "--background", "2,0,0", "--out", o]), &["outside 0..1"]);
+    assert_clean_failure(&studio(&["render", "--scene", demo, "--cameras", c, "--backend", "tpu", "--out", o]), &["tpu"]);
+    let no_dir = dir.join("no/such/dir/o.png");
+    assert_clean_failure(&studio(&["render", "--scene", demo, "--cameras", c, "--out", no_dir.to_str().unwrap()]), &["o.png"]);
+    assert!(!out.exists(), "no output may be left behind by a failed run");
+}
