@@ -32,7 +32,9 @@ fn camera(frame: usize) -> Camera {
 }
 
 fn main() {
-    let out = arg("--out").unwrap_or_else(|| "target/bench-rasterizers.json".into());
+    // Cargo runs benches in the package folder; paths are taken from the workspace root.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let out = root.join(arg("--out").unwrap_or_else(|| "target/bench-rasterizers.json".into()));
     let runs: usize = arg("--runs").and_then(|s| s.parse().ok()).unwrap_or(7);
     let sizes: Vec<usize> = arg("--sizes")
         .map(|s| s.split(',').filter_map(|v| v.parse().ok()).collect())
@@ -83,5 +85,5 @@ fn main() {
     }
     let doc = serde_json::json!({ "adapter": adapter, "cpu_threads": rayon::current_num_threads(), "runs": runs, "results": rows });
     std::fs::write(&out, serde_json::to_string_pretty(&doc).expect("json")).expect("writing the results");
-    println!("wrote {out}");
+    println!("wrote {}", out.display());
 }

@@ -228,7 +228,8 @@ fn decode_ascii(
         }
     }
     let el = &header.elements[vi];
-    let mut out = Vec::with_capacity(el.count);
+    // The header count is untrusted: never reserve more than the text could hold.
+    let mut out = Vec::with_capacity(el.count.min(text.len() / (2 * el.properties.len().max(1))));
     let mut values = vec![0.0f32; el.properties.len()];
     for n in 0..el.count {
         let Some((idx, line)) = lines.next() else {

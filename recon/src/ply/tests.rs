@@ -195,6 +195,12 @@ fn bad_files_give_errors() {
         other => panic!("{other:?}"),
     }
     assert!(matches!(parse(b"ply\nformat binary_little_endian 1.0\nelement vertex 3\n"), Err(PlyProblem::NoEndHeader)));
+    // An absurd header count must not allocate for it, in either encoding.
+    let huge = String::from_utf8_lossy(&good[..good.windows(11).position(|w| w == b"end_header\n").unwrap() + 11])
+        .replace("element vertex 10", "element vertex 999999999999999");
+    assert!(matches!(parse(huge.as_bytes()), Err(PlyProblem::Truncated { .. })));
+    let huge_ascii = huge.replace("binary_little_endian", "ascii") + "1 2 3\n";
+    assert!(matches!(parse(huge_ascii.as_bytes()), Err(PlyProblem::AsciiValue { .. } | PlyProblem::TruncatedAscii { .. })));
     assert!(matches!(parse(b"ply\nformat ascii 1.0\nelement vertex x\nend_header\n"), Err(PlyProblem::Header { line: 3, .. })));
     let ascii = b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nproperty float f_dc_0\nproperty float f_dc_1\nproperty float f_dc_2\nproperty float opacity\nproperty float scale_0\nproperty float scale_1\nproperty float scale_2\nproperty float rot_0\nproperty float rot_1\nproperty float rot_2\nproperty float rot_3\nend_header\n1 2 3 0 0 0 0 0 0 0 1 0 0 oops\n";
     match parse(ascii) {

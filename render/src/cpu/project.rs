@@ -23,6 +23,9 @@ pub struct ProjectedSplat {
     pub opacity: f32,
     /// Colour: SH in the view direction + 0.5, clamped at 0.
     pub color: [f32; 3],
+    /// Half-size in pixels of the box outside which alpha < 1/255 (so every
+    /// pixel there is skipped): a cheap test before the exponential.
+    pub extent: [f32; 2],
 }
 
 /// Projects every Gaussian; `None` for those culled (behind, degenerate, off-screen).
@@ -95,6 +98,12 @@ fn project_one(set: &GaussianSet, i: usize, camera: &Camera, rot: Mat3, center: 
     if m2[0] + radius <= 0.0 || m2[0] - radius >= w || m2[1] + radius <= 0.0 || m2[1] - radius >= h {
         return None;
     }
+    let opacity = set.opacity(i);
+    let level = (255.0 * opacity).ln();
+    if !(level > 0.0) {
+        return None; // alpha < 1/255 everywhere: never drawn
+    }
+    let extent = [(2.0 * level * a).sqrt(), (2.0 * level * c).sqrt()];
     let dir = (mean - center).normalize_or_zero();
     let sh = eval_sh(set.sh_of(i), degree, dir.to_array());
     Some(ProjectedSplat {
@@ -102,7 +111,8 @@ fn project_one(set: &GaussianSet, i: usize, camera: &Camera, rot: Mat3, center: 
         conic,
         radius,
         depth: p.z,
-        opacity: set.opacity(i),
+        opacity,
         color: sh.map(|v| (v + 0.5).max(0.0)),
+        extent,
     })
 }

@@ -100,6 +100,9 @@ fn composite_tile(list: &[ProjectedSplat], ox: u32, oy: u32, width: u32, height:
             for s in list {
                 let dx = s.mean[0] - px;
                 let dy = s.mean[1] - py;
+                if dx.abs() > s.extent[0] || dy.abs() > s.extent[1] {
+                    continue;
+                }
                 let sigma = 0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy) + s.conic[1] * dx * dy;
                 let alpha = ALPHA_MAX.min(s.opacity * (-sigma).exp());
                 if sigma < 0.0 || alpha < ALPHA_MIN {

@@ -9,6 +9,8 @@ pub enum GpuError {
     Device(String),
     #[error("the scene needs a {needed}-byte buffer but this device allows {allowed} bytes")]
     TooLarge { needed: u64, allowed: u64 },
+    #[error("{0} Gaussians exceed what one projection dispatch covers (16,776,960)")]
+    TooMany(usize),
     #[error("reading the rendered image back failed: {0}")]
     Readback(String),
 }

@@ -2,8 +2,9 @@
 //!
 //! Design: a compute pass projects every Gaussian (same maths as the CPU
 //! reference) into a screen-space splat with the union of the 16x16 tiles it
-//! touches; the CPU sorts the Gaussians by view depth; then one instanced
-//! quad per splat, covering exactly those tiles, is composited front to back
+//! touches, clipped to the box where its alpha can reach 1/255 (outside it
+//! every pixel is skipped anyway); the CPU sorts the Gaussians by view depth;
+//! then one instanced quad per splat, covering that box, is composited front to back
 //! with the fixed-function "under" blend into a float accumulation texture.
 //! Why quads and not a compute tile rasterizer as in gsplat or Brush: the
 //! quad path needs no GPU prefix sums or radix sort, runs on every adapter

@@ -283,6 +283,9 @@ impl SplatRenderer {
         let k = set.coeffs_per_channel() as u32;
         let limits = device.limits();
         let allowed = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        if n > 65_535 * 256 {
+            return Err(GpuError::TooMany(n));
+        }
         let needed = (n as u64 * k as u64 * 12).max(n as u64 * SPLAT2D_BYTES);
         if needed > allowed {
             return Err(GpuError::TooLarge { needed, allowed });

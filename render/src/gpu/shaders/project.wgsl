@@ -102,12 +102,22 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let t0 = min(max(floor(m2 / TILE - r), vec2<f32>(0.0)), tiles);
     let t1 = min(max(ceil(m2 / TILE + r), vec2<f32>(0.0)), tiles);
 
+    let opacity = 1.0 / (1.0 + exp(-g.mean_opacity.w));
+    // Outside the box of the ellipse where alpha >= 1/255 every pixel is skipped
+    // anyway, so clipping the tile box to it draws the same image with far
+    // fewer fragments.
+    let level = log(255.0 * opacity);
+    if (!(level > 0.0)) { splats[i] = out; return; }
+    let ext = vec2<f32>(sqrt(2.0 * level * a), sqrt(2.0 * level * c));
+    let box_min = max(t0 * TILE, floor(m2 - ext));
+    let box_max = min(min(t1 * TILE, vec2<f32>(w, h)), ceil(m2 + ext));
+    if (any(box_max <= box_min)) { splats[i] = out; return; }
+
     let dir = normalize(mean - frame.cam_pos.xyz);
     let color = max(eval_sh(i * frame.sh_coeffs * 3u, frame.sh_degree, dir) + 0.5, vec3<f32>(0.0));
-    let opacity = 1.0 / (1.0 + exp(-g.mean_opacity.w));
     out.mean_conic_xy = vec4<f32>(m2, c / det, -b / det);
     out.conic_z_opacity = vec4<f32>(a / det, opacity, p.z, 1.0);
     out.color = vec4<f32>(color, 1.0);
-    out.bbox = vec4<f32>(t0 * TILE, min(t1 * TILE, vec2<f32>(w, h)));
+    out.bbox = vec4<f32>(box_min, box_max);
     splats[i] = out;
 }
