@@ -8,6 +8,7 @@ pub mod camera;
 pub mod cameras_json;
 pub mod demo;
 pub mod gaussians;
+pub mod model;
 pub mod ply;
 pub mod sh;
 

@@ -1,0 +1,69 @@
+//! Small building blocks written with plain tensor ops (so autograd can pass
+//! through them later): bias-free LayerNorm, RMSNorm, linear, softplus.
+
+use candle_core::{DType, Result, Tensor, D};
+
+/// LayerNorm over the last axis without bias: `(x - mean) / sqrt(var + eps) * w`.
+pub fn layer_norm(x: &Tensor, w: &Tensor, eps: f64) -> Result<Tensor> {
+    let mean = x.mean_keepdim(D::Minus1)?;
+    let xc = x.broadcast_sub(&mean)?;
+    let var = xc.sqr()?.mean_keepdim(D::Minus1)?;
+    xc.broadcast_div(&(var + eps)?.sqrt()?)?.broadcast_mul(w)
+}
+
+/// RMSNorm over the last axis: `x / sqrt(mean(x^2) + eps) * w`.
+pub fn rms_norm(x: &Tensor, w: &Tensor, eps: f64) -> Result<Tensor> {
+    let ms = x.sqr()?.mean_keepdim(D::Minus1)?;
+    x.broadcast_div(&(ms + eps)?.sqrt()?)?.broadcast_mul(w)
+}
+
+/// `x @ w^T` for a PyTorch-layout weight `[out, in]`; `x` is `[..., in]`.
+pub fn linear(x: &Tensor, w: &Tensor) -> Result<Tensor> {
+    x.broadcast_matmul(&w.t()?)
+}
+
+/// softplus(x) = ln(1 + e^x), computed stably as max(x, 0) + ln(1 + e^-|x|).
+pub fn softplus(x: &Tensor) -> Result<Tensor> {
+    let pos = x.relu()?;
+    let tail = (x.abs()?.neg()?.exp()? + 1.0)?.log()?;
+    pos + tail
+}
+
+/// Logistic sigmoid (candle's differentiable op).
+pub fn sigmoid(x: &Tensor) -> Result<Tensor> {
+    candle_nn::ops::sigmoid(x)
+}
+
+/// Rounds to bfloat16 and back (round to nearest even), for the bf16 emulation.
+pub fn round_bf16(x: &Tensor) -> Result<Tensor> {
+    x.to_dtype(DType::BF16)?.to_dtype(DType::F32)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    #[test]
+    fn softplus_matches_definition() {
+        let x = Tensor::new(&[-30.0f32, -2.0, 0.0, 1.5, 30.0], &Device::Cpu).unwrap();
+        let y: Vec<f32> = softplus(&x).unwrap().to_vec1().unwrap();
+        for (xi, yi) in [-30.0f32, -2.0, 0.0, 1.5, 30.0].iter().zip(y) {
+            let r = (1.0f64 + (*xi as f64).exp()).ln() as f32;
+            assert!((yi - r).abs() <= 1e-6 * r.abs().max(1.0), "{xi}: {yi} vs {r}");
+        }
+    }
+
+    #[test]
+    fn norms() {
+        let x = Tensor::new(&[[1.0f32, 2.0, 3.0, 6.0]], &Device::Cpu).unwrap();
+        let w = Tensor::new(&[1.0f32, 1.0, 2.0, 1.0], &Device::Cpu).unwrap();
+        let ln: Vec<f32> = layer_norm(&x, &w, 0.0).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let m: f32 = 3.0;
+        let sd = ((4.0 + 1.0 + 0.0 + 9.0) / 4.0f32).sqrt();
+        assert!((ln[0] - (1.0 - m) / sd).abs() < 1e-6 && (ln[2] - 0.0).abs() < 1e-6);
+        let rms: Vec<f32> = rms_norm(&x, &w, 0.0).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let r = ((1.0 + 4.0 + 9.0 + 36.0) / 4.0f32).sqrt();
+        assert!((rms[3] - 6.0 / r).abs() < 1e-6 && (rms[2] - 6.0 / r).abs() < 1e-6);
+    }
+}

@@ -1,0 +1,20 @@
+//! The tttLRM model (official layout and numerics) on candle, CPU by default;
+//! the code takes a `Device` everywhere so a GPU backend can be added.
+
+pub mod attention;
+pub mod config;
+pub mod gaussian_head;
+pub mod lact;
+pub mod layers;
+pub mod prune;
+pub mod rays;
+pub mod stream;
+pub mod tttlrm;
+pub mod weights;
+
+pub use config::{ModelConfig, NsPrecision, Schedule};
+pub use gaussian_head::GaussianTensors;
+pub use rays::ViewCamera;
+pub use stream::{MergePolicy, StreamSession};
+pub use tttlrm::{SceneViews, TttLrm};
+pub use weights::StateDict;

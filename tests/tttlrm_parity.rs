@@ -1,0 +1,163 @@
+//! The tttLRM engine against the official code's tensors for tiny random-weight
+//! models (../shared/fixtures/tttlrm-parity). Bound on every tensor, outputs and
+//! intermediates: |ours - ref| <= 1e-4 + 1e-4*|ref| against the float32
+//! Newton-Schulz files, with weights from .safetensors and from .pt.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor};
+use ttt_recon::model::lact::newton_schulz;
+use ttt_recon::model::{ModelConfig, NsPrecision, SceneViews, StateDict, TttLrm, ViewCamera};
+use ttt_studio_tests::shared;
+
+fn fixture(name: &str) -> PathBuf {
+    shared(&format!("fixtures/tttlrm-parity/{name}"))
+}
+
+fn load(path: &Path) -> HashMap<String, Tensor> {
+    candle_core::safetensors::load(path, &Device::Cpu).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// The fixture's inputs as the model takes them.
+struct Inputs {
+    images: Tensor,
+    cameras: Vec<ViewCamera>,
+    virtual_cameras: Vec<ViewCamera>,
+    virtual_indices: Vec<usize>,
+    posed_input: Tensor,
+}
+
+fn cameras(k: &Tensor, c2w: &Tensor) -> Vec<ViewCamera> {
+    let k: Vec<Vec<f32>> = k.get(0).unwrap().to_vec2().unwrap();
+    let m: Vec<Vec<Vec<f32>>> = c2w.get(0).unwrap().to_vec3().unwrap();
+    k.iter()
+        .zip(&m)
+        .map(|(k, m)| ViewCamera {
+            fxfycxcy: [k[0], k[1], k[2], k[3]],
+            c2w: [0, 1, 2, 3].map(|r| [m[r][0], m[r][1], m[r][2], m[r][3]]),
+        })
+        .collect()
+}
+
+fn inputs(dir: &Path) -> Inputs {
+    let t = load(&dir.join("inputs.safetensors"));
+    let idx: Vec<i64> = t["virtual_input_indices"].get(0).unwrap().to_vec1().unwrap();
+    Inputs {
+        images: t["image"].get(0).unwrap(),
+        cameras: cameras(&t["fxfycxcy"], &t["c2w"]),
+        virtual_cameras: cameras(&t["virtual_fxfycxcy"], &t["virtual_c2w"]),
+        virtual_indices: idx.into_iter().map(|i| i as usize).collect(),
+        posed_input: t["posed_input"].get(0).unwrap(),
+    }
+}
+
+/// Worst ratio of |ours - ref| to the bound 1e-4 + 1e-4*|ref| (<= 1 passes).
+fn worst_ratio(ours: &Tensor, reference: &Tensor) -> f32 {
+    assert_eq!(ours.elem_count(), reference.elem_count(), "element counts differ: {:?} vs {:?}", ours.dims(), reference.dims());
+    let a: Vec<f32> = ours.flatten_all().unwrap().to_dtype(DType::F32).unwrap().to_vec1().unwrap();
+    let b: Vec<f32> = reference.flatten_all().unwrap().to_dtype(DType::F32).unwrap().to_vec1().unwrap();
+    a.iter().zip(&b).map(|(x, r)| (x - r).abs() / (1e-4 + 1e-4 * r.abs())).fold(0.0, f32::max)
+}
+
+fn model(dir: &Path, weights: &str, precision: NsPrecision) -> TttLrm {
+    let mut cfg = ModelConfig::from_file(&dir.join("config.json")).expect("config");
+    cfg.ns_precision = precision;
+    let sd = StateDict::load(&dir.join(weights), &Device::Cpu).expect("weights");
+    TttLrm::from_state_dict(cfg, &sd, &Device::Cpu).expect("model")
+}
+
+fn run(m: &TttLrm, inp: &Inputs) -> (HashMap<String, Tensor>, HashMap<String, Tensor>) {
+    let mut trace = HashMap::new();
+    let scene = SceneViews { images: &inp.images, cameras: &inp.cameras, virtual_cameras: &inp.virtual_cameras, virtual_indices: &inp.virtual_indices };
+    let out = {
+        let mut rec = |name: &str, t: &Tensor| {
+            trace.insert(name.to_string(), t.clone());
+        };
+        m.forward(&scene, m.config.schedule, &mut Some(&mut rec)).expect("forward")
+    };
+    let outputs = HashMap::from([
+        ("xyz".to_string(), out.xyz),
+        ("features".to_string(), out.features),
+        ("scaling".to_string(), out.scaling),
+        ("rotation".to_string(), out.rotation),
+        ("opacity".to_string(), out.opacity),
+    ]);
+    (trace, outputs)
+}
+
+fn check_fixture(name: &str) {
+    let dir = fixture(name);
+    let inp = inputs(&dir);
+    let ref_int = load(&dir.join("intermediates_ns_fp32.safetensors"));
+    let ref_out = load(&dir.join("outputs_ns_fp32.safetensors"));
+    for weights in ["weights.safetensors", "weights.pt"] {
+        let m = model(&dir, weights, NsPrecision::F32);
+        let posed = m.posed(&inp.images, &inp.cameras, &(0..inp.cameras.len()).collect::<Vec<_>>()).unwrap();
+        let r = worst_ratio(&posed, &inp.posed_input);
+        assert!(r <= 1.0, "{name}: posed_input ratio {r}");
+        let (trace, outputs) = run(&m, &inp);
+        let mut worst = (0.0f32, String::new());
+        let mut checked = 0;
+        for (key, reference) in ref_int.iter().filter(|(k, _)| !k.starts_with("ns_probe")).chain(&ref_out) {
+            let ours = trace.get(key).or_else(|| outputs.get(key)).unwrap_or_else(|| panic!("{name}: no tensor {key} recorded"));
+            let r = worst_ratio(ours, reference);
+            assert!(r <= 1.0, "{name} ({weights}): {key} is off by {r} x the bound");
+            if r > worst.0 {
+                worst = (r, key.clone());
+            }
+            checked += 1;
+        }
+        println!("{name} ({weights}): {checked} tensors within bound, worst {:.3} of it ({})", worst.0, worst.1);
+        assert!(checked >= 20);
+    }
+}
+
+#[test]
+fn full_sh0_matches_the_official_code() {
+    check_fixture("full_sh0");
+}
+
+#[test]
+fn ar_sh0_matches_the_official_code() {
+    check_fixture("ar_sh0");
+}
+
+#[test]
+fn newton_schulz_matches_the_probe_in_both_precisions() {
+    for name in ["full_sh0", "ar_sh0"] {
+        let dir = fixture(name);
+        let fp32 = load(&dir.join("intermediates_ns_fp32.safetensors"));
+        let ours = newton_schulz(&fp32["ns_probe.G"], 5, NsPrecision::F32).unwrap();
+        let r = worst_ratio(&ours, &fp32["ns_probe.out"]);
+        assert!(r <= 1.0, "{name}: float32 NS off by {r}");
+        let bf16 = load(&dir.join("intermediates.safetensors"));
+        let ours = newton_schulz(&bf16["ns_probe.G"], 5, NsPrecision::Bf16).unwrap();
+        let diff = (ours - &bf16["ns_probe.out"]).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+        println!("{name}: bf16 NS vs official probe: max abs {diff:e}, float32 NS ratio {r:.3}");
+        // One bf16 ulp at the probe's magnitude (|x| < 1) is 2^-8.
+        assert!(diff <= 1.0 / 128.0, "{name}: bf16 NS differs by {diff}");
+    }
+}
+
+#[test]
+fn bf16_mode_is_within_the_loose_bounds_of_the_official_outputs() {
+    for name in ["full_sh0", "ar_sh0"] {
+        let dir = fixture(name);
+        let m = model(&dir, "weights.safetensors", NsPrecision::Bf16);
+        let (_, outputs) = run(&m, &inputs(&dir));
+        let official = load(&dir.join("outputs.safetensors"));
+        for (key, reference) in &official {
+            let ours = outputs[key].flatten_all().unwrap();
+            let r = reference.flatten_all().unwrap();
+            let stat = |t: &Tensor, max: bool| {
+                let a = t.abs().unwrap();
+                (if max { a.max(0) } else { a.mean(0) }).unwrap().to_scalar::<f32>().unwrap()
+            };
+            let diff = (&ours - &r).unwrap();
+            let (dmax, dmean, rmax, rmean) = (stat(&diff, true), stat(&diff, false), stat(&r, true), stat(&r, false));
+            println!("{name} bf16 {key}: max err {:.3} of max, mean err {:.3} of mean", dmax / rmax, dmean / rmean);
+            assert!(dmax <= 0.15 * rmax && dmean <= 0.1 * rmean, "{name}: bf16 {key} outside the loose bounds");
+        }
+    }
+}
