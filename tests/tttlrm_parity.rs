@@ -135,7 +135,7 @@ fn newton_schulz_matches_the_probe_in_both_precisions() {
         let ours = newton_schulz(&bf16["ns_probe.G"], 5, NsPrecision::Bf16).unwrap();
         let diff = (ours - &bf16["ns_probe.out"]).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
         println!("{name}: bf16 NS vs official probe: max abs {diff:e}, float32 NS ratio {r:.3}");
-        // One bf16 ulp at the probe's magnitude (|x| < 1) is 2^-8.
+        // Bit-exact on the public fixtures; two bf16 ulps (|x| < 1) allowed for accumulation order.
         assert!(diff <= 1.0 / 128.0, "{name}: bf16 NS differs by {diff}");
     }
 }

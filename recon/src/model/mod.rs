@@ -7,6 +7,7 @@ pub mod gaussian_head;
 pub mod lact;
 pub mod layers;
 pub mod prune;
+pub mod random_init;
 pub mod rays;
 pub mod stream;
 pub mod tttlrm;
@@ -18,3 +19,6 @@ pub use rays::ViewCamera;
 pub use stream::{MergePolicy, StreamSession};
 pub use tttlrm::{SceneViews, TttLrm};
 pub use weights::StateDict;
+
+#[cfg(test)]
+mod tests;

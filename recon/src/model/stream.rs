@@ -100,6 +100,11 @@ impl StreamSession {
         self.gaussians.as_ref()
     }
 
+    /// The fast weights of block `layer` (Causal mode: after the last chunk).
+    pub fn fast_weights(&self, layer: usize) -> Option<&super::lact::FastWeights> {
+        self.states.get(layer).map(|s| &s.weights)
+    }
+
     /// Views pushed so far.
     pub fn views_pushed(&self) -> usize {
         self.views_pushed
