@@ -109,3 +109,57 @@ fn bad_input_fails_cleanly() {
     assert_clean_failure(&studio(&["render", "--scene", demo, "--cameras", c, "--out", no_dir.to_str().unwrap()]), &["o.png"]);
     assert!(!out.exists(), "no output may be left behind by a failed run");
 }
+
+fn parity_fixture(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures/tttlrm-parity").join(name)
+}
+
+#[test]
+fn forward_reproduces_the_fixtures() {
+    let dir = scratch("forward");
+    for (name, weights) in [("full_sh0", "weights.pt"), ("ar_sh0", "weights.safetensors")] {
+        let f = parity_fixture(name);
+        let out = dir.join(format!("{name}.safetensors"));
+        let o = studio(&[
+            "forward", "--checkpoint", f.join(weights).to_str().unwrap(), "--config", f.join("config.json").to_str().unwrap(),
+            "--inputs", f.join("inputs.safetensors").to_str().unwrap(), "--out", out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let ours = candle_core::safetensors::load(&out, &candle_core::Device::Cpu).unwrap();
+        let reference = candle_core::safetensors::load(f.join("outputs_ns_fp32.safetensors"), &candle_core::Device::Cpu).unwrap();
+        assert_eq!(ours.len(), 5);
+        for (key, r) in &reference {
+            let a: Vec<f32> = ours[key].flatten_all().unwrap().to_vec1().unwrap();
+            let b: Vec<f32> = r.flatten_all().unwrap().to_vec1().unwrap();
+            assert_eq!(ours[key].dims(), r.dims(), "{key}");
+            let worst = a.iter().zip(&b).map(|(x, r)| (x - r).abs() / (1e-4 + 1e-4 * r.abs())).fold(0.0, f32::max);
+            assert!(worst <= 1.0, "{name} {key}: {worst} x the bound");
+        }
+    }
+}
+
+#[test]
+fn forward_rejects_bad_inputs() {
+    let dir = scratch("forward-bad");
+    let f = parity_fixture("full_sh0");
+    let (w, c) = (f.join("weights.safetensors"), f.join("config.json"));
+    let out = dir.join("o.safetensors");
+    let run = |inputs: &Path, weights: &Path, config: &Path| {
+        studio(&["forward", "--checkpoint", weights.to_str().unwrap(), "--config", config.to_str().unwrap(), "--inputs", inputs.to_str().unwrap(), "--out", out.to_str().unwrap()])
+    };
+    // An inputs file without virtual views' indices.
+    let mut t = candle_core::safetensors::load(f.join("inputs.safetensors"), &candle_core::Device::Cpu).unwrap();
+    t.remove("virtual_input_indices");
+    let partial = dir.join("partial.safetensors");
+    candle_core::safetensors::save(&t, &partial).unwrap();
+    assert_clean_failure(&run(&partial, &w, &c), &["partial.safetensors", "virtual_input_indices"]);
+    // Weights of another model: the tensor, the expected and the found shape.
+    let other = parity_fixture("ar_sh0").join("weights.safetensors");
+    assert_clean_failure(&run(&f.join("inputs.safetensors"), &other, &c), &["blocks.0.module_list.1.f.w0", "expected [1, 64, 128]", "[1, 64, 256]"]);
+    // Not a checkpoint, not a config.
+    assert_clean_failure(&run(&f.join("inputs.safetensors"), &c, &c), &["config.json"]);
+    let bad_cfg = dir.join("bad.yaml");
+    std::fs::write(&bad_cfg, "model: [1, 2").unwrap();
+    assert_clean_failure(&run(&f.join("inputs.safetensors"), &w, &bad_cfg), &["bad.yaml", "YAML"]);
+    assert!(!out.exists());
+}

@@ -24,6 +24,22 @@ pub enum Backend {
     Gpu,
 }
 
+/// The fast-weight schedule.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ScheduleArg {
+    Full,
+    Ar,
+}
+
+/// Newton-Schulz precision.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum NsPrecisionArg {
+    /// Float32 (matches the official numerics with the bf16 cast removed).
+    F32,
+    /// Every operation rounded to bfloat16, as the official code runs it.
+    Bf16,
+}
+
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Open the viewer window (the default without a subcommand).
@@ -64,6 +80,27 @@ pub enum Command {
     Convert {
         input: PathBuf,
         output: PathBuf,
+    },
+    /// Run tttLRM on tensors in the fixtures' input layout and write the five Gaussian tensors.
+    Forward {
+        /// Model weights (.safetensors, or a PyTorch .pt such as the official checkpoints).
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// Model config (official .yaml, or a fixture's config.json).
+        #[arg(long)]
+        config: PathBuf,
+        /// Inputs: image, fxfycxcy, c2w, virtual_fxfycxcy, virtual_c2w, virtual_input_indices.
+        #[arg(long)]
+        inputs: PathBuf,
+        /// Output .safetensors with xyz, features, scaling, rotation, opacity.
+        #[arg(long)]
+        out: PathBuf,
+        /// Override the config's schedule.
+        #[arg(long, value_enum)]
+        schedule: Option<ScheduleArg>,
+        /// Newton-Schulz precision.
+        #[arg(long, value_enum, default_value_t = NsPrecisionArg::F32)]
+        ns_precision: NsPrecisionArg,
     },
     /// Write the procedural demo scene as a PLY.
     DemoScene {

@@ -75,3 +75,55 @@ pub fn demo_scene(out: &Path, count: usize) -> Result<()> {
     eprintln!("wrote {} ({} Gaussians)", out.display(), scene.len());
     Ok(())
 }
+
+/// Options of `ttt-studio forward`.
+pub struct ForwardArgs {
+    pub checkpoint: PathBuf,
+    pub config: PathBuf,
+    pub inputs: PathBuf,
+    pub out: PathBuf,
+    pub schedule: Option<crate::cli::ScheduleArg>,
+    pub ns_precision: crate::cli::NsPrecisionArg,
+}
+
+/// `ttt-studio forward`: the model on a fixture-layout input file.
+pub fn forward(args: &ForwardArgs) -> Result<()> {
+    use ttt_recon::model::{io, ModelConfig, NsPrecision, Schedule, SceneViews, StateDict, TttLrm};
+    let device = candle_core::Device::Cpu;
+    let mut config = ModelConfig::from_file(&args.config)?;
+    config.ns_precision = match args.ns_precision {
+        crate::cli::NsPrecisionArg::F32 => NsPrecision::F32,
+        crate::cli::NsPrecisionArg::Bf16 => NsPrecision::Bf16,
+    };
+    let schedule = match args.schedule {
+        Some(crate::cli::ScheduleArg::Full) => Schedule::Full,
+        Some(crate::cli::ScheduleArg::Ar) => Schedule::Ar,
+        None => config.schedule,
+    };
+    let weights = StateDict::load(&args.checkpoint, &device)?;
+    let model = TttLrm::from_state_dict(config, &weights, &device)?;
+    let scenes = io::read_forward_inputs(&args.inputs, &device).map_err(|e| anyhow::anyhow!("{}: {e}", args.inputs.display()))?;
+    let start = Instant::now();
+    let mut outputs = Vec::with_capacity(scenes.len());
+    for (i, s) in scenes.iter().enumerate() {
+        let (_, _, h, w) = s.images.dims4()?;
+        let p = model.config.patch;
+        if h % p != 0 || w % p != 0 {
+            bail!("{}: images are {h}x{w}, not a multiple of the patch size {p}", args.inputs.display());
+        }
+        if schedule == Schedule::Ar && s.cameras.len() % model.config.miniupdate_views != 0 {
+            tracing::warn!(views = s.cameras.len(), chunk = model.config.miniupdate_views, "the ar schedule's last chunk is shorter");
+        }
+        let scene = SceneViews { images: &s.images, cameras: &s.cameras, virtual_cameras: &s.virtual_cameras, virtual_indices: &s.virtual_indices };
+        outputs.push(model.forward(&scene, schedule, &mut None).with_context(|| format!("scene {i}"))?);
+    }
+    io::write_outputs(&args.out, &outputs).map_err(|e| anyhow::anyhow!("{}: {e}", args.out.display()))?;
+    eprintln!(
+        "wrote {} ({} scene(s), {} Gaussians each, {:.2} s)",
+        args.out.display(),
+        outputs.len(),
+        outputs.first().map_or(0, |g| g.len()),
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
+}

@@ -39,6 +39,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Convert { input, output } => commands::convert(&input, &output),
         Command::DemoScene { out, count } => commands::demo_scene(&out, count),
+        Command::Forward { checkpoint, config, inputs, out, schedule, ns_precision } => {
+            commands::forward(&commands::ForwardArgs { checkpoint, config, inputs, out, schedule, ns_precision })
+        }
     }
 }
 

@@ -4,6 +4,7 @@
 pub mod attention;
 pub mod config;
 pub mod gaussian_head;
+pub mod io;
 pub mod lact;
 pub mod layers;
 pub mod prune;
