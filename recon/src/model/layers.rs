@@ -18,8 +18,15 @@ pub fn rms_norm(x: &Tensor, w: &Tensor, eps: f64) -> Result<Tensor> {
 }
 
 /// `x @ w^T` for a PyTorch-layout weight `[out, in]`; `x` is `[..., in]`.
+/// Leading axes are folded into one GEMM (a batched matmul would copy the weight per batch).
 pub fn linear(x: &Tensor, w: &Tensor) -> Result<Tensor> {
-    x.broadcast_matmul(&w.t()?)
+    let dims = x.dims();
+    let k = *dims.last().ok_or_else(|| candle_core::Error::Msg("linear of a scalar".into()))?;
+    let rows = x.elem_count() / k.max(1);
+    let y = x.reshape((rows, k))?.matmul(&w.t()?)?;
+    let mut out = dims.to_vec();
+    *out.last_mut().expect("rank >= 1") = w.dim(0)?;
+    y.reshape(out)
 }
 
 /// softplus(x) = ln(1 + e^x), computed stably as max(x, 0) + ln(1 + e^-|x|).
