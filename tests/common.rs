@@ -67,3 +67,62 @@ pub mod gsplat_fixture {
         Case { scene, camera, expected }
     }
 }
+
+/// The tttLRM parity fixtures (`../shared/fixtures/tttlrm-parity/NAME`).
+pub mod tttlrm_fixture {
+    use std::collections::HashMap;
+    use std::path::{Path, PathBuf};
+
+    use candle_core::{DType, Device, Tensor};
+    use ttt_recon::model::ViewCamera;
+
+    /// The folder of fixture `name`.
+    pub fn dir(name: &str) -> PathBuf {
+        super::shared(&format!("fixtures/tttlrm-parity/{name}"))
+    }
+
+    /// All tensors of a safetensors file.
+    pub fn load(path: &Path) -> HashMap<String, Tensor> {
+        candle_core::safetensors::load(path, &Device::Cpu).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+    }
+
+    /// Cameras of scene 0 from `[b, v, 4]` intrinsics and `[b, v, 4, 4]` poses.
+    pub fn cameras(k: &Tensor, c2w: &Tensor) -> Vec<ViewCamera> {
+        let k: Vec<Vec<f32>> = k.get(0).unwrap().to_vec2().unwrap();
+        let m: Vec<Vec<Vec<f32>>> = c2w.get(0).unwrap().to_vec3().unwrap();
+        k.iter()
+            .zip(&m)
+            .map(|(k, m)| ViewCamera { fxfycxcy: [k[0], k[1], k[2], k[3]], c2w: [0, 1, 2, 3].map(|r| [m[r][0], m[r][1], m[r][2], m[r][3]]) })
+            .collect()
+    }
+
+    /// The fixture's inputs as the model takes them (scene 0).
+    pub struct Inputs {
+        pub images: Tensor,
+        pub cameras: Vec<ViewCamera>,
+        pub virtual_cameras: Vec<ViewCamera>,
+        pub virtual_indices: Vec<usize>,
+        pub posed_input: Tensor,
+    }
+
+    /// Reads `inputs.safetensors` of a fixture folder.
+    pub fn inputs(dir: &Path) -> Inputs {
+        let t = load(&dir.join("inputs.safetensors"));
+        let idx: Vec<i64> = t["virtual_input_indices"].get(0).unwrap().to_vec1().unwrap();
+        Inputs {
+            images: t["image"].get(0).unwrap(),
+            cameras: cameras(&t["fxfycxcy"], &t["c2w"]),
+            virtual_cameras: cameras(&t["virtual_fxfycxcy"], &t["virtual_c2w"]),
+            virtual_indices: idx.into_iter().map(|i| i as usize).collect(),
+            posed_input: t["posed_input"].get(0).unwrap(),
+        }
+    }
+
+    /// Worst ratio of |ours - ref| to the bound 1e-4 + 1e-4*|ref| (<= 1 passes).
+    pub fn worst_ratio(ours: &Tensor, reference: &Tensor) -> f32 {
+        assert_eq!(ours.elem_count(), reference.elem_count(), "element counts differ: {:?} vs {:?}", ours.dims(), reference.dims());
+        let a: Vec<f32> = ours.flatten_all().unwrap().to_dtype(DType::F32).unwrap().to_vec1().unwrap();
+        let b: Vec<f32> = reference.flatten_all().unwrap().to_dtype(DType::F32).unwrap().to_vec1().unwrap();
+        a.iter().zip(&b).map(|(x, r)| (x - r).abs() / (1e-4 + 1e-4 * r.abs())).fold(0.0, f32::max)
+    }
+}

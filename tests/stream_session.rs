@@ -2,27 +2,12 @@
 //! ../shared/fixtures/tttlrm-parity), and the merge policies.
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use candle_core::{Device, Tensor};
 use ttt_recon::model::stream::StreamMode;
 use ttt_recon::model::{GaussianTensors, MergePolicy, ModelConfig, StateDict, StreamSession, TttLrm, ViewCamera};
-use ttt_studio_tests::shared;
-
-fn fixture(name: &str) -> PathBuf {
-    shared(&format!("fixtures/tttlrm-parity/{name}"))
-}
-
-fn load(path: &Path) -> HashMap<String, Tensor> {
-    candle_core::safetensors::load(path, &Device::Cpu).unwrap()
-}
-
-fn cameras(k: &Tensor, c2w: &Tensor) -> Vec<ViewCamera> {
-    let k: Vec<Vec<f32>> = k.get(0).unwrap().to_vec2().unwrap();
-    let m: Vec<Vec<Vec<f32>>> = c2w.get(0).unwrap().to_vec3().unwrap();
-    k.iter().zip(&m).map(|(k, m)| ViewCamera { fxfycxcy: [k[0], k[1], k[2], k[3]], c2w: [0, 1, 2, 3].map(|r| [m[r][0], m[r][1], m[r][2], m[r][3]]) }).collect()
-}
+use ttt_studio_tests::tttlrm_fixture::{cameras, dir as fixture, load, worst_ratio};
 
 struct Fixture {
     model: Arc<TttLrm>,
@@ -53,13 +38,6 @@ fn fixture_data(name: &str) -> Fixture {
         intermediates: load(&dir.join("intermediates_ns_fp32.safetensors")),
         hw: (h, w),
     }
-}
-
-fn worst_ratio(ours: &Tensor, reference: &Tensor) -> f32 {
-    let a: Vec<f32> = ours.flatten_all().unwrap().to_vec1().unwrap();
-    let b: Vec<f32> = reference.flatten_all().unwrap().to_vec1().unwrap();
-    assert_eq!(a.len(), b.len());
-    a.iter().zip(&b).map(|(x, r)| (x - r).abs() / (1e-4 + 1e-4 * r.abs())).fold(0.0, f32::max)
 }
 
 fn assert_outputs(g: &GaussianTensors, reference: &HashMap<String, Tensor>, what: &str) {

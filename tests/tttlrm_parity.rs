@@ -4,61 +4,12 @@
 //! Newton-Schulz files, with weights from .safetensors and from .pt.
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{Device, Tensor};
 use ttt_recon::model::lact::newton_schulz;
-use ttt_recon::model::{ModelConfig, NsPrecision, SceneViews, StateDict, TttLrm, ViewCamera};
-use ttt_studio_tests::shared;
-
-fn fixture(name: &str) -> PathBuf {
-    shared(&format!("fixtures/tttlrm-parity/{name}"))
-}
-
-fn load(path: &Path) -> HashMap<String, Tensor> {
-    candle_core::safetensors::load(path, &Device::Cpu).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
-
-/// The fixture's inputs as the model takes them.
-struct Inputs {
-    images: Tensor,
-    cameras: Vec<ViewCamera>,
-    virtual_cameras: Vec<ViewCamera>,
-    virtual_indices: Vec<usize>,
-    posed_input: Tensor,
-}
-
-fn cameras(k: &Tensor, c2w: &Tensor) -> Vec<ViewCamera> {
-    let k: Vec<Vec<f32>> = k.get(0).unwrap().to_vec2().unwrap();
-    let m: Vec<Vec<Vec<f32>>> = c2w.get(0).unwrap().to_vec3().unwrap();
-    k.iter()
-        .zip(&m)
-        .map(|(k, m)| ViewCamera {
-            fxfycxcy: [k[0], k[1], k[2], k[3]],
-            c2w: [0, 1, 2, 3].map(|r| [m[r][0], m[r][1], m[r][2], m[r][3]]),
-        })
-        .collect()
-}
-
-fn inputs(dir: &Path) -> Inputs {
-    let t = load(&dir.join("inputs.safetensors"));
-    let idx: Vec<i64> = t["virtual_input_indices"].get(0).unwrap().to_vec1().unwrap();
-    Inputs {
-        images: t["image"].get(0).unwrap(),
-        cameras: cameras(&t["fxfycxcy"], &t["c2w"]),
-        virtual_cameras: cameras(&t["virtual_fxfycxcy"], &t["virtual_c2w"]),
-        virtual_indices: idx.into_iter().map(|i| i as usize).collect(),
-        posed_input: t["posed_input"].get(0).unwrap(),
-    }
-}
-
-/// Worst ratio of |ours - ref| to the bound 1e-4 + 1e-4*|ref| (<= 1 passes).
-fn worst_ratio(ours: &Tensor, reference: &Tensor) -> f32 {
-    assert_eq!(ours.elem_count(), reference.elem_count(), "element counts differ: {:?} vs {:?}", ours.dims(), reference.dims());
-    let a: Vec<f32> = ours.flatten_all().unwrap().to_dtype(DType::F32).unwrap().to_vec1().unwrap();
-    let b: Vec<f32> = reference.flatten_all().unwrap().to_dtype(DType::F32).unwrap().to_vec1().unwrap();
-    a.iter().zip(&b).map(|(x, r)| (x - r).abs() / (1e-4 + 1e-4 * r.abs())).fold(0.0, f32::max)
-}
+use ttt_recon::model::{ModelConfig, NsPrecision, SceneViews, StateDict, TttLrm};
+use ttt_studio_tests::tttlrm_fixture::{dir as fixture, inputs, load, worst_ratio, Inputs};
 
 fn model(dir: &Path, weights: &str, precision: NsPrecision) -> TttLrm {
     let mut cfg = ModelConfig::from_file(&dir.join("config.json")).expect("config");

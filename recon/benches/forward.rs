@@ -13,7 +13,7 @@ use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 use ttt_recon::model::random_init::random_state_dict;
-use ttt_recon::model::{ModelConfig, NsPrecision, Schedule, SceneViews, TttLrm, ViewCamera};
+use ttt_recon::model::{ModelConfig, Schedule, SceneViews, TttLrm, ViewCamera};
 
 fn arg(name: &str) -> Option<String> {
     let args: Vec<String> = std::env::args().collect();
@@ -38,29 +38,7 @@ fn reset_peak() {
 }
 
 fn config(d: usize, layers: usize, lact_head: usize) -> ModelConfig {
-    ModelConfig {
-        d,
-        n_layer: layers,
-        patch: 8,
-        in_channels: 12,
-        attn_head_dim: 64,
-        lact_head_dim: lact_head,
-        lact_inter_multi: 2,
-        mlp_inter_multi: 4,
-        muon_steps: 5,
-        base_lr: 0.01,
-        sh_degree: 0,
-        schedule: Schedule::Full,
-        miniupdate_views: 4,
-        elastic: None,
-        max_dist: 500.0,
-        max_scaling: -1.2,
-        near_plane: 0.1,
-        prune_keep: 0.0,
-        prune_random: 0.0,
-        ns_precision: NsPrecision::F32,
-        image_size: None,
-    }
+    ModelConfig::new(d, layers, 64, lact_head, 2)
 }
 
 /// Multiply-adds x2 of one forward pass (matmuls only; norms and activations are small).

@@ -71,6 +71,34 @@ pub struct ConfigError {
 }
 
 impl ModelConfig {
+    /// A config of the given shape with the official code defaults for everything else
+    /// (full schedule, SH 0, patch 8, MLP x4, 5 Muon steps, base lr 0.01, 4-view chunks).
+    pub fn new(d: usize, n_layer: usize, attn_head_dim: usize, lact_head_dim: usize, lact_inter_multi: usize) -> Self {
+        Self {
+            d,
+            n_layer,
+            patch: 8,
+            in_channels: 12,
+            attn_head_dim,
+            lact_head_dim,
+            lact_inter_multi,
+            mlp_inter_multi: 4,
+            muon_steps: 5,
+            base_lr: 0.01,
+            sh_degree: 0,
+            schedule: Schedule::Full,
+            miniupdate_views: 4,
+            elastic: None,
+            max_dist: 500.0,
+            max_scaling: -1.2,
+            near_plane: 0.1,
+            prune_keep: 0.0,
+            prune_random: 0.0,
+            ns_precision: NsPrecision::F32,
+            image_size: None,
+        }
+    }
+
     /// Channels per Gaussian: xyz-raw 3, SH 3(sh+1)^2, scale 3, rotation 4, opacity 1.
     pub fn gaussian_channels(&self) -> usize {
         3 + 3 * crate::sh::sh_coeff_count(self.sh_degree) + 3 + 4 + 1

@@ -9,29 +9,7 @@ use super::tttlrm::{SceneViews, TttLrm};
 
 /// A tiny config with two LaCT heads.
 fn two_head_config() -> ModelConfig {
-    ModelConfig {
-        d: 32,
-        n_layer: 2,
-        patch: 4,
-        in_channels: 12,
-        attn_head_dim: 8,
-        lact_head_dim: 16,
-        lact_inter_multi: 2,
-        mlp_inter_multi: 4,
-        muon_steps: 5,
-        base_lr: 0.01,
-        sh_degree: 1,
-        schedule: Schedule::Full,
-        miniupdate_views: 1,
-        elastic: None,
-        max_dist: 500.0,
-        max_scaling: -1.2,
-        near_plane: 0.1,
-        prune_keep: 0.0,
-        prune_random: 0.0,
-        ns_precision: NsPrecision::F32,
-        image_size: None,
-    }
+    ModelConfig { patch: 4, sh_degree: 1, miniupdate_views: 1, ..ModelConfig::new(32, 2, 8, 16, 2) }
 }
 
 fn camera(i: usize) -> ViewCamera {
