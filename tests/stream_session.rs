@@ -96,6 +96,7 @@ fn merge_policies() {
         let after_first = s.gaussians().unwrap().xyz.clone();
         let second = s.push(&f.images.narrow(0, 2, 1).unwrap(), &f.cams[2..3], &[(f.cams[2], 0)]).unwrap();
         assert_eq!(second.gaussians, 2 * hw);
+        assert_eq!((first.chunk, second.chunk, second.views_pushed), (1, 2, 3));
         let head = s.gaussians().unwrap().xyz.narrow(0, 0, hw).unwrap();
         let moved = (head - after_first).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
         moved

@@ -66,6 +66,7 @@ pub struct StreamSession {
     /// Embedded virtual-view tokens per chunk, with their cameras.
     virtual_tokens: Vec<(Tensor, Vec<ViewCamera>)>,
     views_pushed: usize,
+    chunks: usize,
     gaussians: Option<GaussianTensors>,
 }
 
@@ -77,7 +78,7 @@ impl StreamSession {
             candle_core::bail!("image size {height}x{width} is not a positive multiple of the patch size {p}");
         }
         let states = model.initial_states()?;
-        Ok(Self { model, height, width, policy, mode, states, input_tokens: Vec::new(), virtual_tokens: Vec::new(), views_pushed: 0, gaussians: None })
+        Ok(Self { model, height, width, policy, mode, states, input_tokens: Vec::new(), virtual_tokens: Vec::new(), views_pushed: 0, chunks: 0, gaussians: None })
     }
 
     fn tokens_per_view(&self) -> usize {
@@ -131,6 +132,7 @@ impl StreamSession {
             StreamMode::Replay => self.input_tokens.push(x),
         }
         self.views_pushed += c;
+        self.chunks += 1;
         if !virtual_views.is_empty() {
             let vcams: Vec<ViewCamera> = virtual_views.iter().map(|v| v.0).collect();
             let vidx: Vec<usize> = virtual_views.iter().map(|v| v.1).collect();
@@ -152,7 +154,7 @@ impl StreamSession {
             (MergePolicy::Regenerate, _) => self.decode_all()?,
         };
         Ok(ChunkReport {
-            chunk: self.input_tokens.len().max(self.virtual_tokens.len()),
+            chunk: self.chunks,
             views_pushed: self.views_pushed,
             gaussians: self.gaussians.as_ref().map_or(0, GaussianTensors::len),
             state_bytes: self.state_bytes(),
