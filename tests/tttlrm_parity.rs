@@ -112,3 +112,21 @@ fn bf16_mode_is_within_the_loose_bounds_of_the_official_outputs() {
         }
     }
 }
+
+#[test]
+fn official_checkpoint_layout_loads_unchanged() {
+    // {"model": state_dict, "step": ...} with training-only keys, as the release's
+    // checkpoints are (made by tests/data/make_official_layout_pt.py from full_sh0).
+    let path = ttt_studio_tests::repo("tests/data/official_layout.pt");
+    let sd = StateDict::load(&path, &Device::Cpu).expect("official layout");
+    assert_eq!(sd.ignored_training_tensors(), 2);
+    assert!(sd.names().all(|n| !n.starts_with("depth_anything") && !n.starts_with("perceptual")));
+    let dir = fixture("full_sh0");
+    let cfg = ModelConfig::from_file(&dir.join("config.json")).unwrap();
+    let m = TttLrm::from_state_dict(cfg, &sd, &Device::Cpu).unwrap();
+    let (_, outputs) = run(&m, &inputs(&dir));
+    for (key, reference) in load(&dir.join("outputs_ns_fp32.safetensors")) {
+        let r = worst_ratio(&outputs[&key], &reference);
+        assert!(r <= 1.0, "{key}: {r}");
+    }
+}

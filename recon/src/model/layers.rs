@@ -3,8 +3,17 @@
 
 use candle_core::{DType, Result, Tensor, D};
 
+/// True when no gradient can flow through these tensors, so candle's fused
+/// (parallel, but not differentiable) kernels are safe to use.
+fn inference_only(ts: &[&Tensor]) -> bool {
+    ts.iter().all(|t| !t.track_op())
+}
+
 /// LayerNorm over the last axis without bias: `(x - mean) / sqrt(var + eps) * w`.
 pub fn layer_norm(x: &Tensor, w: &Tensor, eps: f64) -> Result<Tensor> {
+    if inference_only(&[x, w]) {
+        return candle_nn::ops::layer_norm(&x.contiguous()?, w, &w.zeros_like()?, eps as f32);
+    }
     let mean = x.mean_keepdim(D::Minus1)?;
     let xc = x.broadcast_sub(&mean)?;
     let var = xc.sqr()?.mean_keepdim(D::Minus1)?;
@@ -13,6 +22,9 @@ pub fn layer_norm(x: &Tensor, w: &Tensor, eps: f64) -> Result<Tensor> {
 
 /// RMSNorm over the last axis: `x / sqrt(mean(x^2) + eps) * w`.
 pub fn rms_norm(x: &Tensor, w: &Tensor, eps: f64) -> Result<Tensor> {
+    if inference_only(&[x, w]) {
+        return candle_nn::ops::rms_norm(&x.contiguous()?, w, eps as f32);
+    }
     let ms = x.sqr()?.mean_keepdim(D::Minus1)?;
     x.broadcast_div(&(ms + eps)?.sqrt()?)?.broadcast_mul(w)
 }
@@ -59,6 +71,24 @@ mod tests {
             let r = (1.0f64 + (*xi as f64).exp()).ln() as f32;
             assert!((yi - r).abs() <= 1e-6 * r.abs().max(1.0), "{xi}: {yi} vs {r}");
         }
+    }
+
+    #[test]
+    fn fused_and_differentiable_norms_agree() {
+        let x = Tensor::randn(0f32, 2.0, (7, 33), &Device::Cpu).unwrap();
+        let w = Tensor::randn(1f32, 0.1, 33, &Device::Cpu).unwrap();
+        let xv = candle_core::Var::from_tensor(&x).unwrap();
+        for (fused, slow) in [
+            (layer_norm(&x, &w, 1e-5).unwrap(), layer_norm(xv.as_tensor(), &w, 1e-5).unwrap()),
+            (rms_norm(&x, &w, 1e-5).unwrap(), rms_norm(xv.as_tensor(), &w, 1e-5).unwrap()),
+        ] {
+            let d = (fused - slow).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+            assert!(d < 1e-5, "{d}");
+        }
+        // The differentiable path really carries gradients.
+        let y = layer_norm(xv.as_tensor(), &w, 1e-5).unwrap().sqr().unwrap().sum_all().unwrap();
+        let g = y.backward().unwrap();
+        assert!(g.get(xv.as_tensor()).is_some());
     }
 
     #[test]

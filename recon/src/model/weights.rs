@@ -27,6 +27,7 @@ const TRAINING_ONLY: [&str; 2] = ["depth_anything.", "perceptual_loss_module."];
 pub struct StateDict {
     path: PathBuf,
     tensors: HashMap<String, Tensor>,
+    ignored: usize,
 }
 
 impl StateDict {
@@ -63,12 +64,12 @@ impl StateDict {
             tracing::info!(ignored, "ignored training-only tensors (depth / perceptual loss modules)");
         }
         tracing::info!(tensors = tensors.len(), path = %path.display(), "loaded state dict");
-        Ok(Self { path: path.to_path_buf(), tensors })
+        Ok(Self { path: path.to_path_buf(), tensors, ignored })
     }
 
     /// A state dict from tensors in memory (e.g. a trained model).
     pub fn from_tensors(path: PathBuf, tensors: HashMap<String, Tensor>) -> Self {
-        Self { path, tensors }
+        Self { path, tensors, ignored: 0 }
     }
 
     /// The tensor `name`, checked against `shape`.
@@ -87,6 +88,11 @@ impl StateDict {
     /// Names of the tensors.
     pub fn names(&self) -> impl Iterator<Item = &String> {
         self.tensors.keys()
+    }
+
+    /// How many training-only tensors (depth / perceptual loss modules) were skipped.
+    pub fn ignored_training_tensors(&self) -> usize {
+        self.ignored
     }
 
     /// The file the tensors came from.
