@@ -134,8 +134,10 @@ impl ModelConfig {
     }
 
     /// Reads the config tree: the root, or `model_config_passed_to_tttLRM`, holding `model:`.
+    /// OmegaConf references such as `near_plane: ${model.z_near}` are resolved.
     pub fn from_value(root: &Value) -> Result<Self, String> {
         let root = root.get("model_config_passed_to_tttLRM").unwrap_or(root);
+        let root = &resolve_references(root, root, 0)?;
         let m = root.get("model").ok_or("no \"model\" section")?;
         let num = |v: Option<&Value>, what: &str| -> Result<Option<f64>, String> {
             match v {
@@ -230,4 +232,24 @@ impl ModelConfig {
         }
         Ok(())
     }
+}
+
+/// Replaces every string value of the form `${a.b.c}` by the value at that path of `root`.
+fn resolve_references(v: &Value, root: &Value, depth: usize) -> Result<Value, String> {
+    if depth > 16 {
+        return Err("config references nest too deeply (a cycle?)".into());
+    }
+    Ok(match v {
+        Value::String(s) if s.starts_with("${") && s.ends_with('}') => {
+            let path = &s[2..s.len() - 1];
+            let target = path
+                .split('.')
+                .try_fold(root, |node, key| node.get(key))
+                .ok_or_else(|| format!("the reference {s} points to nothing"))?;
+            resolve_references(target, root, depth + 1)?
+        }
+        Value::Array(a) => Value::Array(a.iter().map(|x| resolve_references(x, root, depth)).collect::<Result<_, _>>()?),
+        Value::Object(o) => Value::Object(o.iter().map(|(k, x)| Ok((k.clone(), resolve_references(x, root, depth)?))).collect::<Result<_, String>>()?),
+        other => other.clone(),
+    })
 }

@@ -106,20 +106,27 @@ fn selective_update_pulls_towards_the_anchor() {
 
 #[test]
 fn yaml_and_json_configs_agree() {
+    // The layout of the release's YAML files (OmegaConf references, extra keys
+    // the model does not read); the official files themselves are not shipped here.
     let yaml = r#"
 model:
   class_name: model.model.tttLRM
   image_size: 536
   image_size_x: 960
   patch_size: 8
-  in_channels: 12
+  image_tokenizer:
+    image_size: ${model.image_size}
+    patch_size: 8
+    in_channels: 12
   ttt_scan: ar
   transformer: {d: 768, n_layer: 24, d_head: 64}
   block_config:
-    - {type: model.block.SelfAttention, length_dim: l, params: {head_dim: 64, causal: false, use_qk_norm: true}}
-    - {type: model.lact_ttt.FastWeightGluMLPMultihead, length_dim: vl, params: {head_dim: 768, inter_multi: 2, use_o_norm: true, muon_update_steps: 5}}
-    - {type: model.block.MLP, length_dim: vl, params: {inter_multi: 4}}
-  gaussians: {sh_degree: 0, prune_ratio: 0.4, random_ratio: 0.1}
+    - {type: model.blocks.block.SelfAttention, length_dim: l, params: {head_dim: 64, causal: false, use_qk_norm: true}}
+    - {type: model.blocks.lact_ttt.FastWeightGluMLPMultihead, length_dim: vl, params: {head_dim: 768, inter_multi: 2, lr_parameterization: mamba, use_o_norm: true, muon_update_steps: 5}}
+    - {type: model.blocks.block.MLP, length_dim: vl, params: {inter_multi: 4}}
+  gaussians: {sh_degree: 0, prune_ratio: 0.4, random_ratio: 0.1, range_setting: {type: linear_depth, near: 0, far: 500}}
+  z_near: 0.2
+  near_plane: ${model.z_near}
 training:
   num_input_views: 32
 "#;
@@ -131,9 +138,14 @@ training:
     assert_eq!((cfg.max_dist, cfg.max_scaling, cfg.base_lr), (500.0, -1.2, 0.01), "code defaults");
     assert_eq!((cfg.prune_keep, cfg.prune_random), (0.4, 0.1));
     assert_eq!(cfg.image_size, Some((536, 960)));
+    assert_eq!(cfg.near_plane, 0.2, "resolved the z_near reference");
     assert!(cfg.elastic.is_none());
     let bad = yaml.replace("d: 768,", "d: 770,");
     let v: serde_yaml::Value = serde_yaml::from_str(&bad).unwrap();
     let e = ModelConfig::from_value(&serde_json::to_value(v).unwrap()).unwrap_err();
     assert!(e.contains("multiple"), "{e}");
+    let dangling = yaml.replace("${model.z_near}", "${model.nowhere}");
+    let v: serde_yaml::Value = serde_yaml::from_str(&dangling).unwrap();
+    let e = ModelConfig::from_value(&serde_json::to_value(v).unwrap()).unwrap_err();
+    assert!(e.contains("points to nothing"), "{e}");
 }
