@@ -143,3 +143,28 @@ fn mouse_and_keys_drive_the_camera() {
     h.run();
     assert_eq!(h.state().orbit(), &start, "R resets the view");
 }
+
+/// A file dropped onto the window, as the windowing integration hands it to egui.
+#[derive(Debug)]
+struct Dropped(PathBuf);
+
+impl egui::DroppedFile for Dropped {
+    fn path(&self) -> &std::path::Path {
+        &self.0
+    }
+    fn bytes(&self) -> Result<Vec<u8>, String> {
+        std::fs::read(&self.0).map_err(|e| e.to_string())
+    }
+}
+
+#[test]
+fn dropping_a_ply_opens_it() {
+    let mut h = harness(StudioOptions { hide_frame_time: true, ..Default::default() });
+    h.run();
+    assert!(h.state().scene().is_none());
+    h.input_mut().dropped_files.push(std::sync::Arc::new(Dropped(demo_ply())));
+    h.step();
+    assert!(h.state().is_loading(), "a drop starts loading");
+    wait_for_load(&mut h);
+    assert_eq!(h.state().scene().map(|s| s.len()), Some(30_000));
+}
