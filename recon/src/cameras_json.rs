@@ -19,10 +19,12 @@ pub struct CameraFrame {
 /// A camera file could not be used: which file, which frame, what is wrong.
 #[derive(Debug, thiserror::Error)]
 pub enum CamerasError {
-    #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
-    #[error("{}: not a valid opencv_cameras.json ({source})", path.display())]
-    Json { path: PathBuf, source: serde_json::Error },
+    // Fields are not named `source`: the message already carries the cause, and a
+    // `source` would make anyhow's `{:#}` print it twice.
+    #[error("{}: {error}", path.display())]
+    Io { path: PathBuf, error: std::io::Error },
+    #[error("{}: not a valid opencv_cameras.json ({error})", path.display())]
+    Json { path: PathBuf, error: serde_json::Error },
     #[error("{}: the file has no frames", path.display())]
     NoFrames { path: PathBuf },
     #[error("{}: frame {frame}: {message}", path.display())]
@@ -48,13 +50,13 @@ struct RawFrame {
 
 /// Reads the frames of an `opencv_cameras.json` file.
 pub fn read_cameras_json(path: &Path) -> Result<Vec<CameraFrame>, CamerasError> {
-    let text = std::fs::read_to_string(path).map_err(|source| CamerasError::Io { path: path.into(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|error| CamerasError::Io { path: path.into(), error })?;
     parse_cameras_json(&text, path)
 }
 
 /// Parses `opencv_cameras.json` text; `path` is used in error messages.
 pub fn parse_cameras_json(text: &str, path: &Path) -> Result<Vec<CameraFrame>, CamerasError> {
-    let raw: RawFile = serde_json::from_str(text).map_err(|source| CamerasError::Json { path: path.into(), source })?;
+    let raw: RawFile = serde_json::from_str(text).map_err(|error| CamerasError::Json { path: path.into(), error })?;
     if raw.frames.is_empty() {
         return Err(CamerasError::NoFrames { path: path.into() });
     }

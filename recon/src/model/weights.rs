@@ -16,7 +16,7 @@ pub enum WeightsError {
     Missing { path: PathBuf, name: String, expected: Vec<usize> },
     #[error("{}: tensor \"{name}\" has shape {found:?}, expected {expected:?}", path.display())]
     Shape { path: PathBuf, name: String, expected: Vec<usize>, found: Vec<usize> },
-    #[error("{0}")]
+    #[error(transparent)]
     Tensor(#[from] candle_core::Error),
 }
 
