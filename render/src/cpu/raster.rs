@@ -83,24 +83,47 @@ struct TileOut {
 }
 
 /// Front-to-back compositing of one tile's depth-sorted splats.
+///
+/// Splat-major: each splat visits only the pixels of the tile inside its
+/// alpha >= 1/255 box (plus a pixel of margin), so large splats cost what
+/// they cover, not the whole tile. Every pixel still sees the splats in depth
+/// order with the same tests as gsplat's per-pixel loop, so the result is the same.
 fn composite_tile(list: &[ProjectedSplat], ox: u32, oy: u32, width: u32, height: u32) -> TileOut {
-    let m = (TILE * TILE) as usize;
+    let t = TILE as usize;
+    let m = t * t;
     let mut out = TileOut { color: vec![[0.0; 3]; m], transmittance: vec![1.0; m], depth: vec![0.0; m] };
-    for ly in 0..TILE {
-        for lx in 0..TILE {
-            let (x, y) = (ox + lx, oy + ly);
-            if x >= width || y >= height {
+    let mut done = vec![false; m];
+    // Pixels outside the image count as done.
+    let (w_in, h_in) = ((width - ox).min(TILE) as usize, (height - oy).min(TILE) as usize);
+    for ly in 0..t {
+        for lx in 0..t {
+            done[ly * t + lx] = lx >= w_in || ly >= h_in;
+        }
+    }
+    let mut remaining = w_in * h_in;
+    let (fx0, fy0) = (ox as f32, oy as f32);
+    for s in list {
+        if remaining == 0 {
+            break;
+        }
+        // Local pixel range whose centres can lie inside the extent box.
+        let lo = |c: f32, e: f32, o: f32| ((c - e - 0.5 - o).floor().max(0.0) as usize).min(t);
+        let hi = |c: f32, e: f32, o: f32, n: usize| (((c + e - 0.5 - o).ceil() + 1.0).max(0.0) as usize).min(n);
+        let (x0, x1) = (lo(s.mean[0], s.extent[0], fx0), hi(s.mean[0], s.extent[0], fx0, w_in));
+        let (y0, y1) = (lo(s.mean[1], s.extent[1], fy0), hi(s.mean[1], s.extent[1], fy0, h_in));
+        for ly in y0..y1 {
+            let py = fy0 + ly as f32 + 0.5;
+            let dy = s.mean[1] - py;
+            if dy.abs() > s.extent[1] {
                 continue;
             }
-            let (px, py) = (x as f32 + 0.5, y as f32 + 0.5);
-            let l = (ly * TILE + lx) as usize;
-            let mut t = 1.0f32;
-            let mut c = [0.0f32; 3];
-            let mut d = 0.0f32;
-            for s in list {
-                let dx = s.mean[0] - px;
-                let dy = s.mean[1] - py;
-                if dx.abs() > s.extent[0] || dy.abs() > s.extent[1] {
+            for lx in x0..x1 {
+                let l = ly * t + lx;
+                if done[l] {
+                    continue;
+                }
+                let dx = s.mean[0] - (fx0 + lx as f32 + 0.5);
+                if dx.abs() > s.extent[0] {
                     continue;
                 }
                 let sigma = 0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy) + s.conic[1] * dx * dy;
@@ -108,20 +131,21 @@ fn composite_tile(list: &[ProjectedSplat], ox: u32, oy: u32, width: u32, height:
                 if sigma < 0.0 || alpha < ALPHA_MIN {
                     continue;
                 }
-                let next_t = t * (1.0 - alpha);
+                let tr = out.transmittance[l];
+                let next_t = tr * (1.0 - alpha);
                 if next_t <= T_MIN {
-                    break;
+                    done[l] = true;
+                    remaining -= 1;
+                    continue;
                 }
-                let vis = alpha * t;
+                let vis = alpha * tr;
+                let c = &mut out.color[l];
                 for ch in 0..3 {
                     c[ch] += s.color[ch] * vis;
                 }
-                d += s.depth * vis;
-                t = next_t;
+                out.depth[l] += s.depth * vis;
+                out.transmittance[l] = next_t;
             }
-            out.color[l] = c;
-            out.transmittance[l] = t;
-            out.depth[l] = d;
         }
     }
     out
