@@ -29,7 +29,8 @@ impl SelfAttention {
         let val = qkv.get(2)?.contiguous()?;
         let scale = 1.0 / (self.head_dim as f64).sqrt();
         let scores = (q.matmul(&k.t()?)? * scale)?;
-        let attn = candle_nn::ops::softmax_last_dim(&scores)?;
+        // The fused softmax has no backward: use it only when no gradient is tracked.
+        let attn = if scores.track_op() { candle_nn::ops::softmax(&scores, candle_core::D::Minus1)? } else { candle_nn::ops::softmax_last_dim(&scores)? };
         // [v, h, N, hd] -> [v, N, h*hd]
         let out = attn.matmul(&val)?.transpose(1, 2)?.reshape((v, n, d))?;
         linear(&out, &self.c_proj)

@@ -74,7 +74,7 @@ mod tests {
     }
 
     #[test]
-    fn fused_and_differentiable_norms_agree() {
+    fn fused_kernels_agree_and_gradients_still_flow() {
         let x = Tensor::randn(0f32, 2.0, (7, 33), &Device::Cpu).unwrap();
         let w = Tensor::randn(1f32, 0.1, 33, &Device::Cpu).unwrap();
         let xv = candle_core::Var::from_tensor(&x).unwrap();
@@ -85,7 +85,20 @@ mod tests {
             let d = (fused - slow).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
             assert!(d < 1e-5, "{d}");
         }
-        // The differentiable path really carries gradients.
+        // The differentiable path really carries gradients, attention included.
+        // q_norm reaches the output only through the softmax.
+        let q_norm = candle_core::Var::ones(4, candle_core::DType::F32, &Device::Cpu).unwrap();
+        let attn = crate::model::attention::SelfAttention {
+            to_qkv: Tensor::randn(0f32, 0.2, (3 * 8, 8), &Device::Cpu).unwrap(),
+            c_proj: Tensor::randn(0f32, 0.2, (8, 8), &Device::Cpu).unwrap(),
+            q_norm: q_norm.as_tensor().clone(),
+            k_norm: Tensor::ones(4, candle_core::DType::F32, &Device::Cpu).unwrap(),
+            head_dim: 4,
+        };
+        let xa = candle_core::Var::randn(0f32, 1.0, (2, 5, 8), &Device::Cpu).unwrap();
+        let ga = attn.forward(xa.as_tensor()).unwrap().sqr().unwrap().sum_all().unwrap().backward().unwrap();
+        let gq = ga.get(q_norm.as_tensor()).expect("gradient reaches q_norm through the softmax");
+        assert!(gq.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() > 0.0);
         let y = layer_norm(xv.as_tensor(), &w, 1e-5).unwrap().sqr().unwrap().sum_all().unwrap();
         let g = y.backward().unwrap();
         assert!(g.get(xv.as_tensor()).is_some());
