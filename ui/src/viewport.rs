@@ -87,14 +87,24 @@ impl Viewport {
     /// the viewport shows a message instead of the scene.
     pub fn install(render_state: Option<&egui_wgpu::RenderState>) -> Self {
         let error = Arc::new(Mutex::new(None));
-        if let Some(rs) = render_state {
+        // The renderer projects in a compute pass and reads storage buffers in
+        // the vertex stage; a GL-only adapter without them gets a message instead.
+        let usable = render_state.filter(|rs| {
+            let caps = rs.adapter.get_downlevel_capabilities();
+            let ok = caps.flags.contains(wgpu::DownlevelFlags::COMPUTE_SHADERS | wgpu::DownlevelFlags::VERTEX_STORAGE) && rs.device.limits().max_storage_buffers_per_shader_stage >= 4;
+            if !ok {
+                tracing::error!(adapter = %rs.adapter.get_info().name, "the adapter lacks compute shaders or storage buffers");
+            }
+            ok
+        });
+        if let Some(rs) = usable {
             let renderer = SplatRenderer::new(&rs.device, Some(rs.target_format));
             rs.renderer.write().callback_resources.insert(ViewportResources { renderer, scene_id: 0, error: error.clone() });
         }
         Self {
             orbit: OrbitCamera::default(),
             settings: RenderSettings { background: [0.08, 0.08, 0.1], sh_degree_cap: 3 },
-            gpu: render_state.is_some(),
+            gpu: usable.is_some(),
             error,
         }
     }
@@ -109,7 +119,7 @@ impl Viewport {
         let (rect, response) = ui.allocate_exact_size(ui.available_size(), egui::Sense::click_and_drag());
         self.handle_input(ui, &response, rect);
         if !self.gpu {
-            ui.painter().text(rect.center(), egui::Align2::CENTER_CENTER, "No wgpu device: the viewport cannot draw.", egui::FontId::proportional(16.0), ui.visuals().error_fg_color);
+            ui.painter().text(rect.center(), egui::Align2::CENTER_CENTER, "This graphics adapter has no compute shaders: the viewport cannot draw (install a Vulkan driver, e.g. mesa-vulkan-drivers).", egui::FontId::proportional(16.0), ui.visuals().error_fg_color);
             return response;
         }
         let ppp = ui.ctx().pixels_per_point();
