@@ -7,7 +7,8 @@
 //! - small: d=256, attention head dim 64, one LaCT head, inter_multi 2, 6 layers,
 //!   patch 8, 8 input + 8 virtual views at 128x128, full schedule;
 //! - official: d=768, 24 layers (attention head dim 64, one LaCT head of 768,
-//!   inter_multi 2, MLP x4), 4 + 4 views at 64x112, full schedule.
+//!   inter_multi 4 as in the release's configs/dl3dv.yaml, MLP x4), 4 + 4 views
+//!   at 64x112, full schedule.
 
 use std::time::Instant;
 
@@ -37,8 +38,8 @@ fn reset_peak() {
     let _ = std::fs::write("/proc/self/clear_refs", "5");
 }
 
-fn config(d: usize, layers: usize, lact_head: usize) -> ModelConfig {
-    ModelConfig::new(d, layers, 64, lact_head, 2)
+fn config(d: usize, layers: usize, lact_head: usize, inter_multi: usize) -> ModelConfig {
+    ModelConfig::new(d, layers, 64, lact_head, inter_multi)
 }
 
 /// Multiply-adds x2 of one forward pass (matmuls only; norms and activations are small).
@@ -87,7 +88,7 @@ fn main() {
     let gemm = gemm_gflops(&dev);
     println!("f32 GEMM 1024^3: {gemm:.1} GFLOP/s; {runs} runs each, medians");
     let mut rows = Vec::new();
-    for (name, cfg, views, virt, h, w) in [("small", config(256, 6, 256), 8, 8, 128, 128), ("official", config(768, 24, 768), 4, 4, 64, 112)] {
+    for (name, cfg, views, virt, h, w) in [("small", config(256, 6, 256, 2), 8, 8, 128, 128), ("official", config(768, 24, 768, 4), 4, 4, 64, 112)] {
         if only.as_deref().is_some_and(|o| o != name) {
             continue;
         }
