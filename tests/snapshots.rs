@@ -23,6 +23,11 @@ fn harness(opts: StudioOptions) -> Harness<'static, StudioApp> {
     Harness::builder().with_size(SIZE).wgpu().build_eframe(move |cc| StudioApp::new(cc, opts))
 }
 
+/// The app showing the procedural demo scene of `n` Gaussians, already in memory.
+fn harness_with_demo(n: usize, name: &str) -> Harness<'static, StudioApp> {
+    harness(StudioOptions { scene: Some((ttt_recon::demo::demo_scene(n), name.into())), hide_frame_time: true, ..Default::default() })
+}
+
 /// Steps the app until its background load finishes.
 fn wait_for_load(h: &mut Harness<'static, StudioApp>) {
     let start = Instant::now();
@@ -56,11 +61,7 @@ fn demo_scene_loaded_from_disk() {
 
 #[test]
 fn orbit_changes_the_view_and_help_overlay_opens() {
-    let mut h = harness(StudioOptions {
-        scene: Some((ttt_recon::demo::demo_scene(30_000), "demo (in memory)".into())),
-        hide_frame_time: true,
-        ..Default::default()
-    });
+    let mut h = harness_with_demo(30_000, "demo (in memory)");
     h.run();
     h.state_mut().orbit_mut().orbit(-260.0, 60.0);
     h.key_press(egui::Key::F1);
@@ -88,11 +89,7 @@ fn load_error_is_shown_and_the_app_stays_usable() {
 
 #[test]
 fn mouse_and_keys_drive_the_camera() {
-    let mut h = harness(StudioOptions {
-        scene: Some((ttt_recon::demo::demo_scene(2_000), "small".into())),
-        hide_frame_time: true,
-        ..Default::default()
-    });
+    let mut h = harness_with_demo(2_000, "small");
     h.run();
     let start = h.state().orbit().clone();
     let centre = egui::pos2(700.0, 350.0);

@@ -34,13 +34,7 @@ pub fn spawn_load(path: PathBuf, tx: Sender<WorkerMsg>) {
                     let _ = tx.send(WorkerMsg::LoadProgress { path: path.clone(), fraction });
                 }
             });
-            let msg = match result.and_then(|scene| {
-                scene.validate().map_err(|e| ttt_recon::ply::PlyError {
-                    path: path.clone(),
-                    problem: ttt_recon::ply::PlyProblem::Invalid(e.to_string()),
-                })?;
-                Ok(scene)
-            }) {
+            let msg = match result {
                 Ok(scene) => WorkerMsg::Loaded { path, scene, seconds: start.elapsed().as_secs_f32() },
                 Err(e) => WorkerMsg::LoadFailed { path, error: e.to_string() },
             };

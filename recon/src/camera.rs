@@ -11,6 +11,12 @@ pub struct Intrinsics {
     pub cy: f32,
 }
 
+/// Camera-space direction (not normalised) through the centre of pixel (row, col):
+/// `((col + 0.5 - cx) / fx, (row + 0.5 - cy) / fy, 1)`.
+pub fn pixel_direction(k: Intrinsics, row: f32, col: f32) -> Vec3 {
+    Vec3::new((col + 0.5 - k.cx) / k.fx, (row + 0.5 - k.cy) / k.fy, 1.0)
+}
+
 /// A posed pinhole camera with its image size.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Camera {
@@ -64,8 +70,7 @@ impl Camera {
 
     /// Ray through the centre of pixel (row, col): origin and unit direction, world space.
     pub fn ray(&self, row: f32, col: f32) -> (Vec3, Vec3) {
-        let k = self.intrinsics;
-        let d_cam = Vec3::new((col + 0.5 - k.cx) / k.fx, (row + 0.5 - k.cy) / k.fy, 1.0);
+        let d_cam = pixel_direction(self.intrinsics, row, col);
         let c2w = self.c2w();
         (c2w.w_axis.truncate(), (Mat3::from_mat4(c2w) * d_cam).normalize())
     }

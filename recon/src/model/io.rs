@@ -75,6 +75,7 @@ pub fn read_forward_inputs(path: &Path, device: &Device) -> Result<Vec<ForwardSc
         }
     }
     let f32s = |x: &Tensor| x.to_dtype(DType::F32).map_err(|e| e.to_string());
+    let (image, k, c2w, vk, vc2w) = (f32s(image)?, f32s(k)?, f32s(c2w)?, f32s(vk)?, f32s(vc2w)?);
     let idx_all = vidx.to_dtype(DType::I64).map_err(|e| e.to_string())?;
     (0..b)
         .map(|s| {
@@ -83,7 +84,7 @@ pub fn read_forward_inputs(path: &Path, device: &Device) -> Result<Vec<ForwardSc
             if let Some(bad) = idx.iter().find(|&&i| i < 0 || i as usize >= v) {
                 return Err(format!("virtual_input_indices holds {bad}, but there are {v} input views"));
             }
-            let images = at(&f32s(image)?)?;
+            let images = at(&image)?;
             let (lo, hi) = (images.min_all().and_then(|t| t.to_scalar::<f32>()), images.max_all().and_then(|t| t.to_scalar::<f32>()));
             match (lo, hi) {
                 (Ok(lo), Ok(hi)) if lo.is_finite() && hi.is_finite() => {}
@@ -91,8 +92,8 @@ pub fn read_forward_inputs(path: &Path, device: &Device) -> Result<Vec<ForwardSc
             }
             Ok(ForwardScene {
                 images,
-                cameras: cams(&at(&f32s(k)?)?, &at(&f32s(c2w)?)?, "")?,
-                virtual_cameras: cams(&at(&f32s(vk)?)?, &at(&f32s(vc2w)?)?, "virtual_")?,
+                cameras: cams(&at(&k)?, &at(&c2w)?, "")?,
+                virtual_cameras: cams(&at(&vk)?, &at(&vc2w)?, "virtual_")?,
                 virtual_indices: idx.into_iter().map(|i| i as usize).collect(),
             })
         })

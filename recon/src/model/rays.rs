@@ -4,6 +4,8 @@
 use candle_core::{Device, Result, Tensor};
 use glam::{Mat3, Vec3};
 
+use crate::camera::{pixel_direction, Intrinsics};
+
 /// A view's camera as the model sees it: intrinsics in pixels and camera-to-world.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ViewCamera {
@@ -17,7 +19,7 @@ impl ViewCamera {
     /// Origin and unit direction of the ray through the centre of pixel (row, col).
     pub fn ray(&self, row: usize, col: usize) -> (Vec3, Vec3) {
         let [fx, fy, cx, cy] = self.fxfycxcy;
-        let d = Vec3::new((col as f32 + 0.5 - cx) / fx, (row as f32 + 0.5 - cy) / fy, 1.0);
+        let d = pixel_direction(Intrinsics { fx, fy, cx, cy }, row as f32, col as f32);
         let m = &self.c2w;
         let r = Mat3::from_cols(
             Vec3::new(m[0][0], m[1][0], m[2][0]),
