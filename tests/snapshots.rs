@@ -87,33 +87,33 @@ fn load_error_is_shown_and_the_app_stays_usable() {
     assert_eq!(h.state().scene().map(|s| s.len()), Some(30_000));
 }
 
+/// Presses `button` at `from`, moves by `delta` over two frames, releases.
+fn drag(h: &mut Harness<'static, StudioApp>, button: egui::PointerButton, from: egui::Pos2, delta: egui::Vec2) {
+    let press = |pos, pressed| egui::Event::PointerButton { pos, button, pressed, modifiers: Default::default() };
+    h.event(egui::Event::PointerMoved(from));
+    h.event(press(from, true));
+    h.step();
+    h.event(egui::Event::PointerMoved(from + delta));
+    h.step();
+    h.event(press(from + delta, false));
+    h.run();
+}
+
 #[test]
 fn mouse_and_keys_drive_the_camera() {
     let mut h = harness_with_demo(2_000, "small");
     h.run();
     let start = h.state().orbit().clone();
     let centre = egui::pos2(700.0, 350.0);
-    let button = |pos, button, pressed| egui::Event::PointerButton { pos, button, pressed, modifiers: Default::default() };
 
     // Left drag orbits.
-    h.event(egui::Event::PointerMoved(centre));
-    h.event(button(centre, egui::PointerButton::Primary, true));
-    h.step();
-    h.event(egui::Event::PointerMoved(centre + egui::vec2(80.0, 0.0)));
-    h.step();
-    h.event(button(centre + egui::vec2(80.0, 0.0), egui::PointerButton::Primary, false));
-    h.run();
+    drag(&mut h, egui::PointerButton::Primary, centre, egui::vec2(80.0, 0.0));
     let after_orbit = h.state().orbit().clone();
     assert_ne!(after_orbit.yaw, start.yaw, "left drag orbits");
     assert_eq!(after_orbit.target, start.target);
 
     // Right drag pans.
-    h.event(button(centre, egui::PointerButton::Secondary, true));
-    h.step();
-    h.event(egui::Event::PointerMoved(centre + egui::vec2(0.0, 40.0)));
-    h.step();
-    h.event(button(centre + egui::vec2(0.0, 40.0), egui::PointerButton::Secondary, false));
-    h.run();
+    drag(&mut h, egui::PointerButton::Secondary, centre, egui::vec2(0.0, 40.0));
     assert_ne!(h.state().orbit().target, after_orbit.target, "right drag pans");
 
     // The wheel zooms in.
