@@ -87,6 +87,24 @@ pub fn parse_cameras_json(text: &str, path: &Path) -> Result<Vec<CameraFrame>, C
         .collect()
 }
 
+/// Writes frames (image path as it should appear in the file, camera) as an
+/// `opencv_cameras.json`, atomically.
+pub fn write_cameras_json(path: &Path, frames: &[(String, Camera)]) -> std::io::Result<()> {
+    let frames: Vec<serde_json::Value> = frames
+        .iter()
+        .map(|(file_path, cam)| {
+            let k = cam.intrinsics;
+            let rows = cam.w2c.transpose().to_cols_array_2d();
+            serde_json::json!({
+                "file_path": file_path, "w": cam.width, "h": cam.height,
+                "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "w2c": rows,
+            })
+        })
+        .collect();
+    let text = serde_json::to_string_pretty(&serde_json::json!({ "frames": frames })).map_err(std::io::Error::other)?;
+    crate::atomic_write::write_atomic(path, |w| std::io::Write::write_all(w, text.as_bytes()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -116,5 +134,15 @@ mod tests {
         assert!(e.contains("frame 0") && e.contains("determinant"), "{e}");
         let zero_f = ONE.replace("\"fx\":50", "\"fx\":0");
         assert!(parse_cameras_json(&zero_f, p).unwrap_err().to_string().contains("intrinsics"));
+    }
+
+    #[test]
+    fn written_file_reads_back() {
+        let frames = parse_cameras_json(ONE, Path::new("c.json")).unwrap();
+        let p = std::env::temp_dir().join(format!("ttt-camjson-{}.json", std::process::id()));
+        write_cameras_json(&p, &[("images/a.png".into(), frames[0].camera)]).unwrap();
+        let back = read_cameras_json(&p).unwrap();
+        assert_eq!(back, frames);
+        std::fs::remove_file(&p).unwrap();
     }
 }

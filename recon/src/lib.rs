@@ -6,6 +6,7 @@
 pub mod atomic_write;
 pub mod camera;
 pub mod cameras_json;
+pub mod dataset;
 pub mod demo;
 pub mod gaussians;
 pub mod model;
