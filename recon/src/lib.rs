@@ -11,7 +11,9 @@ pub mod demo;
 pub mod gaussians;
 pub mod model;
 pub mod ply;
+pub mod prepare;
 pub mod sh;
+pub mod sh_rotation;
 
 pub use camera::{Camera, Intrinsics};
 pub use gaussians::GaussianSet;

@@ -16,6 +16,12 @@ pub struct ViewCamera {
 }
 
 impl ViewCamera {
+    /// The model's view of a `Camera` (same intrinsics, camera-to-world rows).
+    pub fn from_camera(cam: &crate::camera::Camera) -> Self {
+        let k = cam.intrinsics;
+        Self { fxfycxcy: [k.fx, k.fy, k.cx, k.cy], c2w: cam.c2w().transpose().to_cols_array_2d() }
+    }
+
     /// Origin and unit direction of the ray through the centre of pixel (row, col).
     pub fn ray(&self, row: usize, col: usize) -> (Vec3, Vec3) {
         let [fx, fy, cx, cy] = self.fxfycxcy;
