@@ -9,11 +9,15 @@ pub mod cameras_json;
 pub mod dataset;
 pub mod demo;
 pub mod gaussians;
+pub mod glb;
+pub mod metrics;
 pub mod model;
 pub mod ply;
 pub mod prepare;
+pub mod scene_file;
 pub mod sh;
 pub mod sh_rotation;
+pub mod splat;
 
 pub use camera::{Camera, Intrinsics};
 pub use gaussians::GaussianSet;
