@@ -76,10 +76,40 @@ pub enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Convert a Gaussian scene (any PLY variant in, INRIA PLY out).
+    /// Convert a Gaussian scene between .ply (any variant in, INRIA out), .glb and .splat.
     Convert {
         input: PathBuf,
         output: PathBuf,
+    },
+    /// Reconstruct a posed image folder with tttLRM and write the scene (.ply, .glb or .splat).
+    Reconstruct {
+        #[command(flatten)]
+        model: ModelArgs,
+        /// The scene to write, in the dataset's original world frame.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Score a reconstruction (or an existing scene) on a dataset's held-out views.
+    Eval {
+        #[command(flatten)]
+        model: ModelArgs,
+        /// Score this scene (.ply, .glb, .splat; original world frame) instead of reconstructing.
+        #[arg(long, conflicts_with = "checkpoint")]
+        scene: Option<PathBuf>,
+        /// The metrics file to write.
+        #[arg(long)]
+        json: PathBuf,
+        /// Also write each held-out view's render and ground truth as PNGs here.
+        #[arg(long)]
+        renders: Option<PathBuf>,
+    },
+    /// Write the cameras of any supported dataset as opencv_cameras.json (original world frame).
+    Cameras {
+        /// Dataset folder (opencv_cameras.json, transforms.json or a COLMAP model).
+        #[arg(long)]
+        input: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Run tttLRM on tensors in the fixtures' input layout and write the five Gaussian tensors.
     Forward {
@@ -112,6 +142,78 @@ pub enum Command {
     },
 }
 
+/// What happens after each chunk when streaming.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum MergeArg {
+    /// Decode every virtual view so far from the new state.
+    Regenerate,
+    /// Decode only the new chunk's virtual views and append them.
+    PredictMerge,
+}
+
+/// The frame poses are normalised to before inference.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum NormalizeArg {
+    /// The official mean camera.
+    Mean,
+    /// The first input camera.
+    First,
+}
+
+/// Dataset and model options shared by `reconstruct` and `eval`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ModelArgs {
+    /// Dataset folder (opencv_cameras.json, transforms.json or a COLMAP model).
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Model weights (.safetensors, or an official PyTorch .pt).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// Model config (official .yaml or config.json); default: config.json or config.yaml beside the checkpoint.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Number of input views, chosen by k-means over the non-held-out frames (default: all).
+    #[arg(long)]
+    pub views: Option<usize>,
+    /// Number of virtual views, chosen by k-means over the inputs (default: one per input view).
+    #[arg(long)]
+    pub virtual_views: Option<usize>,
+    /// Model resolution as HxW, e.g. 256x384 (default: the config's image size).
+    #[arg(long, value_parser = parse_resolution)]
+    pub resolution: Option<(u32, u32)>,
+    /// Fast-weight schedule (default: the config's).
+    #[arg(long, value_enum)]
+    pub schedule: Option<ScheduleArg>,
+    /// Views per fast-weight update chunk (ar schedule and streaming; default: the config's).
+    #[arg(long)]
+    pub chunk: Option<usize>,
+    /// Stream the views in chunks and, after each, regenerate or predict-and-merge.
+    #[arg(long, value_enum)]
+    pub merge: Option<MergeArg>,
+    /// Pose normalisation.
+    #[arg(long, value_enum, default_value_t = NormalizeArg::Mean)]
+    pub normalize: NormalizeArg,
+    /// Use every frame as an input (no held-out test views).
+    #[arg(long)]
+    pub no_holdout: bool,
+    /// Keep every Gaussian (skip the config's opacity pruning).
+    #[arg(long)]
+    pub no_prune: bool,
+    /// Seed of the view selection and pruning.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// Parses "HxW" (height first, as the model's image_size).
+pub fn parse_resolution(s: &str) -> Result<(u32, u32), String> {
+    let (h, w) = s.split_once(['x', 'X']).ok_or_else(|| format!("expected HxW like 256x384, got \"{s}\""))?;
+    let parse = |v: &str| v.trim().parse::<u32>().ok().filter(|&n| n > 0 && n <= 8192);
+    match (parse(h), parse(w)) {
+        (Some(h), Some(w)) => Ok((h, w)),
+        _ => Err(format!("expected HxW with sizes in 1..=8192, got \"{s}\"")),
+    }
+}
+
 /// Parses "r,g,b" with components in 0..=1.
 pub fn parse_rgb(s: &str) -> Result<[f32; 3], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
@@ -139,6 +241,13 @@ mod tests {
         assert!(parse_rgb("255,0,0").unwrap_err().contains("outside"));
         assert!(parse_rgb("1,1").is_err());
         assert!(parse_rgb("a,1,1").unwrap_err().contains("not a number"));
+    }
+
+    #[test]
+    fn resolution_parsing() {
+        assert_eq!(parse_resolution("32x48"), Ok((32, 48)));
+        assert!(parse_resolution("32").is_err());
+        assert!(parse_resolution("0x48").is_err());
     }
 
     #[test]

@@ -57,10 +57,10 @@ pub fn render(args: &RenderArgs) -> Result<()> {
     Ok(())
 }
 
-/// `ttt-studio convert`: read any supported PLY, write the INRIA layout.
+/// `ttt-studio convert`: any supported scene file to any other (by extension).
 pub fn convert(input: &Path, output: &Path) -> Result<()> {
-    let scene = read_ply(input)?;
-    write_ply(output, &scene)?;
+    let scene = ttt_recon::scene_file::read_scene(input)?;
+    ttt_recon::scene_file::write_scene(output, &scene)?;
     eprintln!("wrote {} ({} Gaussians, SH degree {})", output.display(), scene.len(), scene.sh_degree);
     Ok(())
 }

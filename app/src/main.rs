@@ -5,7 +5,7 @@ use std::sync::Arc;
 
 use clap::Parser;
 use ttt_studio::cli::{Cli, Command};
-use ttt_studio::{commands, StudioApp, StudioOptions};
+use ttt_studio::{commands, pipeline_commands, StudioApp, StudioOptions};
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
@@ -38,6 +38,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             commands::render(&commands::RenderArgs { scene, cameras, frame, width, height, background, sh_degree, backend, out })
         }
         Command::Convert { input, output } => commands::convert(&input, &output),
+        Command::Reconstruct { model, out } => pipeline_commands::reconstruct_command(&model, &out),
+        Command::Eval { model, scene, json, renders } => pipeline_commands::eval_command(&model, scene.as_deref(), &json, renders.as_deref()),
+        Command::Cameras { input, out } => pipeline_commands::cameras_command(&input, &out),
         Command::DemoScene { out, count } => commands::demo_scene(&out, count),
         Command::Forward { checkpoint, config, inputs, out, schedule, ns_precision } => {
             commands::forward(&commands::ForwardArgs { checkpoint, config, inputs, out, schedule, ns_precision })

@@ -12,6 +12,7 @@ pub mod gaussians;
 pub mod glb;
 pub mod metrics;
 pub mod model;
+pub mod pipeline;
 pub mod ply;
 pub mod prepare;
 pub mod scene_file;
