@@ -1,31 +1,10 @@
 //! The `ttt-studio` command line, run as a user would: exit codes and messages.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-fn studio(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ttt-studio")).args(args).output().expect("running ttt-studio")
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("ttt-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn assert_clean_failure(o: &Output, needles: &[&str]) {
-    let e = stderr(o);
-    assert!(!o.status.success(), "expected failure, got success: {e}");
-    assert!(!e.contains("panicked"), "panicked: {e}");
-    for n in needles {
-        assert!(e.contains(n), "message lacks \"{n}\": {e}");
-    }
-}
+#[path = "cli_support.rs"]
+mod cli_support;
+use cli_support::{assert_clean_failure, scratch, stderr, studio};
 
 /// A camera file with one frame looking at the origin from -z.
 fn write_cameras(path: &Path, w: u32, h: u32) {

@@ -1,0 +1,184 @@
+//! `reconstruct`, `eval`, `cameras` and `convert` from the command line, on the
+//! real capture (read in place) and on small synthetic folders for bad input.
+
+use std::path::{Path, PathBuf};
+
+#[path = "cli_support.rs"]
+mod cli_support;
+use cli_support::{assert_clean_failure, scratch, stderr, studio};
+
+fn shared(rel: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared").join(rel)
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn checkpoint() -> PathBuf {
+    shared("fixtures/tttlrm-parity/full_sh0/weights.safetensors")
+}
+
+#[test]
+fn reconstruct_then_eval_on_the_figurine() {
+    let dir = scratch("recon");
+    let input = shared("data/colmap-figurine");
+    let scene = dir.join("scene.ply");
+    let o = studio(&["reconstruct", "--input", s(&input), "--checkpoint", s(&checkpoint()), "--views", "12", "--out", s(&scene)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("23 frames"), "{}", stderr(&o));
+    let set = ttt_recon::ply::read_ply(&scene).unwrap();
+    assert_eq!(set.len(), 12 * 32 * 48);
+
+    // eval with the checkpoint reconstructs the same way and scores the 3 held-out views.
+    let metrics = dir.join("metrics.json");
+    let renders = dir.join("renders");
+    let o = studio(&["eval", "--input", s(&input), "--checkpoint", s(&checkpoint()), "--views", "12", "--json", s(&metrics), "--renders", s(&renders)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&metrics).unwrap()).unwrap();
+    let views = m["views"].as_array().unwrap();
+    let names: Vec<&str> = views.iter().map(|v| v["image"].as_str().unwrap()).collect();
+    assert_eq!(names, ["DSC_5283.jpg", "DSC_5291.jpg", "DSC_5299.jpg"]);
+    assert_eq!(m["gaussians"], 12 * 32 * 48);
+    assert_eq!(m["input_views"].as_array().unwrap().len(), 12);
+    let mean = m["mean"]["psnr"].as_f64().unwrap();
+    let by_hand = views.iter().map(|v| v["psnr"].as_f64().unwrap()).sum::<f64>() / 3.0;
+    assert!((mean - by_hand).abs() < 1e-9 && mean.is_finite());
+    assert!(views.iter().all(|v| (-1.0..=1.0).contains(&v["ssim"].as_f64().unwrap())));
+    assert!(m["timings"]["model_s"].as_f64().unwrap() > 0.0);
+    assert!(renders.join("DSC_5291_render.png").is_file() && renders.join("DSC_5291_truth.png").is_file());
+
+    // eval --scene scores the written scene on the same views: the same numbers.
+    let again = dir.join("again.json");
+    let o = studio(&["eval", "--input", s(&input), "--scene", s(&scene), "--resolution", "32x48", "--json", s(&again)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let a: serde_json::Value = serde_json::from_slice(&std::fs::read(&again).unwrap()).unwrap();
+    assert!((a["mean"]["psnr"].as_f64().unwrap() - mean).abs() < 1e-3, "{} vs {mean}", a["mean"]["psnr"]);
+}
+
+#[test]
+fn streaming_options_and_formats() {
+    let dir = scratch("stream");
+    let input = shared("data/colmap-figurine");
+    for (merge, out) in [("regenerate", "r.glb"), ("predict-merge", "p.splat")] {
+        let out = dir.join(out);
+        let o = studio(&[
+            "reconstruct", "--input", s(&input), "--checkpoint", s(&checkpoint()), "--views", "8", "--chunk", "4", "--merge", merge,
+            "--schedule", "ar", "--virtual-views", "4", "--out", s(&out),
+        ]);
+        assert!(o.status.success(), "{merge}: {}", stderr(&o));
+        let set = ttt_recon::scene_file::read_scene(&out).unwrap();
+        assert_eq!(set.len(), 4 * 32 * 48, "{merge}");
+    }
+}
+
+#[test]
+fn cameras_converts_colmap_to_opencv_cameras_json() {
+    let dir = scratch("cameras");
+    let out = dir.join("opencv_cameras.json");
+    let o = studio(&["cameras", "--input", s(&shared("data/colmap-figurine")), "--out", s(&out)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let back = ttt_recon::dataset::open_dataset(&out).unwrap();
+    let colmap = ttt_recon::dataset::open_dataset(&shared("data/colmap-figurine")).unwrap();
+    assert_eq!(back.frames.len(), 23);
+    for (a, b) in back.frames.iter().zip(&colmap.frames) {
+        assert_eq!(std::fs::canonicalize(&a.image_path).unwrap(), std::fs::canonicalize(&b.image_path).unwrap());
+        assert_eq!(a.camera, b.camera);
+    }
+}
+
+#[test]
+fn convert_between_all_scene_formats() {
+    let dir = scratch("formats");
+    let demo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/demo.ply");
+    let (glb, splat, ply, ply2) = (dir.join("a.glb"), dir.join("a.splat"), dir.join("b.ply"), dir.join("c.ply"));
+    for (a, b) in [(&demo, &glb), (&glb, &ply), (&ply, &splat), (&splat, &ply2)] {
+        let o = studio(&["convert", s(a), s(b)]);
+        assert!(o.status.success(), "{} -> {}: {}", a.display(), b.display(), stderr(&o));
+    }
+    let original = ttt_recon::ply::read_ply(&demo).unwrap();
+    let via_glb = ttt_recon::ply::read_ply(&ply).unwrap();
+    assert_eq!(via_glb.sh_degree, original.sh_degree);
+    assert_eq!(via_glb.means, original.means);
+    let via_splat = ttt_recon::ply::read_ply(&ply2).unwrap();
+    assert_eq!(via_splat.sh_degree, 0);
+    assert_eq!(via_splat.len(), original.len());
+    assert_clean_failure(&studio(&["convert", s(&demo), s(&dir.join("a.obj"))]), &["a.obj", "unknown scene format"]);
+    std::fs::write(dir.join("bad.splat"), [0u8; 31]).unwrap();
+    assert_clean_failure(&studio(&["convert", s(&dir.join("bad.splat")), s(&ply)]), &["bad.splat", "32-byte"]);
+}
+
+fn png(path: &Path, w: u32, h: u32) {
+    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+    image::RgbImage::from_pixel(w, h, image::Rgb([200, 100, 50])).save(path).unwrap();
+}
+
+/// A 9-frame opencv_cameras.json folder of 48x32 images around the origin.
+fn synthetic(dir: &Path) -> serde_json::Value {
+    let frames: Vec<serde_json::Value> = (0..9)
+        .map(|i| {
+            let a = i as f32 * 0.4;
+            let cam = ttt_recon::Camera::look_at(48, 32, 0.8, glam::Vec3::new(3.0 * a.cos(), 0.5, 3.0 * a.sin()), glam::Vec3::ZERO, glam::Vec3::NEG_Y);
+            png(&dir.join(format!("images/{i}.png")), 48, 32);
+            let k = cam.intrinsics;
+            serde_json::json!({"file_path": format!("images/{i}.png"), "w": 48, "h": 32, "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy,
+                "w2c": cam.w2c.transpose().to_cols_array_2d()})
+        })
+        .collect();
+    serde_json::json!({ "frames": frames })
+}
+
+#[test]
+fn bad_datasets_fail_cleanly_naming_the_file() {
+    let dir = scratch("bad-datasets");
+    let out = dir.join("scene.ply");
+    let run = |input: &Path| studio(&["reconstruct", "--input", s(input), "--checkpoint", s(&checkpoint()), "--out", s(&out)]);
+    let good = synthetic(&dir);
+    let cams = dir.join("opencv_cameras.json");
+    let write = |v: &serde_json::Value| std::fs::write(&cams, serde_json::to_string(v).unwrap()).unwrap();
+    write(&good);
+    let o = run(&dir);
+    assert!(o.status.success(), "the good synthetic folder must work: {}", stderr(&o));
+    std::fs::remove_file(&out).unwrap();
+
+    // A folder with no recognisable format.
+    let empty = dir.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    assert_clean_failure(&run(&empty), &["empty", "no recognisable dataset"]);
+    // Missing image.
+    let mut v = good.clone();
+    v["frames"][3]["file_path"] = "images/gone.png".into();
+    write(&v);
+    assert_clean_failure(&run(&dir), &["gone.png", "missing"]);
+    // Image size disagreeing with its camera.
+    let mut v = good.clone();
+    v["frames"][2]["w"] = 50.into();
+    write(&v);
+    assert_clean_failure(&run(&dir), &["2.png", "48x32", "50x32"]);
+    // Singular and non-finite poses.
+    let mut v = good.clone();
+    v["frames"][4]["w2c"][2] = serde_json::json!([0.0, 0.0, 0.0, 3.0]);
+    write(&v);
+    assert_clean_failure(&run(&dir), &["opencv_cameras.json", "frame 4", "determinant"]);
+    // 1e39 overflows float32: the pose is not finite.
+    let mut v = good.clone();
+    v["frames"][1]["w2c"][0][3] = serde_json::json!(1e39);
+    write(&v);
+    assert_clean_failure(&run(&dir), &["opencv_cameras.json", "frame 1", "non-finite"]);
+    // Empty and malformed camera files.
+    std::fs::write(&cams, "").unwrap();
+    assert_clean_failure(&run(&dir), &["opencv_cameras.json", "not a valid"]);
+    std::fs::write(&cams, "{\"frames\": [{\"w\": 3}]}").unwrap();
+    assert_clean_failure(&run(&dir), &["opencv_cameras.json", "missing field"]);
+    // A transforms.json with a non-finite pose (JSON null).
+    let t = dir.join("t");
+    png(&t.join("a.png"), 8, 8);
+    std::fs::write(t.join("transforms.json"), r#"{"fl_x": 8, "frames": [{"file_path": "a.png", "transform_matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,null],[0,0,0,1]]}]}"#).unwrap();
+    assert_clean_failure(&run(&t), &["transforms.json", "frame 0", "non-finite"]);
+    // Options the pipeline cannot use.
+    write(&good);
+    assert_clean_failure(&studio(&["reconstruct", "--input", s(&dir), "--checkpoint", s(&checkpoint()), "--resolution", "30x48", "--out", s(&out)]), &["30", "patch size 8"]);
+    assert_clean_failure(&studio(&["reconstruct", "--input", s(&dir), "--out", s(&out)]), &["--checkpoint"]);
+    assert_clean_failure(&studio(&["eval", "--input", s(&dir), "--json", s(&dir.join("m.json"))]), &["--checkpoint", "--scene"]);
+    assert!(!out.exists(), "a failed run must not leave a scene behind");
+}
