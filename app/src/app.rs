@@ -255,7 +255,7 @@ impl eframe::App for StudioApp {
                 painter.text(
                     response.rect.center(),
                     egui::Align2::CENTER_CENTER,
-                    "Open a scene with File > Open (Ctrl+O) or drop a .ply here",
+                    "Open a scene with File > Open (Ctrl+O) or drop a .ply, .glb or .splat here",
                     egui::FontId::proportional(18.0),
                     ui.visuals().weak_text_color(),
                 );

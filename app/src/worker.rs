@@ -20,7 +20,7 @@ pub enum WorkerMsg {
     LoadFailed { path: PathBuf, error: String },
 }
 
-/// Loads a PLY on a new thread, reporting through `tx`.
+/// Loads a scene (.ply with progress; .glb and .splat in one go) on a new thread, reporting through `tx`.
 pub fn spawn_load(path: PathBuf, tx: Sender<WorkerMsg>) {
     std::thread::Builder::new()
         .name("load-scene".into())
@@ -28,15 +28,21 @@ pub fn spawn_load(path: PathBuf, tx: Sender<WorkerMsg>) {
             let _span = tracing::info_span!("load_scene", path = %path.display()).entered();
             let start = Instant::now();
             let mut last = 0.0;
-            let result = ttt_recon::ply::read_ply_with_progress(&path, &mut |fraction| {
-                if fraction - last >= 0.02 {
-                    last = fraction;
-                    let _ = tx.send(WorkerMsg::LoadProgress { path: path.clone(), fraction });
-                }
-            });
+            let is_ply = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("ply"));
+            let result = if is_ply {
+                ttt_recon::ply::read_ply_with_progress(&path, &mut |fraction| {
+                    if fraction - last >= 0.02 {
+                        last = fraction;
+                        let _ = tx.send(WorkerMsg::LoadProgress { path: path.clone(), fraction });
+                    }
+                })
+                .map_err(|e| e.to_string())
+            } else {
+                ttt_recon::scene_file::read_scene(&path).map_err(|e| e.to_string())
+            };
             let msg = match result {
                 Ok(scene) => WorkerMsg::Loaded { path, scene, seconds: start.elapsed().as_secs_f32() },
-                Err(e) => WorkerMsg::LoadFailed { path, error: e.to_string() },
+                Err(error) => WorkerMsg::LoadFailed { path, error },
             };
             let _ = tx.send(msg);
         })
@@ -50,7 +56,7 @@ pub fn spawn_open_dialog(tx: Sender<WorkerMsg>) {
         .spawn(move || {
             let picked = rfd::FileDialog::new()
                 .set_title("Open a Gaussian scene")
-                .add_filter("Gaussian splats (.ply)", &["ply"])
+                .add_filter("Gaussian splats (.ply, .glb, .splat)", &["ply", "glb", "splat"])
                 .add_filter("All files", &["*"])
                 .pick_file();
             let _ = tx.send(WorkerMsg::Picked(picked));
