@@ -88,6 +88,33 @@ mod tests {
     }
 
     #[test]
+    fn exif_orientation_is_applied() {
+        use image::ImageEncoder;
+        let dir = std::env::temp_dir().join(format!("ttt-imgexif-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("rotated.jpg");
+        // A little-endian TIFF block with one IFD entry: Orientation (0x0112) = 6 (rotate 90).
+        let mut exif = b"II*\0".to_vec();
+        exif.extend(8u32.to_le_bytes());
+        exif.extend(1u16.to_le_bytes());
+        exif.extend(0x0112u16.to_le_bytes());
+        exif.extend(3u16.to_le_bytes());
+        exif.extend(1u32.to_le_bytes());
+        exif.extend([6, 0, 0, 0]);
+        exif.extend(0u32.to_le_bytes());
+        let mut enc = image::codecs::jpeg::JpegEncoder::new_with_quality(std::fs::File::create(&p).unwrap(), 95);
+        enc.set_exif_metadata(exif).unwrap();
+        let pixels: Vec<u8> = (0..16 * 8).flat_map(|i| if i % 16 < 8 { [250, 10, 10] } else { [10, 10, 250] }).collect();
+        enc.write_image(&pixels, 16, 8, image::ExtendedColorType::Rgb8).unwrap();
+        assert_eq!(oriented_dimensions(&p).unwrap(), (8, 16));
+        let rgb = load_rgb(&p).unwrap();
+        assert_eq!(rgb.dimensions(), (8, 16));
+        // Rotated 90 degrees clockwise: the red left half of the file is now on top.
+        assert!(rgb.get_pixel(4, 2)[0] > 0.8 && rgb.get_pixel(4, 13)[2] > 0.8);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn undecodable_file_names_the_file() {
         let dir = std::env::temp_dir().join(format!("ttt-imgbad-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
