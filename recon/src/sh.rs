@@ -59,6 +59,37 @@ pub fn sh_basis(degree: u32, d: [f32; 3]) -> [f32; 16] {
     b
 }
 
+/// Derivatives of the basis functions up to `degree` with respect to the
+/// components of `d` (treated as independent; chain through the
+/// normalisation yourself): `[k] = [d/dx, d/dy, d/dz]`.
+pub fn sh_basis_grad(degree: u32, d: [f32; 3]) -> [[f32; 3]; 16] {
+    let [x, y, z] = d;
+    let mut g = [[0.0f32; 3]; 16];
+    if degree >= 1 {
+        g[1] = [0.0, -C1, 0.0];
+        g[2] = [0.0, 0.0, C1];
+        g[3] = [-C1, 0.0, 0.0];
+    }
+    if degree >= 2 {
+        let (xx, yy, zz) = (x * x, y * y, z * z);
+        g[4] = [C2[0] * y, C2[0] * x, 0.0];
+        g[5] = [0.0, C2[1] * z, C2[1] * y];
+        g[6] = [-2.0 * C2[2] * x, -2.0 * C2[2] * y, 4.0 * C2[2] * z];
+        g[7] = [C2[3] * z, 0.0, C2[3] * x];
+        g[8] = [2.0 * C2[4] * x, -2.0 * C2[4] * y, 0.0];
+        if degree >= 3 {
+            g[9] = [C3[0] * 6.0 * x * y, C3[0] * (3.0 * xx - 3.0 * yy), 0.0];
+            g[10] = [C3[1] * y * z, C3[1] * x * z, C3[1] * x * y];
+            g[11] = [C3[2] * -2.0 * x * y, C3[2] * (4.0 * zz - xx - 3.0 * yy), C3[2] * 8.0 * y * z];
+            g[12] = [C3[3] * -6.0 * x * z, C3[3] * -6.0 * y * z, C3[3] * (6.0 * zz - 3.0 * xx - 3.0 * yy)];
+            g[13] = [C3[4] * (4.0 * zz - 3.0 * xx - yy), C3[4] * -2.0 * x * y, C3[4] * 8.0 * x * z];
+            g[14] = [C3[5] * 2.0 * x * z, C3[5] * -2.0 * y * z, C3[5] * (xx - yy)];
+            g[15] = [C3[6] * (3.0 * xx - 3.0 * yy), C3[6] * -6.0 * x * y, 0.0];
+        }
+    }
+    g
+}
+
 /// Evaluates SH coefficients laid out `[coeff][rgb]` in direction `d` (unit).
 /// Returns the raw SH value; renderers add 0.5 and clamp at 0.
 pub fn eval_sh(coeffs: &[[f32; 3]], degree: u32, d: [f32; 3]) -> [f32; 3] {
@@ -110,6 +141,24 @@ mod tests {
         let b = eval_sh(&c, 1, [-d[0], -d[1], -d[2]]);
         for i in 0..3 {
             assert!((a[i] + b[i]).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn basis_gradient_matches_finite_differences() {
+        let d = [0.3f32, -0.5, 0.7];
+        let g = sh_basis_grad(3, d);
+        let h = 1e-3f32;
+        for axis in 0..3 {
+            let mut p = d;
+            let mut m = d;
+            p[axis] += h;
+            m[axis] -= h;
+            let (bp, bm) = (sh_basis(3, p), sh_basis(3, m));
+            for k in 0..16 {
+                let fd = (bp[k] - bm[k]) / (2.0 * h);
+                assert!((fd - g[k][axis]).abs() < 1e-3, "basis {k} axis {axis}: {fd} vs {}", g[k][axis]);
+            }
         }
     }
 }

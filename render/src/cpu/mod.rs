@@ -3,10 +3,12 @@
 //! clamp, SH colour in the view direction, 16x16 tiles sorted by depth and
 //! front-to-back compositing with the 1/255 cut-off, 0.999 cap and early stop.
 
+pub mod backward;
 mod project;
 mod raster;
 
 pub use project::{project_gaussians, ProjectedSplat};
+pub use backward::render_backward;
 pub use raster::rasterize;
 
 use ttt_recon::{Camera, GaussianSet};

@@ -39,20 +39,32 @@ pub fn project_gaussians(set: &GaussianSet, camera: &Camera, sh_degree_cap: u32)
         .collect()
 }
 
-/// 3D covariance `R S S^T R^T` from a (w,x,y,z) quaternion and scales.
-fn covariance_3d(quat: [f32; 4], scale: [f32; 3]) -> Mat3 {
+/// Rotation matrix, scales and the 3D covariance `R S S^T R^T` from a unit
+/// (w,x,y,z) quaternion and scales.
+pub(crate) fn covariance_parts(quat: [f32; 4], scale: [f32; 3]) -> (Mat3, Vec3, Mat3) {
     let r = quat_to_matrix(quat);
     let r = Mat3::from_cols(
         Vec3::new(r[0][0], r[1][0], r[2][0]),
         Vec3::new(r[0][1], r[1][1], r[2][1]),
         Vec3::new(r[0][2], r[1][2], r[2][2]),
     );
-    let m = r * Mat3::from_diagonal(Vec3::from(scale));
-    m * m.transpose()
+    let scale = Vec3::from(scale);
+    let m = r * Mat3::from_diagonal(scale);
+    (r, scale, m * m.transpose())
 }
 
-/// EWA: `J W Sigma W^T J^T` with gsplat's frustum clamp on the Jacobian; returns (a, b, c).
-fn covariance_2d(cov_cam: Mat3, p: Vec3, camera: &Camera) -> [f32; 3] {
+/// The projection's 2x3 Jacobian at camera-space point `p`, with gsplat's
+/// frustum clamp: x/z and y/z limited to the image plus a margin.
+pub(crate) struct Jacobian {
+    /// Rows `(fx/z, 0, -fx tx/z^2)` and `(0, fy/z, -fy ty/z^2)`.
+    pub rows: [Vec3; 2],
+    /// The clamped (tx, ty).
+    pub t: [f32; 2],
+    /// Whether x/z, y/z hit the limits (no gradient flows to x, y then).
+    pub clamped: [bool; 2],
+}
+
+pub(crate) fn camera_jacobian(p: Vec3, camera: &Camera) -> Jacobian {
     let k = camera.intrinsics;
     let (w, h) = (camera.width as f32, camera.height as f32);
     let tan_x = 0.5 * w / k.fx;
@@ -62,11 +74,19 @@ fn covariance_2d(cov_cam: Mat3, p: Vec3, camera: &Camera) -> [f32; 3] {
     let lim_y_pos = (h - k.cy) / k.fy + CLAMP_MARGIN * tan_y;
     let lim_y_neg = k.cy / k.fy + CLAMP_MARGIN * tan_y;
     let z = p.z;
-    let tx = z * (p.x / z).clamp(-lim_x_neg, lim_x_pos);
-    let ty = z * (p.y / z).clamp(-lim_y_neg, lim_y_pos);
-    // Rows of the 2x3 Jacobian.
-    let j0 = Vec3::new(k.fx / z, 0.0, -k.fx * tx / (z * z));
-    let j1 = Vec3::new(0.0, k.fy / z, -k.fy * ty / (z * z));
+    let (rx, ry) = (p.x / z, p.y / z);
+    let tx = z * rx.clamp(-lim_x_neg, lim_x_pos);
+    let ty = z * ry.clamp(-lim_y_neg, lim_y_pos);
+    Jacobian {
+        rows: [Vec3::new(k.fx / z, 0.0, -k.fx * tx / (z * z)), Vec3::new(0.0, k.fy / z, -k.fy * ty / (z * z))],
+        t: [tx, ty],
+        clamped: [rx < -lim_x_neg || rx > lim_x_pos, ry < -lim_y_neg || ry > lim_y_pos],
+    }
+}
+
+/// EWA: `J W Sigma W^T J^T` with the clamped Jacobian; returns (a, b, c).
+fn covariance_2d(cov_cam: Mat3, p: Vec3, camera: &Camera) -> [f32; 3] {
+    let [j0, j1] = camera_jacobian(p, camera).rows;
     let s0 = cov_cam * j0;
     let s1 = cov_cam * j1;
     [j0.dot(s0), j0.dot(s1), j1.dot(s1)]
@@ -78,7 +98,7 @@ fn project_one(set: &GaussianSet, i: usize, camera: &Camera, rot: Mat3, center: 
     if !(p.z > NEAR_PLANE && p.z < FAR_PLANE) {
         return None;
     }
-    let cov_cam = rot * covariance_3d(set.rotation(i), set.scale(i)) * rot.transpose();
+    let cov_cam = rot * covariance_parts(set.rotation(i), set.scale(i)).2 * rot.transpose();
     let [a, b, c] = covariance_2d(cov_cam, p, camera);
     let (a, c) = (a + EPS_2D, c + EPS_2D);
     let det = a * c - b * b;
