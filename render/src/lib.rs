@@ -7,6 +7,7 @@
 //!   lavapipe included.
 
 pub mod cpu;
+pub mod diff;
 pub mod gpu;
 mod image_out;
 

@@ -1,0 +1,87 @@
+//! Adam with one learning rate per parameter tensor, and row selection so
+//! pruning Gaussians keeps the moments of the survivors.
+
+use candle_core::backprop::GradStore;
+use candle_core::{Result, Tensor, Var};
+
+/// One optimised tensor with its learning rate and Adam moments.
+pub struct AdamParam {
+    pub var: Var,
+    pub lr: f64,
+    m: Tensor,
+    v: Tensor,
+}
+
+/// Adam (Kingma & Ba) with bias correction, beta1 0.9, beta2 0.999, eps 1e-15 (as 3DGS).
+pub struct Adam {
+    pub params: Vec<AdamParam>,
+    step: usize,
+}
+
+const BETA1: f64 = 0.9;
+const BETA2: f64 = 0.999;
+const EPS: f64 = 1e-15;
+
+impl Adam {
+    /// An optimiser over `(tensor, learning rate)` pairs.
+    pub fn new(params: Vec<(Var, f64)>) -> Result<Self> {
+        let params = params
+            .into_iter()
+            .map(|(var, lr)| {
+                let m = var.zeros_like()?;
+                let v = var.zeros_like()?;
+                Ok(AdamParam { var, lr, m, v })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self { params, step: 0 })
+    }
+
+    /// One update from the gradients of a backward pass (missing gradients leave a tensor unchanged).
+    pub fn step(&mut self, grads: &GradStore) -> Result<()> {
+        self.step += 1;
+        let bc1 = 1.0 - BETA1.powi(self.step as i32);
+        let bc2 = 1.0 - BETA2.powi(self.step as i32);
+        for p in &mut self.params {
+            let Some(g) = grads.get(&p.var) else { continue };
+            p.m = ((&p.m * BETA1)? + (g * (1.0 - BETA1))?)?;
+            p.v = ((&p.v * BETA2)? + (g.sqr()? * (1.0 - BETA2))?)?;
+            let m_hat = (&p.m / bc1)?;
+            let v_hat = (&p.v / bc2)?;
+            let update = (m_hat / (v_hat.sqrt()? + EPS)?)?;
+            p.var.set(&(p.var.as_tensor() - (update * p.lr)?)?)?;
+        }
+        Ok(())
+    }
+
+    /// Keeps rows `keep` (dimension 0) of every tensor and its moments.
+    pub fn select_rows(&mut self, keep: &Tensor) -> Result<()> {
+        for p in &mut self.params {
+            let kept = p.var.as_tensor().index_select(keep, 0)?;
+            p.var = Var::from_tensor(&kept)?;
+            p.m = p.m.index_select(keep, 0)?;
+            p.v = p.v.index_select(keep, 0)?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    #[test]
+    fn minimises_a_quadratic_and_prunes_rows() {
+        let x = Var::from_vec(vec![3.0f32, -2.0, 5.0, 1.0], (4, 1), &Device::Cpu).unwrap();
+        let mut adam = Adam::new(vec![(x, 0.1)]).unwrap();
+        for _ in 0..400 {
+            let loss = adam.params[0].var.as_tensor().sqr().unwrap().sum_all().unwrap();
+            adam.step(&loss.backward().unwrap()).unwrap();
+        }
+        let v: Vec<f32> = adam.params[0].var.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        assert!(v.iter().all(|x| x.abs() < 0.05), "{v:?}");
+        let keep = Tensor::new(&[0u32, 2], &Device::Cpu).unwrap();
+        adam.select_rows(&keep).unwrap();
+        assert_eq!(adam.params[0].var.as_tensor().dims(), &[2, 1]);
+    }
+}
