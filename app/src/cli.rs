@@ -103,6 +103,32 @@ pub enum Command {
         #[arg(long)]
         renders: Option<PathBuf>,
     },
+    /// Refine a scene (or the dataset's sparse points) by gradient descent against the input views.
+    Refine {
+        /// Dataset folder (opencv_cameras.json, transforms.json or a COLMAP model).
+        #[arg(long)]
+        input: PathBuf,
+        /// The starting scene (.ply, .glb, .splat; original world frame).
+        #[arg(long, conflicts_with = "from_points", required_unless_present = "from_points")]
+        scene: Option<PathBuf>,
+        /// Start from the dataset's sparse points (COLMAP points3D) instead.
+        #[arg(long)]
+        from_points: bool,
+        /// SH degree of Gaussians made from points.
+        #[arg(long, default_value_t = 0)]
+        sh_degree: u32,
+        #[command(flatten)]
+        refine: RefineArgs,
+        /// Image size as HxW (default: the first frame scaled to 384 pixels on its long side).
+        #[arg(long, value_parser = parse_resolution)]
+        resolution: Option<(u32, u32)>,
+        /// Also write held-out PSNR/SSIM before and after as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// The refined scene to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Write the cameras of any supported dataset as opencv_cameras.json (original world frame).
     Cameras {
         /// Dataset folder (opencv_cameras.json, transforms.json or a COLMAP model).
@@ -160,6 +186,20 @@ pub enum NormalizeArg {
     First,
 }
 
+/// Refinement options.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RefineArgs {
+    /// Optimisation steps (one view each).
+    #[arg(long = "steps", default_value_t = 300)]
+    pub steps: usize,
+    /// Remove Gaussians below opacity 0.005 every this many steps (0: never).
+    #[arg(long, default_value_t = 100)]
+    pub prune_every: usize,
+    /// Multiplies every learning rate.
+    #[arg(long, default_value_t = 1.0)]
+    pub lr_scale: f64,
+}
+
 /// Dataset and model options shared by `reconstruct` and `eval`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct ModelArgs {
@@ -202,6 +242,9 @@ pub struct ModelArgs {
     /// Seed of the view selection and pruning.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// After the model, refine the Gaussians for this many steps against the input views.
+    #[arg(long, default_value_t = 0)]
+    pub refine: usize,
 }
 
 /// Parses "HxW" (height first, as the model's image_size).

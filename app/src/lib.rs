@@ -4,6 +4,7 @@ pub mod app;
 pub mod cli;
 pub mod commands;
 pub mod pipeline_commands;
+pub mod refine_commands;
 pub mod worker;
 
 pub use app::{StudioApp, StudioOptions};

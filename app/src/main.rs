@@ -5,7 +5,7 @@ use std::sync::Arc;
 
 use clap::Parser;
 use ttt_studio::cli::{Cli, Command};
-use ttt_studio::{commands, pipeline_commands, StudioApp, StudioOptions};
+use ttt_studio::{commands, pipeline_commands, refine_commands, StudioApp, StudioOptions};
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
@@ -40,6 +40,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Convert { input, output } => commands::convert(&input, &output),
         Command::Reconstruct { model, out } => pipeline_commands::reconstruct_command(&model, &out),
         Command::Eval { model, scene, json, renders } => pipeline_commands::eval_command(&model, scene.as_deref(), &json, renders.as_deref()),
+        Command::Refine { input, scene, from_points, sh_degree, refine, resolution, json, out } => {
+            refine_commands::refine_command(&refine_commands::RefineCommand {
+                input: &input,
+                scene: scene.as_deref(),
+                from_points,
+                sh_degree,
+                refine: &refine,
+                resolution,
+                json: json.as_deref(),
+                out: &out,
+            })
+        }
         Command::Cameras { input, out } => pipeline_commands::cameras_command(&input, &out),
         Command::DemoScene { out, count } => commands::demo_scene(&out, count),
         Command::Forward { checkpoint, config, inputs, out, schedule, ns_precision } => {

@@ -22,7 +22,7 @@ use crate::cli::{MergeArg, ModelArgs, NormalizeArg, ScheduleArg};
 /// The official renderer's background.
 const WHITE: [f32; 3] = [1.0, 1.0, 1.0];
 
-fn bar(len: u64, what: &str) -> ProgressBar {
+pub(crate) fn bar(len: u64, what: &str) -> ProgressBar {
     let pb = ProgressBar::new(len);
     pb.set_style(ProgressStyle::with_template("{msg:>12} [{bar:30}] {pos}/{len} {elapsed}").unwrap_or_else(|_| ProgressStyle::default_bar()).progress_chars("=> "));
     pb.set_message(what.to_string());
@@ -31,7 +31,7 @@ fn bar(len: u64, what: &str) -> ProgressBar {
 }
 
 /// Opens the dataset and tells the user what was found (and any distortion).
-fn open(input: &Path) -> Result<Dataset> {
+pub(crate) fn open(input: &Path) -> Result<Dataset> {
     let dataset = open_dataset(input)?;
     eprintln!("{}: {} frames ({}), {} sparse points", dataset.source.display(), dataset.frames.len(), dataset.format, dataset.points.len());
     for w in dataset.warnings() {
@@ -120,7 +120,7 @@ fn run_reconstruction(args: &ModelArgs, checkpoint: &Path, dataset: &Dataset) ->
         }
     });
     loading.finish_and_clear();
-    let rec = rec?;
+    let mut rec = rec?;
     eprintln!(
         "reconstructed {} Gaussians from {} input views ({} virtual) at {}x{}: prepare {:.2} s, model {:.2} s",
         rec.scene.len(),
@@ -131,6 +131,11 @@ fn run_reconstruction(args: &ModelArgs, checkpoint: &Path, dataset: &Dataset) ->
         rec.timings.prepare_s,
         rec.timings.model_s
     );
+    if args.refine > 0 {
+        let refine = crate::refine_commands::RefineSettings { steps: args.refine, prune_every: 100, lr_scale: 1.0, seed: args.seed };
+        let result = crate::refine_commands::run_refine(&rec.scene, &rec.prepared.inputs, &refine)?;
+        rec.scene = result.scene;
+    }
     Ok(rec)
 }
 
@@ -146,15 +151,15 @@ pub fn reconstruct_command(args: &ModelArgs, out: &Path) -> Result<()> {
 }
 
 /// One held-out view's score.
-struct ViewScore {
-    view: PreparedView,
-    psnr: f64,
-    ssim: f64,
-    render_s: f64,
+pub(crate) struct ViewScore {
+    pub view: PreparedView,
+    pub psnr: f64,
+    pub ssim: f64,
+    pub render_s: f64,
 }
 
 /// Renders every view on white with the CPU rasterizer and scores it.
-fn score(scene: &GaussianSet, views: &[PreparedView], renders: Option<&Path>) -> Result<Vec<ViewScore>> {
+pub(crate) fn score(scene: &GaussianSet, views: &[PreparedView], renders: Option<&Path>) -> Result<Vec<ViewScore>> {
     let settings = RenderSettings { background: WHITE, sh_degree_cap: 3 };
     let pb = bar(views.len() as u64, "rendering");
     let mut out = Vec::with_capacity(views.len());
@@ -182,7 +187,7 @@ fn score(scene: &GaussianSet, views: &[PreparedView], renders: Option<&Path>) ->
     Ok(out)
 }
 
-fn name_of(v: &PreparedView) -> String {
+pub(crate) fn name_of(v: &PreparedView) -> String {
     v.image_path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
 }
 
