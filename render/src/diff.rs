@@ -54,7 +54,7 @@ impl CustomOp1 for RasterizeOp {
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
         let set = self.scene(&floats(arg)?);
         let d_rgb: Vec<[f32; 3]> = floats(grad_res)?.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-        let (_, grads) = crate::cpu::render_backward(&set, &self.camera, &self.settings, &d_rgb);
+        let grads = crate::cpu::backward::gradients(&set, &self.camera, &self.settings, &d_rgb);
         Ok(Some(Tensor::from_vec(pack_floats(&grads), arg.dims(), arg.device())?))
     }
 }

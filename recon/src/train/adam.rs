@@ -36,19 +36,31 @@ impl Adam {
         Ok(Self { params, step: 0 })
     }
 
-    /// One update from the gradients of a backward pass (missing gradients leave a tensor unchanged).
+    /// One update from the gradients of a backward pass (missing gradients
+    /// leave a tensor unchanged). One fused pass over each tensor's floats:
+    /// a dozen tensor operations per step cost more than the update itself.
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
         self.step += 1;
         let bc1 = 1.0 - BETA1.powi(self.step as i32);
         let bc2 = 1.0 - BETA2.powi(self.step as i32);
         for p in &mut self.params {
             let Some(g) = grads.get(&p.var) else { continue };
-            p.m = ((&p.m * BETA1)? + (g * (1.0 - BETA1))?)?;
-            p.v = ((&p.v * BETA2)? + (g.sqr()? * (1.0 - BETA2))?)?;
-            let m_hat = (&p.m / bc1)?;
-            let v_hat = (&p.v / bc2)?;
-            let update = (m_hat / (v_hat.sqrt()? + EPS)?)?;
-            p.var.set(&(p.var.as_tensor() - (update * p.lr)?)?)?;
+            let shape = p.var.as_tensor().shape().clone();
+            let device = p.var.as_tensor().device().clone();
+            let mut x: Vec<f32> = p.var.as_tensor().flatten_all()?.to_vec1()?;
+            let g: Vec<f32> = g.flatten_all()?.to_vec1()?;
+            let mut m: Vec<f32> = p.m.flatten_all()?.to_vec1()?;
+            let mut v: Vec<f32> = p.v.flatten_all()?.to_vec1()?;
+            let (b1, b2, lr) = (BETA1 as f32, BETA2 as f32, p.lr as f32);
+            let (c1, c2) = (bc1 as f32, bc2 as f32);
+            for i in 0..x.len() {
+                m[i] = b1 * m[i] + (1.0 - b1) * g[i];
+                v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
+                x[i] -= lr * (m[i] / c1) / ((v[i] / c2).sqrt() + EPS as f32);
+            }
+            p.var.set(&Tensor::from_vec(x, shape.clone(), &device)?)?;
+            p.m = Tensor::from_vec(m, shape.clone(), &device)?;
+            p.v = Tensor::from_vec(v, shape, &device)?;
         }
         Ok(())
     }

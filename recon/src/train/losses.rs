@@ -2,12 +2,13 @@
 //! autograd: L1, L2 and SSIM (the standard 11x11 Gaussian window, sigma 1.5,
 //! zero padding, as `metrics::ssim`), combinable with weights.
 //!
-//! SSIM's Gaussian blur is written as two matrix products with banded
-//! matrices (`G_h X G_w^T`), which autograd differentiates without a custom op.
+//! SSIM's Gaussian blur is a small candle op (separable 11 taps) whose
+//! backward is the same blur: the zero-padded symmetric filter is a symmetric
+//! linear map.
 //! A VGG perceptual loss is not offered: its pretrained weights are not
 //! available from a package registry.
 
-use candle_core::{DType, Device, Result, Tensor};
+use candle_core::{DType, Result, Tensor};
 
 /// Weights of the loss terms: `l1 * L1 + l2 * L2 + ssim * (1 - SSIM)`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -34,29 +35,78 @@ pub fn l2(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     (a - b)?.sqr()?.mean_all()
 }
 
-/// The `[n, n]` matrix of a zero-padded 11-tap Gaussian filter along one axis.
-fn blur_matrix(n: usize, device: &Device) -> Result<Tensor> {
+fn taps() -> [f32; 11] {
     let sigma = 1.5f64;
-    let taps: Vec<f64> = (0..11).map(|i| (-((i as f64 - 5.0).powi(2)) / (2.0 * sigma * sigma)).exp()).collect();
-    let sum: f64 = taps.iter().sum();
-    let mut m = vec![0.0f32; n * n];
-    for i in 0..n {
-        for (t, w) in taps.iter().enumerate() {
-            let j = i as isize + t as isize - 5;
-            if j >= 0 && (j as usize) < n {
-                m[i * n + j as usize] = (w / sum) as f32;
+    let t: Vec<f64> = (0..11).map(|i| (-((i as f64 - 5.0).powi(2)) / (2.0 * sigma * sigma)).exp()).collect();
+    let sum: f64 = t.iter().sum();
+    std::array::from_fn(|i| (t[i] / sum) as f32)
+}
+
+/// Separable zero-padded 11x11 Gaussian blur of `[C, H, W]` floats.
+fn blur_planes(x: &[f32], c: usize, h: usize, w: usize) -> Vec<f32> {
+    use rayon::prelude::*;
+    let g = taps();
+    let mut out = vec![0.0f32; x.len()];
+    out.par_chunks_mut(h * w).zip(x.par_chunks(h * w)).take(c).for_each(|(o, plane)| {
+        let mut tmp = vec![0.0f32; h * w];
+        for y in 0..h {
+            let row = &plane[y * w..(y + 1) * w];
+            for xx in 0..w {
+                let mut acc = 0.0;
+                for (k, gk) in g.iter().enumerate() {
+                    let sx = xx as isize + k as isize - 5;
+                    if sx >= 0 && (sx as usize) < w {
+                        acc += gk * row[sx as usize];
+                    }
+                }
+                tmp[y * w + xx] = acc;
             }
         }
+        for y in 0..h {
+            for (k, gk) in g.iter().enumerate() {
+                let sy = y as isize + k as isize - 5;
+                if sy >= 0 && (sy as usize) < h {
+                    let src = &tmp[sy as usize * w..(sy as usize + 1) * w];
+                    for (d, s) in o[y * w..(y + 1) * w].iter_mut().zip(src) {
+                        *d += gk * s;
+                    }
+                }
+            }
+        }
+    });
+    out
+}
+
+/// The Gaussian blur as a candle op. The zero-padded filter with a symmetric
+/// kernel is a symmetric linear map, so its backward is the same blur.
+struct GaussianBlur;
+
+impl candle_core::CustomOp1 for GaussianBlur {
+    fn name(&self) -> &'static str {
+        "ssim-gaussian-blur"
     }
-    Tensor::from_vec(m, (n, n), device)
+
+    fn cpu_fwd(&self, storage: &candle_core::CpuStorage, layout: &candle_core::Layout) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        let (c, h, w) = layout.shape().dims3()?;
+        let data = match storage {
+            candle_core::CpuStorage::F32(v) => v,
+            _ => candle_core::bail!("blur expects float32"),
+        };
+        let Some((a, b)) = layout.contiguous_offsets() else { candle_core::bail!("blur expects a contiguous tensor") };
+        Ok((candle_core::CpuStorage::F32(blur_planes(&data[a..b], c, h, w)), layout.shape().clone()))
+    }
+
+    fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(grad_res.contiguous()?.apply_op1(GaussianBlur)?))
+    }
+}
+
+fn blur(x: &Tensor) -> Result<Tensor> {
+    x.contiguous()?.apply_op1(GaussianBlur)
 }
 
 /// Mean SSIM of two `[H, W, 3]` images in [0, 1].
 pub fn ssim(a: &Tensor, b: &Tensor) -> Result<Tensor> {
-    let (h, w, c) = a.dims3()?;
-    let gh = blur_matrix(h, a.device())?.broadcast_left(c)?.contiguous()?;
-    let gwt = blur_matrix(w, a.device())?.t()?.broadcast_left(c)?.contiguous()?;
-    let blur = |x: &Tensor| -> Result<Tensor> { gh.matmul(x)?.matmul(&gwt) };
     let x = a.permute((2, 0, 1))?.contiguous()?;
     let y = b.permute((2, 0, 1))?.contiguous()?;
     let (mx, my) = (blur(&x)?, blur(&y)?);
@@ -88,7 +138,7 @@ pub fn weighted(render: &Tensor, target: &Tensor, w: &LossWeights) -> Result<Ten
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Var;
+    use candle_core::{Device, Var};
 
     fn image(w: usize, h: usize, f: impl Fn(usize) -> f32) -> Vec<f32> {
         (0..w * h * 3).map(f).collect()

@@ -34,12 +34,21 @@ pub struct SplatGrad {
 /// `Image::rgb`), returns the image and dL/d(parameters) laid out as a
 /// `GaussianSet` (means, log-scales, raw quaternions, opacity logits, SH).
 pub fn render_backward(set: &GaussianSet, camera: &Camera, settings: &RenderSettings, d_rgb: &[[f32; 3]]) -> (Image, GaussianSet) {
-    let _span = tracing::debug_span!("render_backward", gaussians = set.len(), w = camera.width, h = camera.height).entered();
     let splats = super::project_gaussians(set, camera, settings.sh_degree_cap);
     let image = super::rasterize(&splats, camera.width, camera.height, settings.background);
-    let splat_grads = rasterize_backward(&splats, camera.width, camera.height, settings.background, d_rgb);
-    let grads = project_backward(set, camera, settings.sh_degree_cap, &splats, &splat_grads);
-    (image, grads)
+    (image, gradients_of(set, &splats, camera, settings, d_rgb))
+}
+
+/// dL/d(parameters) only (the backward of a forward already done).
+pub fn gradients(set: &GaussianSet, camera: &Camera, settings: &RenderSettings, d_rgb: &[[f32; 3]]) -> GaussianSet {
+    let splats = super::project_gaussians(set, camera, settings.sh_degree_cap);
+    gradients_of(set, &splats, camera, settings, d_rgb)
+}
+
+fn gradients_of(set: &GaussianSet, splats: &[Option<ProjectedSplat>], camera: &Camera, settings: &RenderSettings, d_rgb: &[[f32; 3]]) -> GaussianSet {
+    let _span = tracing::debug_span!("render_backward", gaussians = set.len(), w = camera.width, h = camera.height).entered();
+    let splat_grads = rasterize_backward(splats, camera.width, camera.height, settings.background, d_rgb);
+    project_backward(set, camera, settings.sh_degree_cap, splats, &splat_grads)
 }
 
 /// Stage 1: per-splat gradients from per-pixel RGB gradients.
