@@ -182,3 +182,32 @@ fn bad_datasets_fail_cleanly_naming_the_file() {
     assert_clean_failure(&studio(&["eval", "--input", s(&dir), "--json", s(&dir.join("m.json"))]), &["--checkpoint", "--scene"]);
     assert!(!out.exists(), "a failed run must not leave a scene behind");
 }
+
+#[test]
+fn refine_from_colmap_points_and_after_reconstruct() {
+    let dir = scratch("refine");
+    let input = shared("data/colmap-figurine");
+    let (out, json) = (dir.join("refined.ply"), dir.join("refine.json"));
+    let o = studio(&["refine", "--input", s(&input), "--from-points", "--steps", "40", "--resolution", "64x96", "--json", s(&json), "--out", s(&out)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let (before, after) = (m["mean"]["psnr_before"].as_f64().unwrap(), m["mean"]["psnr_after"].as_f64().unwrap());
+    assert!(after > before + 2.0, "{before} -> {after}");
+    assert_eq!(m["steps"], 40);
+    assert_eq!(ttt_recon::ply::read_ply(&out).unwrap().len(), m["gaussians"]["after"].as_u64().unwrap() as usize);
+    // Refining the refined scene again starts where it ended.
+    let again = dir.join("again.ply");
+    let o = studio(&["refine", "--input", s(&input), "--scene", s(&out), "--steps", "2", "--resolution", "64x96", "--out", s(&again)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // --refine after the model.
+    let rec = dir.join("rec.ply");
+    let o = studio(&["reconstruct", "--input", s(&input), "--checkpoint", s(&checkpoint()), "--views", "4", "--refine", "3", "--out", s(&rec)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("refined 3 steps"), "{}", stderr(&o));
+    // A dataset without sparse points cannot start from them.
+    let syn = dir.join("syn");
+    let cams = synthetic(&syn);
+    std::fs::write(syn.join("opencv_cameras.json"), serde_json::to_string(&cams).unwrap()).unwrap();
+    assert_clean_failure(&studio(&["refine", "--input", s(&syn), "--from-points", "--out", s(&dir.join("x.ply"))]), &["no sparse points"]);
+    assert_clean_failure(&studio(&["refine", "--input", s(&syn), "--out", s(&dir.join("x.ply"))]), &["--scene"]);
+}

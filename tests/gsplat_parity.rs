@@ -41,3 +41,21 @@ fn tiny_case_is_sensitive_to_the_low_pass() {
     let max = img.rgb.iter().zip(&case.expected).map(|(p, e)| (p[0] - e[0]).abs()).fold(0.0, f32::max);
     assert!(max > 1e-2, "a visibly different scene must fail the bound ({max})");
 }
+
+#[test]
+fn differentiable_op_matches_gsplat_and_has_finite_gradients_on_tiny_case() {
+    // The candle op renders exactly the reference rasterizer's image, so it
+    // meets the same bound; its backward on the fixture is finite everywhere.
+    let case = tiny_case();
+    let settings = RenderSettings { background: [0.0; 3], sh_degree_cap: 3 };
+    let packed = ttt_recon::train::packed::pack(&case.scene, &candle_core::Device::Cpu).unwrap();
+    let var = candle_core::Var::from_tensor(&packed).unwrap();
+    let img = ttt_render::diff::render_packed(var.as_tensor(), &case.camera, &settings, case.scene.sh_degree).unwrap();
+    let rgb: Vec<f32> = img.flatten_all().unwrap().to_vec1().unwrap();
+    let max = rgb.chunks_exact(3).zip(&case.expected).map(|(p, e)| (0..3).map(|c| (p[c] - e[c]).abs()).fold(0.0f32, f32::max)).fold(0.0f32, f32::max);
+    assert!(max <= BOUND, "op RGB differs from gsplat by {max}");
+    let grads = img.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+    let g: Vec<f32> = grads.get(&var).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+    assert!(g.iter().all(|v| v.is_finite()));
+    assert!(g.iter().filter(|v| **v != 0.0).count() > g.len() / 2, "most parameters of a visible scene get gradient");
+}

@@ -1,0 +1,65 @@
+//! Refinement through the differentiable rasterizer on the real capture
+//! (`../shared/data/colmap-figurine`, read in place), starting from its
+//! COLMAP points: held-out PSNR must rise; cancellation stops early.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use ttt_recon::dataset::open_dataset;
+use ttt_recon::metrics::psnr;
+use ttt_recon::prepare::{prepare, PrepareOptions};
+use ttt_recon::train::init::gaussians_from_points;
+use ttt_recon::train::{refine, RefineOptions, RefineView};
+use ttt_recon::GaussianSet;
+use ttt_render::diff::CpuDiffRenderer;
+use ttt_render::RenderSettings;
+use ttt_studio_tests::shared;
+
+const WHITE: RenderSettings = RenderSettings { background: [1.0; 3], sh_degree_cap: 3 };
+
+fn mean_psnr(scene: &GaussianSet, views: &[ttt_recon::prepare::PreparedView]) -> f64 {
+    views
+        .iter()
+        .map(|v| {
+            let img = ttt_render::cpu::render(scene, &v.camera, &WHITE);
+            let r: Vec<f32> = img.rgb.iter().flatten().copied().collect();
+            psnr(&r, v.rgb.as_raw())
+        })
+        .sum::<f64>()
+        / views.len() as f64
+}
+
+#[test]
+fn refining_colmap_points_raises_held_out_psnr() {
+    let ds = open_dataset(&shared("data/colmap-figurine")).unwrap();
+    let opts = PrepareOptions { resolution: (96, 64), ..PrepareOptions::default() };
+    let prepared = prepare(&ds, &opts, &|_, _| {}).unwrap();
+    let init = gaussians_from_points(&ds.points, 0);
+    assert_eq!(init.len(), 1443);
+    let views: Vec<RefineView> = prepared
+        .inputs
+        .iter()
+        .map(|v| RefineView { camera: v.camera, image: candle_core::Tensor::from_vec(v.rgb.as_raw().clone(), (64, 96, 3), &candle_core::Device::Cpu).unwrap() })
+        .collect();
+    let renderer = CpuDiffRenderer { settings: WHITE };
+    let mut steps_seen = 0;
+    let cancel = AtomicBool::new(false);
+    let result = refine(&init, &views, &renderer, &RefineOptions::new(60, 6.0), &mut |p| steps_seen = p.step, &cancel).unwrap();
+    assert_eq!((result.steps_done, steps_seen, result.cancelled), (60, 60, false));
+    let (before, after) = (mean_psnr(&init, &prepared.tests), mean_psnr(&result.scene, &prepared.tests));
+    eprintln!("held-out PSNR {before:.2} -> {after:.2} dB");
+    assert!(after > before + 3.0, "refinement must raise held-out PSNR clearly: {before:.2} -> {after:.2}");
+    let (first, last) = (result.losses[..5].iter().sum::<f32>(), result.losses[55..].iter().sum::<f32>());
+    assert!(last < first, "the training loss falls");
+
+    // Cancelling from the progress callback stops after that step, with what was done kept.
+    let cancel = AtomicBool::new(false);
+    let stopped = refine(&init, &views, &renderer, &RefineOptions::new(50, 6.0), &mut |p| {
+        if p.step == 3 {
+            cancel.store(true, Ordering::Relaxed);
+        }
+    }, &cancel)
+    .unwrap();
+    assert!(stopped.cancelled);
+    assert_eq!(stopped.steps_done, 3);
+    assert_ne!(stopped.scene, init);
+}
