@@ -213,7 +213,14 @@ pub fn eval_command(args: &ModelArgs, scene_path: Option<&Path>, json_out: &Path
                 pb.set_position(done as u64);
             })?;
             pb.finish_and_clear();
-            (scene, prepared, ttt_recon::pipeline::Timings { prepare_s: start.elapsed().as_secs_f64(), model_s: 0.0 }, resolution)
+            let prepare_s = start.elapsed().as_secs_f64();
+            let scene = if args.refine > 0 {
+                let refine = crate::refine_commands::RefineSettings { steps: args.refine, prune_every: 100, lr_scale: 1.0, seed: args.seed };
+                crate::refine_commands::run_refine(&scene, &prepared.inputs, &refine)?.scene
+            } else {
+                scene
+            };
+            (scene, prepared, ttt_recon::pipeline::Timings { prepare_s, model_s: 0.0 }, resolution)
         }
         (None, Some(checkpoint)) => {
             let rec = run_reconstruction(args, checkpoint, &dataset)?;
