@@ -129,6 +129,39 @@ pub enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Train tttLRM (procedural scenes by default) into a checkpoint folder; --resume continues it.
+    Train {
+        /// Checkpoint folder (model.safetensors, config.json, optimizer.safetensors, train_state.json, MODEL_CARD.md).
+        #[arg(long)]
+        out: PathBuf,
+        /// Continue the run in --out.
+        #[arg(long)]
+        resume: bool,
+        /// Steps to train in this run.
+        #[arg(long, default_value_t = 500)]
+        steps: usize,
+        /// Model config for a new run (default: the bundled small model's shape).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Train on this posed dataset instead of procedural scenes.
+        #[arg(long)]
+        data: Option<PathBuf>,
+        #[arg(long, default_value_t = 8)]
+        input_views: usize,
+        #[arg(long, default_value_t = 4)]
+        target_views: usize,
+        /// full, ar (random input counts in chunks), or mixed (alternating).
+        #[arg(long, default_value = "mixed")]
+        schedule: String,
+        /// Save a checkpoint every this many steps.
+        #[arg(long, default_value_t = 100)]
+        save_every: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Peak learning rate of a new run.
+        #[arg(long, default_value_t = 4e-4)]
+        lr: f64,
+    },
     /// Write the cameras of any supported dataset as opencv_cameras.json (original world frame).
     Cameras {
         /// Dataset folder (opencv_cameras.json, transforms.json or a COLMAP model).

@@ -5,6 +5,8 @@ pub mod cli;
 pub mod commands;
 pub mod pipeline_commands;
 pub mod refine_commands;
+pub mod train_command;
+pub mod train_data;
 pub mod worker;
 
 pub use app::{StudioApp, StudioOptions};

@@ -5,7 +5,7 @@ use std::sync::Arc;
 
 use clap::Parser;
 use ttt_studio::cli::{Cli, Command};
-use ttt_studio::{commands, pipeline_commands, refine_commands, StudioApp, StudioOptions};
+use ttt_studio::{commands, pipeline_commands, refine_commands, train_command, StudioApp, StudioOptions};
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
@@ -51,6 +51,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 json: json.as_deref(),
                 out: &out,
             })
+        }
+        Command::Train { out, resume, steps, config, data, input_views, target_views, schedule, save_every, seed, lr } => {
+            train_command::train_command(&train_command::TrainCommand { out, resume, steps, config, data, input_views, target_views, schedule, save_every, seed, lr })
         }
         Command::Cameras { input, out } => pipeline_commands::cameras_command(&input, &out),
         Command::DemoScene { out, count } => commands::demo_scene(&out, count),

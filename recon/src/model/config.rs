@@ -119,6 +119,26 @@ impl ModelConfig {
         self.d / self.attn_head_dim
     }
 
+    /// The config in the fixtures' `config.json` layout (which `from_file` reads back).
+    pub fn to_json(&self) -> Value {
+        let (h, w) = self.image_size.unwrap_or((0, 0));
+        serde_json::json!({"model_config_passed_to_tttLRM": {"model": {
+            "class_name": "model.model.tttLRM",
+            "image_size": h, "image_size_x": w, "patch_size": self.patch, "in_channels": self.in_channels,
+            "transformer": {"d": self.d, "n_layer": self.n_layer, "d_head": self.attn_head_dim},
+            "ttt_scan": match self.schedule { Schedule::Full => "full", Schedule::Ar => "ar" },
+            "miniupdate_views": self.miniupdate_views,
+            "block_config": [
+                {"type": "model.block.SelfAttention", "params": {"head_dim": self.attn_head_dim, "causal": false, "use_qk_norm": true}},
+                {"type": "model.lact_ttt.FastWeightGluMLPMultihead", "params": {"head_dim": self.lact_head_dim, "inter_multi": self.lact_inter_multi,
+                    "use_o_norm": true, "muon_update_steps": self.muon_steps, "base_lr": self.base_lr}},
+                {"type": "model.block.MLP", "params": {"inter_multi": self.mlp_inter_multi}},
+            ],
+            "gaussians": {"sh_degree": self.sh_degree, "prune_ratio": self.prune_keep, "random_ratio": self.prune_random},
+            "max_dist": self.max_dist, "max_scaling": self.max_scaling, "near_plane": self.near_plane,
+        }}})
+    }
+
     /// Reads a `.yaml`/`.yml` (official) or `.json` (fixture) config.
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
         let err = |message: String| ConfigError { path: path.to_path_buf(), message };
@@ -252,4 +272,20 @@ fn resolve_references(v: &Value, root: &Value, depth: usize) -> Result<Value, St
         Value::Object(o) => Value::Object(o.iter().map(|(k, x)| Ok((k.clone(), resolve_references(x, root, depth)?))).collect::<Result<_, String>>()?),
         other => other.clone(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn json_round_trip() {
+        let mut c = ModelConfig::new(96, 3, 32, 48, 2);
+        c.image_size = Some((64, 96));
+        c.schedule = Schedule::Ar;
+        c.miniupdate_views = 2;
+        c.sh_degree = 1;
+        let back = ModelConfig::from_value(&c.to_json()).unwrap();
+        assert_eq!(back, c);
+    }
 }

@@ -85,6 +85,11 @@ impl StateDict {
         Ok(t.clone())
     }
 
+    /// The tensors by name.
+    pub fn tensors(&self) -> &HashMap<String, Tensor> {
+        &self.tensors
+    }
+
     /// Names of the tensors.
     pub fn names(&self) -> impl Iterator<Item = &String> {
         self.tensors.keys()

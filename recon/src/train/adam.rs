@@ -16,6 +16,8 @@ pub struct AdamParam {
 pub struct Adam {
     pub params: Vec<AdamParam>,
     step: usize,
+    /// Decoupled weight decay (AdamW); 0 for plain Adam.
+    pub weight_decay: f64,
 }
 
 const BETA1: f64 = 0.9;
@@ -33,14 +35,47 @@ impl Adam {
                 Ok(AdamParam { var, lr, m, v })
             })
             .collect::<Result<Vec<_>>>()?;
-        Ok(Self { params, step: 0 })
+        Ok(Self { params, step: 0, weight_decay: 0.0 })
+    }
+
+    /// Steps taken so far.
+    pub fn steps(&self) -> usize {
+        self.step
+    }
+
+    /// The moments of parameter `i` (for checkpoints).
+    pub fn moments(&self, i: usize) -> (&Tensor, &Tensor) {
+        (&self.params[i].m, &self.params[i].v)
+    }
+
+    /// Restores moments and the step count from a checkpoint.
+    pub fn restore(&mut self, step: usize, moments: Vec<(Tensor, Tensor)>) -> Result<()> {
+        if moments.len() != self.params.len() {
+            candle_core::bail!("checkpoint has {} optimiser entries, the model {}", moments.len(), self.params.len());
+        }
+        for (p, (m, v)) in self.params.iter_mut().zip(moments) {
+            if m.dims() != p.var.dims() || v.dims() != p.var.dims() {
+                candle_core::bail!("optimiser state shape {:?} does not match {:?}", m.dims(), p.var.dims());
+            }
+            p.m = m;
+            p.v = v;
+        }
+        self.step = step;
+        Ok(())
     }
 
     /// One update from the gradients of a backward pass (missing gradients
     /// leave a tensor unchanged). One fused pass over each tensor's floats:
     /// a dozen tensor operations per step cost more than the update itself.
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
+        self.step_scaled(grads, 1.0, 1.0)
+    }
+
+    /// One update with every learning rate times `lr_scale` and every gradient
+    /// times `grad_scale` (for schedules and clipping).
+    pub fn step_scaled(&mut self, grads: &GradStore, lr_scale: f64, grad_scale: f64) -> Result<()> {
         self.step += 1;
+        let wd = self.weight_decay;
         let bc1 = 1.0 - BETA1.powi(self.step as i32);
         let bc2 = 1.0 - BETA2.powi(self.step as i32);
         for p in &mut self.params {
@@ -51,18 +86,31 @@ impl Adam {
             let g: Vec<f32> = g.flatten_all()?.to_vec1()?;
             let mut m: Vec<f32> = p.m.flatten_all()?.to_vec1()?;
             let mut v: Vec<f32> = p.v.flatten_all()?.to_vec1()?;
-            let (b1, b2, lr) = (BETA1 as f32, BETA2 as f32, p.lr as f32);
+            let (b1, b2, lr) = (BETA1 as f32, BETA2 as f32, (p.lr * lr_scale) as f32);
+            let (gs, decay) = (grad_scale as f32, (1.0 - p.lr * lr_scale * wd) as f32);
             let (c1, c2) = (bc1 as f32, bc2 as f32);
             for i in 0..x.len() {
-                m[i] = b1 * m[i] + (1.0 - b1) * g[i];
-                v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
-                x[i] -= lr * (m[i] / c1) / ((v[i] / c2).sqrt() + EPS as f32);
+                let gi = g[i] * gs;
+                m[i] = b1 * m[i] + (1.0 - b1) * gi;
+                v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
+                x[i] = x[i] * decay - lr * (m[i] / c1) / ((v[i] / c2).sqrt() + EPS as f32);
             }
             p.var.set(&Tensor::from_vec(x, shape.clone(), &device)?)?;
             p.m = Tensor::from_vec(m, shape.clone(), &device)?;
             p.v = Tensor::from_vec(v, shape, &device)?;
         }
         Ok(())
+    }
+
+    /// The global L2 norm of the gradients of all parameters.
+    pub fn grad_norm(&self, grads: &GradStore) -> Result<f64> {
+        let mut sum = 0.0f64;
+        for p in &self.params {
+            if let Some(g) = grads.get(&p.var) {
+                sum += g.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
+            }
+        }
+        Ok(sum.sqrt())
     }
 
     /// Keeps rows `keep` (dimension 0) of every tensor and its moments.

@@ -7,7 +7,10 @@
 pub mod adam;
 pub mod init;
 pub mod losses;
+pub mod lrm;
 pub mod packed;
+pub mod procedural;
 pub mod refine;
+pub mod trainer;
 
 pub use refine::{refine, DifferentiableRenderer, RefineOptions, RefineProgress, RefineResult, RefineView};

@@ -1,0 +1,73 @@
+//! Training tttLRM end to end: gradients reach every weight through the LaCT
+//! updates, attention, decoder and rasterizer, for both schedules; a short
+//! run lowers the loss and a checkpoint resumes exactly.
+
+use std::sync::atomic::AtomicBool;
+
+use ttt_recon::model::random_init::random_state_dict;
+use ttt_recon::model::{ModelConfig, Schedule};
+use ttt_recon::train::losses::LossWeights;
+use ttt_recon::train::lrm::{sample_loss, TrainableModel};
+use ttt_recon::train::trainer::{TrainOptions, Trainer};
+use ttt_render::diff::CpuDiffRenderer;
+use ttt_studio::train_data::{TrainData, WHITE};
+
+fn tiny_config() -> ModelConfig {
+    let mut c = ModelConfig::new(32, 2, 16, 32, 2);
+    c.image_size = Some((16, 24));
+    c.miniupdate_views = 2;
+    c
+}
+
+#[test]
+fn every_weight_gets_a_gradient_in_both_schedules() {
+    let config = tiny_config();
+    let weights = random_state_dict(&config, 1, &candle_core::Device::Cpu).unwrap();
+    let model = TrainableModel::from_state_dict(config, &weights).unwrap();
+    let data = TrainData::Procedural { seed: 5 };
+    let sample = data.sample(0, 4, 2, (24, 16)).unwrap();
+    let renderer = CpuDiffRenderer { settings: WHITE };
+    for schedule in [Schedule::Full, Schedule::Ar] {
+        let m = model.model().unwrap();
+        let (loss, _) = sample_loss(&m, &sample, schedule, &renderer, &LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0 }).unwrap();
+        let grads = loss.backward().unwrap();
+        let mut dead = Vec::new();
+        for (name, var) in &model.vars {
+            let g = grads.get(var).map(|g| g.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap()).unwrap_or(0.0);
+            if !(g > 0.0 && g.is_finite()) {
+                dead.push(name.clone());
+            }
+        }
+        assert!(dead.is_empty(), "{schedule:?}: no gradient for {dead:?}");
+    }
+}
+
+#[test]
+fn a_short_run_learns_and_resumes_exactly() {
+    let dir = std::env::temp_dir().join(format!("ttt-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let config = tiny_config();
+    let weights = random_state_dict(&config, 2, &candle_core::Device::Cpu).unwrap();
+    let options = TrainOptions { total_steps: 40, peak_lr: 3e-3, warmup_steps: 5, ..TrainOptions::default() };
+    let renderer = CpuDiffRenderer { settings: WHITE };
+    let loss = LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0 };
+    // The same scene every step, so the loss must fall.
+    let data = TrainData::Procedural { seed: 9 };
+    let mut sample = |_step: usize| data.sample(0, 4, 2, (24, 16));
+    let cancel = AtomicBool::new(false);
+    let mut a = Trainer::new(config, &weights, options).unwrap();
+    a.train(20, &mut |_| Schedule::Full, &mut sample, &renderer, &loss, &mut |_| {}, &cancel).unwrap();
+    a.save(&dir).unwrap();
+    let h = &a.state.history;
+    let first: f32 = h[..3].iter().map(|e| e.loss).sum();
+    let last: f32 = h[17..].iter().map(|e| e.loss).sum();
+    assert!(last < 0.8 * first, "loss {first} -> {last}");
+    // Resume and continue in lockstep with the original run.
+    let mut b = Trainer::resume(&dir).unwrap();
+    assert_eq!(b.state.step, 20);
+    a.train(3, &mut |_| Schedule::Full, &mut sample, &renderer, &loss, &mut |_| {}, &cancel).unwrap();
+    b.train(3, &mut |_| Schedule::Full, &mut sample, &renderer, &loss, &mut |_| {}, &cancel).unwrap();
+    let (la, lb): (Vec<f32>, Vec<f32>) = (a.state.history[20..].iter().map(|e| e.loss).collect(), b.state.history[20..].iter().map(|e| e.loss).collect());
+    assert_eq!(la, lb, "a resumed run must continue exactly");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
