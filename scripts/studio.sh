@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# Builds ttt-studio and opens the viewer on the bundled demo scene (or runs the
-# arguments given, e.g. `scripts/studio.sh view my.ply` or `scripts/studio.sh render ...`).
+# Builds ttt-studio, reconstructs the bundled procedural scene
+# (assets/scenes/procedural-objects) with the bundled model and opens the
+# viewer on the result; or runs the arguments given, e.g.
+# `scripts/studio.sh view my.ply` or `scripts/studio.sh reconstruct ...`.
 #
 # It builds with `cargo test --no-run` so that this command and the test
 # command (scripts/test.sh) share one build: a plain `cargo run` resolves
@@ -9,7 +11,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup-system.sh
 cargo test --workspace --locked --no-run
+bin="${CARGO_TARGET_DIR:-target}/debug/ttt-studio"
 if (( $# == 0 )); then
-  set -- view assets/demo.ply
+  out="${CARGO_TARGET_DIR:-target}/bundled-reconstruction.ply"
+  "$bin" reconstruct --input assets/scenes/procedural-objects --out "$out"
+  set -- view "$out"
 fi
-exec "${CARGO_TARGET_DIR:-target}/debug/ttt-studio" "$@"
+exec "$bin" "$@"

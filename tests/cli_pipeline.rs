@@ -178,9 +178,10 @@ fn bad_datasets_fail_cleanly_naming_the_file() {
     // Options the pipeline cannot use.
     write(&good);
     assert_clean_failure(&studio(&["reconstruct", "--input", s(&dir), "--checkpoint", s(&checkpoint()), "--resolution", "30x48", "--out", s(&out)]), &["30", "patch size 8"]);
-    assert_clean_failure(&studio(&["reconstruct", "--input", s(&dir), "--out", s(&out)]), &["--checkpoint"]);
-    assert_clean_failure(&studio(&["eval", "--input", s(&dir), "--json", s(&dir.join("m.json"))]), &["--checkpoint", "--scene"]);
     assert!(!out.exists(), "a failed run must not leave a scene behind");
+    // Without --checkpoint the bundled model runs.
+    let o = studio(&["reconstruct", "--input", s(&dir), "--out", s(&out)]);
+    assert!(o.status.success() && stderr(&o).contains("bundled"), "{}", stderr(&o));
 }
 
 #[test]
@@ -210,4 +211,38 @@ fn refine_from_colmap_points_and_after_reconstruct() {
     std::fs::write(syn.join("opencv_cameras.json"), serde_json::to_string(&cams).unwrap()).unwrap();
     assert_clean_failure(&studio(&["refine", "--input", s(&syn), "--from-points", "--out", s(&dir.join("x.ply"))]), &["no sparse points"]);
     assert_clean_failure(&studio(&["refine", "--input", s(&syn), "--out", s(&dir.join("x.ply"))]), &["--scene"]);
+}
+
+#[test]
+fn train_resume_and_model_card_from_the_command_line() {
+    let dir = scratch("train");
+    let mut cfg = ttt_recon::model::ModelConfig::new(32, 1, 16, 32, 1);
+    cfg.image_size = Some((16, 24));
+    let cfg_path = dir.join("tiny.json");
+    std::fs::write(&cfg_path, serde_json::to_string(&cfg.to_json()).unwrap()).unwrap();
+    let ckpt = dir.join("ckpt");
+    let o = studio(&["train", "--out", s(&ckpt), "--config", s(&cfg_path), "--steps", "2", "--save-every", "1", "--input-views", "4", "--target-views", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in ["model.safetensors", "config.json", "optimizer.safetensors", "train_state.json", "MODEL_CARD.md"] {
+        assert!(ckpt.join(f).is_file(), "{f} missing");
+    }
+    // A second run without --resume refuses to overwrite; with it, continues and adds a row.
+    assert_clean_failure(&studio(&["train", "--out", s(&ckpt), "--steps", "1"]), &["--resume"]);
+    let o = studio(&["train", "--out", s(&ckpt), "--resume", "--steps", "1", "--input-views", "4", "--target-views", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let card = std::fs::read_to_string(ckpt.join("MODEL_CARD.md")).unwrap();
+    assert!(card.contains("| 0 | 2 |") && card.contains("| 2 | 3 |"), "{card}");
+    let state: serde_json::Value = serde_json::from_slice(&std::fs::read(ckpt.join("train_state.json")).unwrap()).unwrap();
+    assert_eq!(state["step"], 3);
+    // The trained checkpoint reconstructs a procedural dataset written by the CLI.
+    let scene = dir.join("scene");
+    let o = studio(&["procedural", "--out", s(&scene), "--views", "6", "--resolution", "32x48"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = dir.join("r.ply");
+    let o = studio(&["reconstruct", "--input", s(&scene), "--checkpoint", s(&ckpt.join("model.safetensors")), "--out", s(&out)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = studio(&["model-card", "--dir", s(&ckpt), "--scenes", "1", "--refine", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let card = std::fs::read_to_string(ckpt.join("MODEL_CARD.md")).unwrap();
+    assert!(card.contains("## Metrics at step 3") && card.contains("Predict&Merge"), "{card}");
 }

@@ -162,6 +162,35 @@ pub enum Command {
         #[arg(long, default_value_t = 4e-4)]
         lr: f64,
     },
+    /// Score a checkpoint folder on the procedural test set (and a real dataset) and append it to its MODEL_CARD.md.
+    ModelCard {
+        /// Checkpoint folder (default: the bundled model's, assets/models/tttlrm-small).
+        #[arg(long)]
+        dir: Option<PathBuf>,
+        #[arg(long, default_value_t = 8)]
+        scenes: usize,
+        /// Also score feed-forward + this many refine steps.
+        #[arg(long, default_value_t = 20)]
+        refine: usize,
+        /// A real posed dataset to score as well.
+        #[arg(long)]
+        real: Option<PathBuf>,
+    },
+    /// Write a procedural scene as a posed dataset (PNG images + opencv_cameras.json).
+    Procedural {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 77)]
+        seed: u64,
+        /// Which scene of the seed's sequence (every third is a room).
+        #[arg(long, default_value_t = 0)]
+        index: u64,
+        #[arg(long, default_value_t = 12)]
+        views: usize,
+        /// Image size as HxW.
+        #[arg(long, default_value = "128x192", value_parser = parse_resolution)]
+        resolution: (u32, u32),
+    },
     /// Write the cameras of any supported dataset as opencv_cameras.json (original world frame).
     Cameras {
         /// Dataset folder (opencv_cameras.json, transforms.json or a COLMAP model).
@@ -239,7 +268,7 @@ pub struct ModelArgs {
     /// Dataset folder (opencv_cameras.json, transforms.json or a COLMAP model).
     #[arg(long)]
     pub input: PathBuf,
-    /// Model weights (.safetensors, or an official PyTorch .pt).
+    /// Model weights (.safetensors, or an official PyTorch .pt); default: the bundled tttlrm-small.
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,
     /// Model config (official .yaml or config.json); default: config.json or config.yaml beside the checkpoint.

@@ -1,9 +1,11 @@
 //! `ttt-studio`: the desktop workbench (eframe) and its command line.
 
 pub mod app;
+pub mod bundled;
 pub mod cli;
 pub mod commands;
 pub mod pipeline_commands;
+pub mod model_eval;
 pub mod refine_commands;
 pub mod train_command;
 pub mod train_data;

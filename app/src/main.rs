@@ -55,6 +55,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Train { out, resume, steps, config, data, input_views, target_views, schedule, save_every, seed, lr } => {
             train_command::train_command(&train_command::TrainCommand { out, resume, steps, config, data, input_views, target_views, schedule, save_every, seed, lr })
         }
+        Command::ModelCard { dir, scenes, refine, real } => {
+            let dir = dir.unwrap_or_else(ttt_studio::bundled::checkpoint_dir);
+            train_command::model_card_command(&dir, scenes, refine, real.as_deref())
+        }
+        Command::Procedural { out, seed, index, views, resolution } => train_command::procedural_command(&out, seed, index, views, resolution),
         Command::Cameras { input, out } => pipeline_commands::cameras_command(&input, &out),
         Command::DemoScene { out, count } => commands::demo_scene(&out, count),
         Command::Forward { checkpoint, config, inputs, out, schedule, ns_precision } => {

@@ -53,14 +53,23 @@ fn find_config(args: &ModelArgs, checkpoint: &Path) -> Result<PathBuf> {
         .with_context(|| format!("{}: no config.json or config.yaml beside the checkpoint; give one with --config", checkpoint.display()))
 }
 
-/// Loads the model with the CLI's overrides applied to its config.
-fn load_model(args: &ModelArgs, checkpoint: &Path) -> Result<Arc<TttLrm>> {
+/// Loads the model (the bundled one without a checkpoint) with the CLI's overrides applied.
+fn load_model(args: &ModelArgs, checkpoint: Option<&Path>) -> Result<Arc<TttLrm>> {
+    if args.chunk == Some(0) {
+        bail!("--chunk must be at least 1");
+    }
+    let chunk = args.chunk;
+    let Some(checkpoint) = checkpoint else {
+        eprintln!("model: the bundled tttlrm-small (give --checkpoint for another)");
+        return crate::bundled::load(|c| {
+            if let Some(k) = chunk {
+                c.miniupdate_views = k;
+            }
+        });
+    };
     let device = candle_core::Device::Cpu;
     let mut config = ModelConfig::from_file(&find_config(args, checkpoint)?)?;
-    if let Some(k) = args.chunk {
-        if k == 0 {
-            bail!("--chunk must be at least 1");
-        }
+    if let Some(k) = chunk {
         config.miniupdate_views = k;
     }
     let weights = StateDict::load(checkpoint, &device)?;
@@ -91,7 +100,7 @@ fn model_resolution(args: &ModelArgs, model: &TttLrm) -> Result<(u32, u32)> {
 }
 
 /// A reconstruction and its timings, for `reconstruct` and `eval`.
-fn run_reconstruction(args: &ModelArgs, checkpoint: &Path, dataset: &Dataset) -> Result<ttt_recon::pipeline::Reconstruction> {
+fn run_reconstruction(args: &ModelArgs, checkpoint: Option<&Path>, dataset: &Dataset) -> Result<ttt_recon::pipeline::Reconstruction> {
     let model = load_model(args, checkpoint)?;
     let resolution = model_resolution(args, &model)?;
     let schedule = match args.schedule {
@@ -142,9 +151,8 @@ fn run_reconstruction(args: &ModelArgs, checkpoint: &Path, dataset: &Dataset) ->
 /// `ttt-studio reconstruct`.
 pub fn reconstruct_command(args: &ModelArgs, out: &Path) -> Result<()> {
     ttt_recon::scene_file::SceneFormat::from_path(out)?;
-    let checkpoint = args.checkpoint.as_deref().context("reconstruct needs --checkpoint (the model weights)")?;
     let dataset = open(&args.input)?;
-    let rec = run_reconstruction(args, checkpoint, &dataset)?;
+    let rec = run_reconstruction(args, args.checkpoint.as_deref(), &dataset)?;
     write_scene(out, &rec.scene)?;
     eprintln!("wrote {} ({} Gaussians, SH degree {})", out.display(), rec.scene.len(), rec.scene.sh_degree);
     Ok(())
@@ -222,12 +230,11 @@ pub fn eval_command(args: &ModelArgs, scene_path: Option<&Path>, json_out: &Path
             };
             (scene, prepared, ttt_recon::pipeline::Timings { prepare_s, model_s: 0.0 }, resolution)
         }
-        (None, Some(checkpoint)) => {
+        (None, checkpoint) => {
             let rec = run_reconstruction(args, checkpoint, &dataset)?;
             let resolution = (rec.prepared.inputs[0].camera.width, rec.prepared.inputs[0].camera.height);
             (rec.scene, rec.prepared, rec.timings, resolution)
         }
-        (None, None) => bail!("eval needs --checkpoint (reconstruct, then score) or --scene (score an existing scene)"),
     };
     if prepared.tests.is_empty() {
         bail!("{}: no held-out views to score", dataset.source.display());
@@ -240,7 +247,7 @@ pub fn eval_command(args: &ModelArgs, scene_path: Option<&Path>, json_out: &Path
     let report = serde_json::json!({
         "dataset": dataset.source.display().to_string(),
         "format": dataset.format.to_string(),
-        "checkpoint": scene_path.is_none().then(|| args.checkpoint.as_ref().map(|p| p.display().to_string())).flatten(),
+        "checkpoint": scene_path.is_none().then(|| args.checkpoint.as_ref().map_or_else(|| "bundled:tttlrm-small".to_string(), |p| p.display().to_string())),
         "scene": scene_path.map(|p| p.display().to_string()),
         "resolution": {"width": resolution.0, "height": resolution.1},
         "background": WHITE,

@@ -10,7 +10,7 @@ use anyhow::{bail, Context, Result};
 use ttt_recon::model::random_init::random_state_dict;
 use ttt_recon::model::{ModelConfig, Schedule};
 use ttt_recon::train::losses::LossWeights;
-use ttt_recon::train::trainer::{TrainOptions, Trainer};
+use ttt_recon::train::trainer::{RunRecord, TrainOptions, Trainer};
 use ttt_render::diff::CpuDiffRenderer;
 
 use crate::train_data::{TrainData, WHITE};
@@ -79,6 +79,19 @@ pub fn train_command(c: &TrainCommand) -> Result<()> {
         }
     };
     let start_step = trainer.state.step;
+    if trainer.state.runs.is_empty() && start_step > 0 {
+        // A checkpoint from before runs were recorded: one row from its history.
+        let wall = trainer.state.history.iter().map(|e| e.seconds).sum();
+        trainer.state.runs.push(RunRecord { from_step: 0, to_step: start_step, recipe: "earlier run (mixed, 8 in, 4 targets, procedural)".into(), wall_seconds: wall, hardware: hardware() });
+    }
+    let data_name = c.data.as_ref().map(|d| d.display().to_string()).unwrap_or_else(|| "procedural".into());
+    trainer.state.runs.push(RunRecord {
+        from_step: start_step,
+        to_step: start_step,
+        recipe: format!("{}, {} in, {} targets, {data_name}", c.schedule, c.input_views, c.target_views),
+        wall_seconds: 0.0,
+        hardware: hardware(),
+    });
     eprintln!(
         "training {} parameters ({}x{}, {} views in, {} targets) from step {start_step} for {} steps",
         trainer.model.parameter_count(),
@@ -118,49 +131,140 @@ pub fn train_command(c: &TrainCommand) -> Result<()> {
             &cancel,
         )?;
         done += n;
+        let step = trainer.state.step;
+        if let Some(run) = trainer.state.runs.last_mut() {
+            run.to_step = step;
+            run.wall_seconds = started.elapsed().as_secs_f64();
+        }
         trainer.save(&c.out)?;
+        write_card(&c.out, &trainer)?;
     }
     pb.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
-    let recent: Vec<_> = trainer.state.history.iter().rev().take(50).collect();
-    let mean_psnr = recent.iter().map(|e| e.psnr as f64).sum::<f64>() / recent.len().max(1) as f64;
-    eprintln!("trained {} steps in {wall:.0} s; last 50 steps mean training PSNR {mean_psnr:.2} dB; saved {}", c.steps, c.out.display());
-    append_card(&c.out, &trainer, c, start_step, wall, mean_psnr)?;
+    eprintln!("trained {} steps in {wall:.0} s; last 50 steps mean training PSNR {:.2} dB; saved {}", c.steps, recent_psnr(&trainer, trainer.state.step), c.out.display());
     Ok(())
 }
 
-/// Appends this run to MODEL_CARD.md (creating it with the model's description first).
-fn append_card(dir: &Path, t: &Trainer, c: &TrainCommand, from: usize, wall: f64, mean_psnr: f64) -> Result<()> {
+fn hardware() -> String {
+    format!("{} CPU threads", rayon::current_num_threads())
+}
+
+/// Mean training PSNR of the 50 steps before `step`.
+fn recent_psnr(t: &Trainer, step: usize) -> f64 {
+    let recent: Vec<_> = t.state.history.iter().filter(|e| e.step <= step).rev().take(50).collect();
+    recent.iter().map(|e| e.psnr as f64).sum::<f64>() / recent.len().max(1) as f64
+}
+
+/// Rewrites MODEL_CARD.md: the model's description and the runs table from
+/// the training state; metrics sections already in the card are kept.
+fn write_card(dir: &Path, t: &Trainer) -> Result<()> {
     let card = dir.join("MODEL_CARD.md");
     let cfg = &t.model.config;
-    let mut text = std::fs::read_to_string(&card).unwrap_or_else(|_| {
-        let (h, w) = cfg.image_size.unwrap_or((0, 0));
-        let tokens = (h / cfg.patch) * (w / cfg.patch);
-        // Multiply-adds per token of the dense layers (attention and LaCT projections, MLP,
-        // fast-weight apply), times 2 for FLOPs; attention scores are extra.
-        let per_token = cfg.n_layer * (4 * cfg.d * cfg.d + 4 * cfg.d * cfg.d + 2 * cfg.mlp_inter_multi * cfg.d * cfg.d + 3 * cfg.d * cfg.lact_hidden());
-        format!(
-            "# tttLRM small (ttt-studio bundled model)\n\n\
-             - Architecture: tttLRM as the official code (`recon/src/model`), d {}, {} layers, attention head {}, \
-             LaCT head {} (x{} hidden), patch {}, SH degree {}, {}x{} images ({tokens} tokens per view).\n\
-             - Parameters: {} ({:.1} MB as float32).\n\
-             - Compute: about {:.1} MFLOPs per view in the dense layers ({} tokens x 2 x {} multiply-adds).\n\
-             - Data: procedural scenes (`recon/src/train/procedural.rs`: textured spheres, boxes and cylinders on a \
-             ground disc with orbiting cameras, and textured rooms with forward-moving cameras; baked Lambert light), \
-             rendered on white by the project's CPU rasterizer. Inputs are views spread along each trajectory, targets the others.\n\
-             - Loss: L2 on the target renders. Optimiser: AdamW (warm-up, cosine decay, weight decay 0.05, global-norm clip 1).\n\n\
-             ## Runs\n\n| from step | to step | schedule | inputs | targets | wall | hardware | last-50 train PSNR |\n| ---: | ---: | --- | ---: | ---: | ---: | --- | ---: |\n",
-            cfg.d, cfg.n_layer, cfg.attn_head_dim, cfg.lact_head_dim, cfg.lact_inter_multi, cfg.patch, cfg.sh_degree, w, h,
-            t.model.parameter_count(), t.model.parameter_count() as f64 * 4.0 / 1e6,
-            2.0 * tokens as f64 * per_token as f64 / 1e6, tokens, per_token
-        )
-    });
-    let hw = format!("{} CPU threads", rayon::current_num_threads());
-    let data = c.data.as_ref().map(|d| d.display().to_string()).unwrap_or_else(|| "procedural".into());
-    text.push_str(&format!(
-        "| {from} | {} | {} | {} | {} | {wall:.0} s | {hw}, {data} | {mean_psnr:.2} dB |\n",
-        t.state.step, c.schedule, c.input_views, c.target_views
-    ));
+    let old = std::fs::read_to_string(&card).unwrap_or_default();
+    let metrics = old.find("\n## Metrics").map(|i| old[i..].to_string()).unwrap_or_default();
+    let (h, w) = cfg.image_size.unwrap_or((0, 0));
+    let tokens = (h / cfg.patch) * (w / cfg.patch);
+    // Multiply-adds per token of the dense layers (attention and LaCT projections, MLP,
+    // fast-weight apply), times 2 for FLOPs; attention scores and the LaCT update are extra.
+    let per_token = cfg.n_layer * (4 * cfg.d * cfg.d + 4 * cfg.d * cfg.d + 2 * cfg.mlp_inter_multi * cfg.d * cfg.d + 3 * cfg.d * cfg.lact_hidden());
+    let mut text = format!(
+        "# tttLRM small (ttt-studio bundled model)\n\n\
+         - Architecture: tttLRM as the official code (`recon/src/model`), d {}, {} layers, attention head {}, \
+         LaCT head {} (x{} hidden), patch {}, SH degree {}, {}x{} images ({tokens} tokens per view).\n\
+         - Parameters: {} ({:.1} MB as float32).\n\
+         - Compute: about {:.1} MFLOPs per view in the dense layers ({} tokens x 2 x {} multiply-adds).\n\
+         - Data: procedural scenes (`recon/src/train/procedural.rs`: textured spheres, boxes and cylinders on a \
+         ground disc with orbiting cameras, and textured rooms with forward-moving cameras; baked Lambert light), \
+         rendered on white by the project's CPU rasterizer. Inputs are views spread along each trajectory, targets the others.\n\
+         - Loss: L2 on the target renders. Optimiser: AdamW (peak lr {}, {} warm-up steps, cosine to {}x over {} steps, \
+         weight decay {}, global-norm clip {}). Schedules: `mixed` alternates `full` steps and `ar` steps with 4 or 8 input views in 4-view chunks.\n\
+         - Continue training: `ttt-studio train --out assets/models/tttlrm-small --resume --steps N` (appends a row below).\n\n\
+         ## Runs\n\n| from step | to step | recipe | wall | hardware | train PSNR (last 50 steps) |\n| ---: | ---: | --- | ---: | --- | ---: |\n",
+        cfg.d, cfg.n_layer, cfg.attn_head_dim, cfg.lact_head_dim, cfg.lact_inter_multi, cfg.patch, cfg.sh_degree, w, h,
+        t.model.parameter_count(), t.model.parameter_count() as f64 * 4.0 / 1e6,
+        2.0 * tokens as f64 * per_token as f64 / 1e6, tokens, per_token,
+        t.state.options.peak_lr, t.state.options.warmup_steps, t.state.options.min_lr_ratio, t.state.options.total_steps,
+        t.state.options.weight_decay, t.state.options.clip_norm,
+    );
+    for r in &t.state.runs {
+        text.push_str(&format!(
+            "| {} | {} | {} | {:.0} s | {} | {:.2} dB |\n",
+            r.from_step, r.to_step, r.recipe, r.wall_seconds, r.hardware, recent_psnr(t, r.to_step)
+        ));
+    }
+    text.push_str(&metrics);
     ttt_recon::atomic_write::write_atomic(&card, |w| std::io::Write::write_all(w, text.as_bytes()))?;
+    Ok(())
+}
+
+/// `ttt-studio model-card`: scores a checkpoint folder's model on the
+/// procedural test set and on a real dataset and appends the numbers to its MODEL_CARD.md.
+pub fn model_card_command(dir: &Path, scenes: usize, refine_steps: usize, real: Option<&Path>) -> Result<()> {
+    let config = ModelConfig::from_file(&dir.join("config.json"))?;
+    let weights = ttt_recon::model::StateDict::load(&dir.join("model.safetensors"), &candle_core::Device::Cpu)?;
+    let model = std::sync::Arc::new(ttt_recon::model::TttLrm::from_state_dict(config, &weights, &candle_core::Device::Cpu)?);
+    let state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("train_state.json"))?)?;
+    let step = state["step"].as_u64().unwrap_or(0);
+    let start = Instant::now();
+    let s = crate::model_eval::procedural_test_set(&model, scenes, refine_steps)?;
+    let mut text = format!(
+        "\n## Metrics at step {step}\n\nProcedural test set: {scenes} scenes (seed {}), 8 input views and 4 held-out views each, \
+         {}x{}, PSNR / SSIM on the held-out views (white background):\n\n| reconstruction | PSNR | SSIM |\n| --- | ---: | ---: |\n\
+         | feed-forward (full) | {:.2} dB | {:.4} |\n| streaming, 4-view chunks, regenerate | {:.2} dB | {:.4} |\n\
+         | streaming, 4-view chunks, Predict&Merge | {:.2} dB | {:.4} |\n",
+        crate::model_eval::TEST_SEED,
+        model.config.image_size.map_or(0, |s| s.1),
+        model.config.image_size.map_or(0, |s| s.0),
+        s.feed_forward.0, s.feed_forward.1, s.regenerate.0, s.regenerate.1, s.predict_merge.0, s.predict_merge.1
+    );
+    if refine_steps > 0 {
+        text.push_str(&format!("| feed-forward + {refine_steps} refine steps | {:.2} dB | {:.4} |\n", s.refined.0, s.refined.1));
+    }
+    if let Some(real) = real {
+        let ds = crate::pipeline_commands::open(real)?;
+        let (h, w) = model.config.image_size.unwrap_or((64, 96));
+        let opts = ttt_recon::pipeline::ReconstructOptions {
+            prepare: ttt_recon::prepare::PrepareOptions { resolution: (w as u32, h as u32), ..Default::default() },
+            schedule: ttt_recon::model::Schedule::Full,
+            merge: None,
+            prune: false,
+        };
+        let rec = ttt_recon::pipeline::reconstruct(&model, &ds, &opts, &|_| {})?;
+        let scores = crate::pipeline_commands::score(&rec.scene, &rec.prepared.tests, None)?;
+        let n = scores.len().max(1) as f64;
+        text.push_str(&format!(
+            "\n{}: {} inputs, held-out every 8th frame ({} views) at {w}x{h}: feed-forward PSNR {:.2} dB, SSIM {:.4}.\n",
+            real.display(),
+            rec.prepared.inputs.len(),
+            scores.len(),
+            scores.iter().map(|v| v.psnr).sum::<f64>() / n,
+            scores.iter().map(|v| v.ssim).sum::<f64>() / n
+        ));
+    }
+    text.push_str(&format!("\n(Scored by `ttt-studio model-card` in {:.0} s.)\n", start.elapsed().as_secs_f64()));
+    eprint!("{text}");
+    let card = dir.join("MODEL_CARD.md");
+    let mut all = std::fs::read_to_string(&card).unwrap_or_default();
+    all.push_str(&text);
+    ttt_recon::atomic_write::write_atomic(&card, |w| std::io::Write::write_all(w, all.as_bytes()))?;
+    Ok(())
+}
+
+/// `ttt-studio procedural`: one procedural scene as a posed image folder.
+pub fn procedural_command(out: &Path, seed: u64, index: u64, views: usize, (h, w): (u32, u32)) -> Result<()> {
+    if views < 2 {
+        bail!("--views must be at least 2");
+    }
+    std::fs::create_dir_all(out.join("images")).with_context(|| format!("{}: cannot create", out.display()))?;
+    let rendered = crate::train_data::procedural_views(seed, index, views, (w, h));
+    let mut frames = Vec::with_capacity(rendered.len());
+    for v in &rendered {
+        let name = format!("images/{:03}.png", v.frame);
+        let png = image::RgbImage::from_fn(w, h, |x, y| image::Rgb(v.rgb.get_pixel(x, y).0.map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8)));
+        png.save(out.join(&name)).with_context(|| format!("{}: cannot write", out.join(&name).display()))?;
+        frames.push((name, v.camera));
+    }
+    ttt_recon::cameras_json::write_cameras_json(&out.join("opencv_cameras.json"), &frames)?;
+    eprintln!("wrote {} ({} views of procedural scene {index} of seed {seed}, {w}x{h})", out.display(), frames.len());
     Ok(())
 }

@@ -62,6 +62,17 @@ pub struct LogEntry {
     pub seconds: f64,
 }
 
+/// One invocation of training (for the model card).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunRecord {
+    pub from_step: usize,
+    pub to_step: usize,
+    /// Schedule, input and target views, data source, as the command gave them.
+    pub recipe: String,
+    pub wall_seconds: f64,
+    pub hardware: String,
+}
+
 /// What a checkpoint's `train_state.json` holds.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainState {
@@ -70,6 +81,9 @@ pub struct TrainState {
     pub history: Vec<LogEntry>,
     /// Wall seconds of training so far, all runs.
     pub seconds: f64,
+    /// The runs that made this checkpoint.
+    #[serde(default)]
+    pub runs: Vec<RunRecord>,
 }
 
 /// A model being trained.
@@ -87,7 +101,7 @@ impl Trainer {
         let names: Vec<String> = model.vars.keys().cloned().collect();
         let mut opt = Adam::new(model.vars.values().map(|v| (v.clone(), options.peak_lr)).collect())?;
         opt.weight_decay = options.weight_decay;
-        Ok(Self { model, state: TrainState { step: 0, options, history: Vec::new(), seconds: 0.0 }, names, opt })
+        Ok(Self { model, state: TrainState { step: 0, options, history: Vec::new(), seconds: 0.0, runs: Vec::new() }, names, opt })
     }
 
     /// Resumes from a checkpoint folder written by `save`.
