@@ -161,6 +161,9 @@ pub enum Command {
         /// Peak learning rate of a new run.
         #[arg(long, default_value_t = 4e-4)]
         lr: f64,
+        /// Length of the cosine schedule (default: --steps for a new run; kept on --resume unless given).
+        #[arg(long)]
+        total_steps: Option<usize>,
     },
     /// Score a checkpoint folder on the procedural test set (and a real dataset) and append it to its MODEL_CARD.md.
     ModelCard {

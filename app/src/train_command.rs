@@ -36,6 +36,7 @@ pub struct TrainCommand {
     pub save_every: usize,
     pub seed: u64,
     pub lr: f64,
+    pub total_steps: Option<usize>,
 }
 
 fn schedule_of(name: &str, step: usize) -> Schedule {
@@ -65,9 +66,12 @@ pub fn train_command(c: &TrainCommand) -> Result<()> {
             bail!("the config must give an image size (image_size, image_size_x)");
         }
         let weights = random_state_dict(&config, c.seed, &candle_core::Device::Cpu)?;
-        let options = TrainOptions { total_steps: c.steps.max(1), peak_lr: c.lr, seed: c.seed, ..TrainOptions::default() };
+        let options = TrainOptions { total_steps: c.total_steps.unwrap_or(c.steps).max(1), peak_lr: c.lr, seed: c.seed, ..TrainOptions::default() };
         Trainer::new(config, &weights, options)?
     };
+    if let (true, Some(total)) = (c.resume, c.total_steps) {
+        trainer.state.options.total_steps = total.max(1);
+    }
     let (h, w) = trainer.model.config.image_size.context("the config gives no image size")?;
     let resolution = (w as u32, h as u32);
     let data = match &c.data {

@@ -34,34 +34,34 @@ fn gaussian_window() -> [f64; WINDOW] {
     g.map(|v| v / s)
 }
 
-/// Separable Gaussian filter with zero padding ("same" size), as the usual
-/// `conv2d(..., padding=window//2)` implementation.
-fn blur(x: &[f64], w: usize, h: usize, g: &[f64; WINDOW]) -> Vec<f64> {
+/// One 1D pass of the window with zero padding: `n` outputs, input sample
+/// `i` read through `at(i)`.
+fn pass<'a>(n: usize, g: &'a [f64; WINDOW], at: impl Fn(usize) -> f64 + 'a) -> impl Iterator<Item = f64> + 'a {
     let r = (WINDOW / 2) as isize;
-    let mut tmp = vec![0.0; w * h];
+    (0..n).map(move |i| {
+        g.iter()
+            .enumerate()
+            .filter_map(|(k, gk)| {
+                let s = i as isize + k as isize - r;
+                (s >= 0 && (s as usize) < n).then(|| gk * at(s as usize))
+            })
+            .sum()
+    })
+}
+
+/// The SSIM window (11x11 Gaussian, sigma 1.5) applied to a `w` x `h` plane,
+/// separably, with zero padding ("same" size), as the usual
+/// `conv2d(..., padding=window//2)`. The training loss uses it too.
+pub fn gaussian_blur(x: &[f64], w: usize, h: usize) -> Vec<f64> {
+    let g = gaussian_window();
+    let mut tmp = Vec::with_capacity(w * h);
     for y in 0..h {
-        for xx in 0..w {
-            let mut acc = 0.0;
-            for (k, gk) in g.iter().enumerate() {
-                let sx = xx as isize + k as isize - r;
-                if sx >= 0 && (sx as usize) < w {
-                    acc += gk * x[y * w + sx as usize];
-                }
-            }
-            tmp[y * w + xx] = acc;
-        }
+        tmp.extend(pass(w, &g, |i| x[y * w + i]));
     }
     let mut out = vec![0.0; w * h];
-    for y in 0..h {
-        for xx in 0..w {
-            let mut acc = 0.0;
-            for (k, gk) in g.iter().enumerate() {
-                let sy = y as isize + k as isize - r;
-                if sy >= 0 && (sy as usize) < h {
-                    acc += gk * tmp[sy as usize * w + xx];
-                }
-            }
-            out[y * w + xx] = acc;
+    for xx in 0..w {
+        for (y, v) in pass(h, &g, |i| tmp[i * w + xx]).enumerate() {
+            out[y * w + xx] = v;
         }
     }
     out
@@ -71,7 +71,6 @@ fn blur(x: &[f64], w: usize, h: usize, g: &[f64; WINDOW]) -> Vec<f64> {
 pub fn ssim(a: &[f32], b: &[f32], width: usize, height: usize) -> f64 {
     assert_eq!(a.len(), width * height * 3, "image a is not {width}x{height} RGB");
     assert_eq!(b.len(), a.len(), "images of different sizes");
-    let g = gaussian_window();
     let (c1, c2) = (0.01f64.powi(2), 0.03f64.powi(2));
     let mut total = 0.0;
     for ch in 0..3 {
@@ -80,8 +79,9 @@ pub fn ssim(a: &[f32], b: &[f32], width: usize, height: usize) -> f64 {
         let xx: Vec<f64> = x.iter().map(|v| v * v).collect();
         let yy: Vec<f64> = y.iter().map(|v| v * v).collect();
         let xy: Vec<f64> = x.iter().zip(&y).map(|(p, q)| p * q).collect();
-        let (mx, my) = (blur(&x, width, height, &g), blur(&y, width, height, &g));
-        let (sxx, syy, sxy) = (blur(&xx, width, height, &g), blur(&yy, width, height, &g), blur(&xy, width, height, &g));
+        let blur = |p: &[f64]| gaussian_blur(p, width, height);
+        let (mx, my) = (blur(&x), blur(&y));
+        let (sxx, syy, sxy) = (blur(&xx), blur(&yy), blur(&xy));
         for i in 0..width * height {
             let (vx, vy, cov) = (sxx[i] - mx[i] * mx[i], syy[i] - my[i] * my[i], sxy[i] - mx[i] * my[i]);
             total += ((2.0 * mx[i] * my[i] + c1) * (2.0 * cov + c2)) / ((mx[i] * mx[i] + my[i] * my[i] + c1) * (vx + vy + c2));

@@ -14,15 +14,8 @@ use ttt_recon::{Camera, GaussianSet};
 use ttt_render::diff::CpuDiffRenderer;
 use ttt_render::{cpu, RenderSettings};
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    v[v.len() / 2]
-}
-
-fn arg(name: &str) -> Option<String> {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned())
-}
+mod support;
+use support::{arg, median};
 
 fn camera(res: u32, frame: usize) -> Camera {
     let a = 0.6 + 0.05 * frame as f32;

@@ -15,15 +15,8 @@ use ttt_recon::Camera;
 use ttt_render::gpu::{GpuContext, SplatRenderer};
 use ttt_render::{cpu, RenderSettings};
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    v[v.len() / 2]
-}
-
-fn arg(name: &str) -> Option<String> {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned())
-}
+mod support;
+use support::{arg, median};
 
 fn camera(frame: usize) -> Camera {
     // Orbit a little each frame so every GPU frame re-sorts, as when the user drags.

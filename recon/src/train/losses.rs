@@ -35,46 +35,16 @@ pub fn l2(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     (a - b)?.sqr()?.mean_all()
 }
 
-fn taps() -> [f32; 11] {
-    let sigma = 1.5f64;
-    let t: Vec<f64> = (0..11).map(|i| (-((i as f64 - 5.0).powi(2)) / (2.0 * sigma * sigma)).exp()).collect();
-    let sum: f64 = t.iter().sum();
-    std::array::from_fn(|i| (t[i] / sum) as f32)
-}
-
-/// Separable zero-padded 11x11 Gaussian blur of `[C, H, W]` floats.
+/// The SSIM window over each of the `c` planes of `[C, H, W]` floats (in parallel).
 fn blur_planes(x: &[f32], c: usize, h: usize, w: usize) -> Vec<f32> {
     use rayon::prelude::*;
-    let g = taps();
-    let mut out = vec![0.0f32; x.len()];
-    out.par_chunks_mut(h * w).zip(x.par_chunks(h * w)).take(c).for_each(|(o, plane)| {
-        let mut tmp = vec![0.0f32; h * w];
-        for y in 0..h {
-            let row = &plane[y * w..(y + 1) * w];
-            for xx in 0..w {
-                let mut acc = 0.0;
-                for (k, gk) in g.iter().enumerate() {
-                    let sx = xx as isize + k as isize - 5;
-                    if sx >= 0 && (sx as usize) < w {
-                        acc += gk * row[sx as usize];
-                    }
-                }
-                tmp[y * w + xx] = acc;
-            }
-        }
-        for y in 0..h {
-            for (k, gk) in g.iter().enumerate() {
-                let sy = y as isize + k as isize - 5;
-                if sy >= 0 && (sy as usize) < h {
-                    let src = &tmp[sy as usize * w..(sy as usize + 1) * w];
-                    for (d, s) in o[y * w..(y + 1) * w].iter_mut().zip(src) {
-                        *d += gk * s;
-                    }
-                }
-            }
-        }
-    });
-    out
+    x.par_chunks(h * w)
+        .take(c)
+        .flat_map_iter(|plane| {
+            let p: Vec<f64> = plane.iter().map(|&v| v as f64).collect();
+            crate::metrics::gaussian_blur(&p, w, h).into_iter().map(|v| v as f32)
+        })
+        .collect()
 }
 
 /// The Gaussian blur as a candle op. The zero-padded filter with a symmetric
