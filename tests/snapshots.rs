@@ -165,3 +165,27 @@ fn dropping_a_ply_opens_it() {
     wait_for_load(&mut h);
     assert_eq!(h.state().scene().map(|s| s.len()), Some(30_000));
 }
+
+#[test]
+fn an_image_set_is_reconstructed_with_the_bundled_model() {
+    // Relative path: the status line, and so the snapshot, stays independent of the checkout.
+    let scene = PathBuf::from("../assets/scenes/procedural-objects");
+    assert!(scene.is_dir(), "run from the tests/ crate folder (cargo test does)");
+    let mut h = harness(StudioOptions { open: Some(scene), hide_frame_time: true, ..Default::default() });
+    wait_for_load(&mut h);
+    assert!(h.state().error().is_none(), "{:?}", h.state().error());
+    // 10 input views (every 8th of 12 held out) x one Gaussian per pixel at 96x64, less the pruned.
+    let n = h.state().scene().map(|s| s.len()).unwrap_or(0);
+    assert!(n > 0 && n <= 10 * 96 * 64, "{n} Gaussians");
+    assert!(h.state().summary().is_some_and(|s| s.contains("10 input views")), "{:?}", h.state().summary());
+    h.snapshot_options("viewer_bundled_reconstruction", &options());
+}
+
+#[test]
+fn a_folder_without_a_dataset_shows_the_error() {
+    let mut h = harness(StudioOptions { open: Some(PathBuf::from("data")), hide_frame_time: true, ..Default::default() });
+    wait_for_load(&mut h);
+    let error = h.state().error().expect("the error is shown").to_string();
+    assert!(error.contains("no recognisable dataset"), "{error}");
+    assert!(h.state().scene().is_none());
+}

@@ -9,12 +9,13 @@ use ttt_ui::status_bar::StatusBar;
 use ttt_ui::view_settings::ViewSettings;
 use ttt_ui::{OrbitCamera, SceneHandle, Viewport};
 
-use crate::worker::{spawn_load, spawn_open_dialog, WorkerMsg};
+use crate::worker::{spawn_export, spawn_export_dialog, spawn_folder_dialog, spawn_load, spawn_open_dialog, spawn_reconstruct, WorkerMsg};
 
 /// How the window starts.
 #[derive(Default)]
 pub struct StudioOptions {
-    /// A PLY to load on start (in the background, like File > Open).
+    /// A scene file to load, or an image set (folder or camera file) to
+    /// reconstruct with the bundled model, on start (in the background, like File > Open).
     pub open: Option<PathBuf>,
     /// A scene already in memory, with the name to show.
     pub scene: Option<(GaussianSet, String)>,
@@ -35,6 +36,10 @@ pub struct StudioApp {
     /// The last error, shown until dismissed.
     error: Option<String>,
     dialog_open: bool,
+    /// What the last reconstruction did, shown in the status line.
+    summary: Option<String>,
+    /// The last export's result, shown until the next.
+    exported: Option<String>,
     tx: Sender<WorkerMsg>,
     rx: Receiver<WorkerMsg>,
 }
@@ -53,6 +58,8 @@ impl StudioApp {
             loading: None,
             error: None,
             dialog_open: false,
+            summary: None,
+            exported: None,
             tx,
             rx,
         };
@@ -65,12 +72,22 @@ impl StudioApp {
         app
     }
 
-    /// Starts loading a file in the background.
+    /// Starts loading a scene file, or reconstructing an image set (a folder
+    /// or a camera file) with the bundled model, in the background.
     pub fn open(&mut self, path: PathBuf) {
         tracing::info!(path = %path.display(), "opening");
         self.loading = Some(path.clone());
         self.status.loading = Some((0.0, display_name(&path)));
-        spawn_load(path, self.tx.clone());
+        if is_image_set(&path) {
+            spawn_reconstruct(path, self.tx.clone());
+        } else {
+            spawn_load(path, self.tx.clone());
+        }
+    }
+
+    /// A one-line summary of the last reconstruction (views, time).
+    pub fn summary(&self) -> Option<&str> {
+        self.summary.as_deref()
     }
 
     /// True while a file is loading.
@@ -130,15 +147,41 @@ impl StudioApp {
                     self.error = None;
                     self.set_scene(scene, display_name(&path));
                 }
-                WorkerMsg::LoadFailed { path, error } => {
-                    if self.loading.as_ref() != Some(&path) {
+                WorkerMsg::LoadFailed { path: input, error } | WorkerMsg::ReconFailed { input, error } => {
+                    if self.loading.as_ref() != Some(&input) {
                         continue;
                     }
-                    tracing::warn!(%error, "load failed");
+                    tracing::warn!(%error, "open failed");
                     self.loading = None;
                     self.status.loading = None;
                     self.error = Some(error);
                 }
+                WorkerMsg::ReconProgress { input, stage, fraction } => {
+                    if self.loading.as_ref() == Some(&input) {
+                        self.status.loading = Some((fraction, format!("{} ({stage})", display_name(&input))));
+                    }
+                }
+                WorkerMsg::Reconstructed { input, scene, summary } => {
+                    if self.loading.as_ref() != Some(&input) {
+                        continue;
+                    }
+                    tracing::info!(input = %input.display(), gaussians = scene.len(), %summary, "reconstructed");
+                    self.loading = None;
+                    self.status.loading = None;
+                    self.error = None;
+                    self.summary = Some(summary);
+                    self.set_scene(scene, format!("{} (reconstructed)", display_name(&input)));
+                }
+                WorkerMsg::PickedExport(path) => {
+                    self.dialog_open = false;
+                    if let (Some(path), Some(scene)) = (path, self.scene.as_ref()) {
+                        spawn_export(path, scene.set.clone(), self.tx.clone());
+                    }
+                }
+                WorkerMsg::Exported { path, result } => match result {
+                    Ok(()) => self.exported = Some(format!("exported {}", path.display())),
+                    Err(e) => self.error = Some(e),
+                },
             }
         }
     }
@@ -179,6 +222,15 @@ impl StudioApp {
                 if ui.add(egui::Button::new("Open...").shortcut_text("Ctrl+O")).clicked() {
                     self.open_dialog();
                 }
+                if ui.button("Open image set...").clicked() && !self.dialog_open {
+                    self.dialog_open = true;
+                    spawn_folder_dialog(self.tx.clone());
+                }
+                let can_export = self.scene.is_some() && !self.dialog_open;
+                if ui.add_enabled(can_export, egui::Button::new("Export...")).clicked() {
+                    self.dialog_open = true;
+                    spawn_export_dialog(self.tx.clone());
+                }
                 ui.separator();
                 if ui.button("Quit").clicked() {
                     ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
@@ -218,6 +270,11 @@ impl StudioApp {
     }
 }
 
+/// Folders and camera files are image sets; everything else is a scene file.
+fn is_image_set(path: &Path) -> bool {
+    path.is_dir() || path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json"))
+}
+
 fn display_name(path: &Path) -> String {
     path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| path.display().to_string())
 }
@@ -249,13 +306,16 @@ impl eframe::App for StudioApp {
         }
         egui::CentralPanel::default().show(ui, |ui| {
             self.error_banner(ui);
+            if let Some(line) = self.exported.as_ref().or(self.summary.as_ref()) {
+                ui.label(egui::RichText::new(line).weak());
+            }
             let response = self.viewport.ui(ui, self.scene.as_ref());
             let painter = ui.painter_at(response.rect);
             if self.scene.is_none() && self.loading.is_none() {
                 painter.text(
                     response.rect.center(),
                     egui::Align2::CENTER_CENTER,
-                    "Open a scene with File > Open (Ctrl+O) or drop a .ply, .glb or .splat here",
+                    "Open a scene with File > Open (Ctrl+O) or drop a .ply, .glb, .splat or an image-set folder here",
                     egui::FontId::proportional(18.0),
                     ui.visuals().weak_text_color(),
                 );
