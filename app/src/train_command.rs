@@ -227,12 +227,7 @@ pub fn model_card_command(dir: &Path, scenes: usize, refine_steps: usize, real: 
     if let Some(real) = real {
         let ds = crate::pipeline_commands::open(real)?;
         let (h, w) = model.config.image_size.unwrap_or((64, 96));
-        let opts = ttt_recon::pipeline::ReconstructOptions {
-            prepare: ttt_recon::prepare::PrepareOptions { resolution: (w as u32, h as u32), ..Default::default() },
-            schedule: ttt_recon::model::Schedule::Full,
-            merge: None,
-            prune: false,
-        };
+        let opts = ttt_recon::pipeline::ReconstructOptions::feed_forward(&model, false);
         let rec = ttt_recon::pipeline::reconstruct(&model, &ds, &opts, &|_| {})?;
         let scores = crate::pipeline_commands::score(&rec.scene, &rec.prepared.tests, None)?;
         let n = scores.len().max(1) as f64;

@@ -29,6 +29,14 @@ pub struct ReconstructOptions {
     pub prune: bool,
 }
 
+impl ReconstructOptions {
+    /// One full-schedule forward pass at the model's own image size (the config's, else 96x64).
+    pub fn feed_forward(model: &TttLrm, prune: bool) -> Self {
+        let (h, w) = model.config.image_size.unwrap_or((64, 96));
+        Self { prepare: PrepareOptions { resolution: (w as u32, h as u32), ..Default::default() }, schedule: Schedule::Full, merge: None, prune }
+    }
+}
+
 /// Progress of a reconstruction, for bars and logs.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Progress {
