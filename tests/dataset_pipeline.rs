@@ -127,3 +127,42 @@ fn streaming_with_one_chunk_matches_the_forward_pass() {
     let worst = one_pass.means.iter().zip(&streamed.means).map(|(a, b)| (0..3).map(|i| (a[i] - b[i]).abs()).fold(0.0f32, f32::max)).fold(0.0f32, f32::max);
     assert!(worst < 1e-3, "max centre difference {worst}");
 }
+
+#[test]
+fn a_stream_run_takes_new_settings_between_chunks() {
+    use ttt_recon::model::stream::StreamMode;
+    use ttt_recon::model::MergePolicy;
+    use ttt_recon::streaming::{StreamRun, StreamSettings};
+    let ds = open_dataset(&shared("data/colmap-figurine")).unwrap();
+    let model = fixture_model();
+    let prepare = PrepareOptions { resolution: (48, 32), views: Some(7), virtual_views: None, normalization: Normalization::MeanCamera, holdout: true, seed: 0 };
+    let prepared = Arc::new(ttt_recon::prepare::prepare(&ds, &prepare, &|_, _| {}).unwrap());
+    let per_view = 32 * 48;
+    let settings = StreamSettings { chunk: 2, policy: MergePolicy::PredictMerge, streaming: true, selective: None };
+    let mut run = StreamRun::new(model.clone(), prepared.clone(), settings, StreamMode::Causal, None).unwrap();
+    let first = run.step().unwrap().unwrap();
+    assert_eq!((first.stats.chunk, first.stats.views, first.stats.gaussians), (1, 2, 2 * per_view));
+    let plain_bytes = first.stats.state_bytes;
+    // Three views per chunk and the selective update from the second chunk on.
+    run.apply(StreamSettings { chunk: 3, selective: Some(0.5), ..settings }).unwrap();
+    let second = run.step().unwrap().unwrap();
+    assert_eq!((second.stats.views, second.stats.gaussians), (5, 5 * per_view));
+    assert!(second.stats.state_bytes > plain_bytes, "the Fisher estimate and anchor count in the state");
+    // Regenerate from the third chunk: every virtual view decoded from the final state.
+    run.apply(StreamSettings { chunk: 3, policy: MergePolicy::Regenerate, ..settings }).unwrap();
+    let third = run.step().unwrap().unwrap();
+    assert_eq!((third.stats.chunk, third.stats.views, third.stats.gaussians, third.stats.policy), (3, 7, 7 * per_view, MergePolicy::Regenerate));
+    assert!(run.is_finished() && run.step().unwrap().is_none());
+    assert!(run.apply(StreamSettings { streaming: false, ..settings }).is_err(), "feed-forward needs a new run");
+
+    // Feed-forward: one chunk of every view, the full schedule's Gaussians.
+    let ff = StreamSettings { streaming: false, ..StreamSettings::default() };
+    let mut run = StreamRun::new(model.clone(), prepared.clone(), ff, StreamMode::Causal, None).unwrap();
+    let all = run.step().unwrap().unwrap();
+    assert_eq!((all.stats.chunk, all.stats.views), (1, 7));
+    let opts = ReconstructOptions { prepare, schedule: Schedule::Full, merge: None, prune: false };
+    let one_pass = reconstruct(&model, &ds, &opts, &|_| {}).unwrap();
+    let in_original = prepared.transform.gaussians_to_original(&all.gaussians);
+    let worst = one_pass.scene.means.iter().zip(&in_original.means).map(|(a, b)| (0..3).map(|i| (a[i] - b[i]).abs()).fold(0.0f32, f32::max)).fold(0.0f32, f32::max);
+    assert!(worst < 1e-3, "max centre difference {worst}");
+}

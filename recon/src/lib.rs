@@ -19,6 +19,7 @@ pub mod scene_file;
 pub mod sh;
 pub mod sh_rotation;
 pub mod splat;
+pub mod streaming;
 pub mod train;
 
 pub use camera::{Camera, Intrinsics};

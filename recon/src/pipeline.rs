@@ -15,8 +15,9 @@ use candle_core::Device;
 use crate::dataset::Dataset;
 use crate::gaussians::GaussianSet;
 use crate::model::stream::StreamMode;
-use crate::model::{prune, MergePolicy, Schedule, SceneViews, StreamSession, TttLrm, ViewCamera};
-use crate::prepare::{images_tensor, prepare, PrepareError, PrepareOptions, PreparedScene};
+use crate::model::{prune, MergePolicy, Schedule, SceneViews, TttLrm};
+use crate::prepare::{prepare, PrepareError, PrepareOptions, PreparedScene};
+use crate::streaming::{StreamRun, StreamSettings};
 
 /// What `reconstruct` does.
 #[derive(Clone, Debug, PartialEq)]
@@ -96,7 +97,6 @@ pub fn reconstruct(model: &Arc<TttLrm>, dataset: &Dataset, opts: &ReconstructOpt
 /// The model on prepared views; Gaussians in the normalised frame.
 fn run_model(model: &Arc<TttLrm>, prepared: &PreparedScene, opts: &ReconstructOptions, progress: &(dyn Fn(Progress) + Sync)) -> Result<GaussianSet, PipelineError> {
     let device = Device::Cpu;
-    let (w, h) = opts.prepare.resolution;
     let cameras = prepared.input_cameras();
     let total = cameras.len();
     let Some(policy) = opts.merge else {
@@ -110,21 +110,12 @@ fn run_model(model: &Arc<TttLrm>, prepared: &PreparedScene, opts: &ReconstructOp
     };
     // Streaming: the `ar` schedule replays exactly; `full` streams causally (bounded state).
     let mode = if opts.schedule == Schedule::Ar { StreamMode::Replay } else { StreamMode::Causal };
-    let mut session = StreamSession::new(model.clone(), h as usize, w as usize, policy, mode)?;
-    let chunk = model.config.miniupdate_views.max(1);
-    for start in (0..total).step_by(chunk) {
-        let end = (start + chunk).min(total);
-        let images = images_tensor(&prepared.inputs[start..end], &device)?;
-        let virtual_views: Vec<(ViewCamera, usize)> = prepared
-            .virtual_of
-            .iter()
-            .filter(|&&i| (start..end).contains(&i))
-            .map(|&i| (prepared.view_camera(&prepared.inputs[i].camera), i - start))
-            .collect();
-        let report = session.push(&images, &cameras[start..end], &virtual_views)?;
-        tracing::info!(chunk = report.chunk, views = report.views_pushed, gaussians = report.gaussians, seconds = report.seconds, "chunk");
-        progress(Progress::Model { done: end, total });
+    let settings = StreamSettings { chunk: model.config.miniupdate_views.max(1), policy, streaming: true, selective: model.config.elastic.map(|e| e.lambda) };
+    let mut run = StreamRun::new(model.clone(), Arc::new(prepared.clone()), settings, mode, None)?;
+    let mut last = None;
+    while let Some(step) = run.step()? {
+        progress(Progress::Model { done: step.stats.views, total });
+        last = Some(step.gaussians);
     }
-    let out = session.gaussians().ok_or_else(|| PipelineError::Options("no virtual views were decoded".into()))?;
-    Ok(out.to_gaussian_set()?)
+    last.filter(|g| !g.is_empty()).ok_or_else(|| PipelineError::Options("no virtual views were decoded".into()))
 }

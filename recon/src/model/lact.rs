@@ -37,7 +37,7 @@ impl FastWeights {
 #[derive(Clone, Debug)]
 pub struct LactState {
     pub weights: FastWeights,
-    init_norms: FastWeights,
+    pub(super) init_norms: FastWeights,
     /// Fisher estimate and anchor, for the selective update.
     elastic: Option<(Elastic, FastWeights, FastWeights)>,
 }
@@ -116,6 +116,17 @@ impl LactState {
             None => None,
         };
         Ok(Self { weights: initial, init_norms, elastic })
+    }
+
+    /// Turns the selective update on (fresh Fisher estimate, anchor at the current
+    /// weights), changes its constants, or turns it off, from the next update on.
+    pub fn set_elastic(&mut self, elastic: Option<Elastic>) -> Result<()> {
+        self.elastic = match (elastic, self.elastic.take()) {
+            (None, _) => None,
+            (Some(e), Some((_, fisher, anchor))) => Some((e, fisher, anchor)),
+            (Some(e), None) => Some((e, self.weights.map(|t| t.zeros_like())?, self.weights.clone())),
+        };
+        Ok(())
     }
 
     /// Bytes of the whole state (weights, norms, Fisher and anchor if any).

@@ -86,6 +86,24 @@ impl StreamSession {
         (self.height / p) * (self.width / p)
     }
 
+    /// Changes the merge policy from the next chunk on: Regenerate then decodes
+    /// every virtual view so far; Predict&Merge appends to the current set.
+    pub fn set_policy(&mut self, policy: MergePolicy) {
+        self.policy = policy;
+    }
+
+    /// The merge policy of the next chunk.
+    pub fn policy(&self) -> MergePolicy {
+        self.policy
+    }
+
+    /// Turns the selective update on, off, or changes its constants, for every
+    /// block from the next chunk on (Causal mode; Replay rebuilds its states from
+    /// the model's config at decode time).
+    pub fn set_selective(&mut self, elastic: Option<super::config::Elastic>) -> Result<()> {
+        self.states.iter_mut().try_for_each(|s| s.set_elastic(elastic))
+    }
+
     /// Bytes of the fast-weight state (fixed for a model).
     pub fn state_bytes(&self) -> usize {
         self.states.iter().map(LactState::bytes).sum()

@@ -105,6 +105,38 @@ fn selective_update_pulls_towards_the_anchor() {
 }
 
 #[test]
+fn selective_update_toggles_between_updates() {
+    let m = model(two_head_config());
+    let lact = &m.blocks[0].lact;
+    let x = Tensor::randn(0f32, 1.0, (12, 32), &Device::Cpu).unwrap();
+    let inp = lact.inputs(&x).unwrap();
+    let lr = [&inp.lr[0], &inp.lr[1], &inp.lr[2]];
+    let e = super::config::Elastic { lambda: 0.5, fisher_alpha: 0.5, anchor_beta: 0.8 };
+    let w1 = |s: &LactState| s.weights.w1.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    // Turned on after one free update, it gives what a state that started with
+    // the anchor at those weights gives.
+    let mut toggled = LactState::new(lact.initial.clone(), None).unwrap();
+    toggled.update(&inp.k, &inp.v, lr, 5, NsPrecision::F32).unwrap();
+    let plain_bytes = toggled.bytes();
+    let mut fresh = LactState::new(toggled.weights.clone(), Some(e)).unwrap();
+    fresh.init_norms = toggled.init_norms.clone();
+    toggled.set_elastic(Some(e)).unwrap();
+    assert!(toggled.bytes() > plain_bytes, "the Fisher estimate and anchor are part of the state");
+    toggled.update(&inp.k, &inp.v, lr, 5, NsPrecision::F32).unwrap();
+    fresh.update(&inp.k, &inp.v, lr, 5, NsPrecision::F32).unwrap();
+    assert_eq!(w1(&toggled), w1(&fresh));
+    // Turned off, the next update is the plain one.
+    let mut free = toggled.clone();
+    free.set_elastic(None).unwrap();
+    assert_eq!(free.bytes(), plain_bytes);
+    let mut reference = LactState::new(free.weights.clone(), None).unwrap();
+    reference.init_norms = free.init_norms.clone();
+    free.update(&inp.k, &inp.v, lr, 5, NsPrecision::F32).unwrap();
+    reference.update(&inp.k, &inp.v, lr, 5, NsPrecision::F32).unwrap();
+    assert_eq!(w1(&free), w1(&reference));
+}
+
+#[test]
 fn yaml_and_json_configs_agree() {
     // The layout of the release's YAML files (OmegaConf references, extra keys
     // the model does not read); the official files themselves are not shipped here.
