@@ -7,7 +7,6 @@ use std::sync::Arc;
 
 use anyhow::Result;
 use candle_core::Device;
-use ttt_recon::metrics::{psnr, ssim};
 use ttt_recon::model::stream::StreamMode;
 use ttt_recon::model::{MergePolicy, SceneViews, StreamSession, TttLrm, ViewCamera};
 use ttt_recon::prepare::{images_tensor, Normalization, PreparedView, SceneTransform};
@@ -29,14 +28,8 @@ pub struct Scores {
 }
 
 fn score(set: &GaussianSet, targets: &[(ttt_recon::Camera, &PreparedView)]) -> (f64, f64) {
-    let mut acc = (0.0, 0.0);
-    for (cam, v) in targets {
-        let img = ttt_render::cpu::render(set, cam, &WHITE);
-        let r: Vec<f32> = img.rgb.iter().flatten().map(|c| c.clamp(0.0, 1.0)).collect();
-        acc.0 += psnr(&r, v.rgb.as_raw());
-        acc.1 += ssim(&r, v.rgb.as_raw(), cam.width as usize, cam.height as usize);
-    }
-    (acc.0 / targets.len() as f64, acc.1 / targets.len() as f64)
+    let s = crate::held_out::render_and_score(set, targets);
+    (s.psnr.unwrap_or(f64::NAN), s.ssim.unwrap_or(f64::NAN))
 }
 
 /// Scores one scene's views: `inputs` reconstruct, `targets` are held out.

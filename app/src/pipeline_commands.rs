@@ -1,7 +1,7 @@
 //! `reconstruct`, `eval` and `cameras`: the dataset pipeline from the terminal,
 //! with indicatif progress bars (drawn only on a terminal) and tracing logs.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use ttt_recon::cameras_json::write_cameras_json;
 use ttt_recon::dataset::{open_dataset, Dataset};
 use ttt_recon::metrics::{psnr, ssim};
-use ttt_recon::model::{MergePolicy, ModelConfig, Schedule, StateDict, TttLrm};
+use ttt_recon::model::{MergePolicy, Schedule, TttLrm};
 use ttt_recon::pipeline::{reconstruct, Progress, ReconstructOptions};
 use ttt_recon::prepare::{prepare, Normalization, PrepareOptions, PreparedView};
 use ttt_recon::scene_file::{read_scene, write_scene};
@@ -18,6 +18,7 @@ use ttt_recon::GaussianSet;
 use ttt_render::RenderSettings;
 
 use crate::cli::{MergeArg, ModelArgs, NormalizeArg, ScheduleArg};
+use crate::models::ModelChoice;
 
 /// The official renderer's background.
 const WHITE: [f32; 3] = [1.0, 1.0, 1.0];
@@ -40,40 +41,23 @@ pub(crate) fn open(input: &Path) -> Result<Dataset> {
     Ok(dataset)
 }
 
-/// The config beside a checkpoint when none is given.
-fn find_config(args: &ModelArgs, checkpoint: &Path) -> Result<PathBuf> {
-    if let Some(c) = &args.config {
-        return Ok(c.clone());
-    }
-    let dir = checkpoint.parent().unwrap_or(Path::new("."));
-    ["config.json", "config.yaml"]
-        .iter()
-        .map(|n| dir.join(n))
-        .find(|p| p.is_file())
-        .with_context(|| format!("{}: no config.json or config.yaml beside the checkpoint; give one with --config", checkpoint.display()))
-}
-
 /// Loads the model (the bundled one without a checkpoint) with the CLI's overrides applied.
 fn load_model(args: &ModelArgs, checkpoint: Option<&Path>) -> Result<Arc<TttLrm>> {
     if args.chunk == Some(0) {
         bail!("--chunk must be at least 1");
     }
-    let chunk = args.chunk;
-    let Some(checkpoint) = checkpoint else {
-        eprintln!("model: the bundled tttlrm-small (give --checkpoint for another)");
-        return crate::bundled::load(|c| {
-            if let Some(k) = chunk {
-                c.miniupdate_views = k;
-            }
-        });
+    let choice = match checkpoint {
+        None => {
+            eprintln!("model: the bundled tttlrm-small (give --checkpoint for another)");
+            ModelChoice::Bundled
+        }
+        Some(c) => ModelChoice::Checkpoint { weights: c.to_path_buf(), config: args.config.clone() },
     };
-    let device = candle_core::Device::Cpu;
-    let mut config = ModelConfig::from_file(&find_config(args, checkpoint)?)?;
-    if let Some(k) = chunk {
-        config.miniupdate_views = k;
-    }
-    let weights = StateDict::load(checkpoint, &device)?;
-    Ok(Arc::new(TttLrm::from_state_dict(config, &weights, &device)?))
+    crate::models::load(&choice, |c| {
+        if let Some(k) = args.chunk {
+            c.miniupdate_views = k;
+        }
+    })
 }
 
 fn prepare_options(args: &ModelArgs, resolution: (u32, u32)) -> PrepareOptions {

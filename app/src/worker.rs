@@ -7,11 +7,28 @@ use std::time::Instant;
 
 use ttt_recon::GaussianSet;
 
+use crate::stream_worker::{StreamOutcome, StreamScene};
+
+/// What a file dialog was opened for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pick {
+    /// A scene file to view.
+    Scene,
+    /// An image-set folder to stream.
+    ImageSet,
+    /// Where to export the scene.
+    Export,
+    /// A model checkpoint (.safetensors or the official .pt).
+    Checkpoint,
+    /// The checkpoint's config (.json or .yaml).
+    Config,
+}
+
 /// Everything a worker can tell the UI.
 #[derive(Debug)]
 pub enum WorkerMsg {
-    /// The file dialog closed, with the chosen file if any.
-    Picked(Option<PathBuf>),
+    /// A file dialog closed, with the chosen path if any.
+    Picked(Pick, Option<PathBuf>),
     /// Loading progress, 0..=1.
     LoadProgress { path: PathBuf, fraction: f32 },
     /// A scene finished loading.
@@ -28,16 +45,16 @@ pub enum WorkerMsg {
         stage: &'static str,
         fraction: f32,
     },
-    /// An image set was reconstructed (Gaussians in the dataset's world frame).
-    Reconstructed {
-        input: PathBuf,
-        scene: GaussianSet,
-        summary: String,
-    },
+    /// An image set is open for streaming (views prepared, no chunk pushed yet).
+    StreamOpened { run: u64, scene: Box<StreamScene> },
+    /// A chunk was pushed (or a refine finished) in run `run`.
+    Chunk { run: u64, outcome: Box<StreamOutcome> },
+    /// Refine progress in run `run`.
+    RefineProgress { run: u64, step: usize, total: usize },
+    /// A command of run `run` failed; the stream stays open.
+    StreamFailed { run: u64, error: String },
     /// Reconstruction failed; the message names the file and the problem.
     ReconFailed { input: PathBuf, error: String },
-    /// The export dialog closed, with the chosen file if any.
-    PickedExport(Option<PathBuf>),
     /// An export finished: the file written, or the error.
     Exported {
         path: PathBuf,
@@ -80,64 +97,6 @@ pub fn spawn_load(path: PathBuf, tx: Sender<WorkerMsg>) {
     });
 }
 
-/// Reconstructs the image set in `input` (a dataset folder or camera file) with
-/// the bundled model, feed-forward, on a new thread.
-pub fn spawn_reconstruct(input: PathBuf, tx: Sender<WorkerMsg>) {
-    spawn_worker("reconstruct", move || {
-        let _span = tracing::info_span!("reconstruct_gui", input = %input.display()).entered();
-        let start = Instant::now();
-        let send = |stage, fraction| {
-            let _ = tx.send(WorkerMsg::ReconProgress {
-                input: input.clone(),
-                stage,
-                fraction,
-            });
-        };
-        let result = (|| -> anyhow::Result<(GaussianSet, String)> {
-            send("reading the dataset", 0.0);
-            let dataset = ttt_recon::dataset::open_dataset(&input)?;
-            let model = crate::bundled::load(|_| {})?;
-            let opts = ttt_recon::pipeline::ReconstructOptions::feed_forward(&model, true);
-            let rec = ttt_recon::pipeline::reconstruct(&model, &dataset, &opts, &|p| match p {
-                ttt_recon::pipeline::Progress::Loading { done, total } => {
-                    send("loading images", 0.8 * done as f32 / total.max(1) as f32)
-                }
-                ttt_recon::pipeline::Progress::Model { done, total } => send(
-                    "running the model",
-                    0.8 + 0.2 * done as f32 / total.max(1) as f32,
-                ),
-            })?;
-            tracing::info!(
-                seconds = start.elapsed().as_secs_f64(),
-                "reconstructed in the GUI"
-            );
-            let mut summary = format!(
-                "bundled model: {} input views of {} frames ({}), {} held out",
-                rec.prepared.inputs.len(),
-                dataset.frames.len(),
-                dataset.format,
-                rec.prepared.tests.len()
-            );
-            for w in dataset.warnings() {
-                summary.push_str(&format!("; warning: {w}"));
-            }
-            Ok((rec.scene, summary))
-        })();
-        let msg = match result {
-            Ok((scene, summary)) => WorkerMsg::Reconstructed {
-                input,
-                scene,
-                summary,
-            },
-            Err(e) => WorkerMsg::ReconFailed {
-                input,
-                error: format!("{e:#}"),
-            },
-        };
-        let _ = tx.send(msg);
-    });
-}
-
 /// Writes `scene` to `path` (format by extension) on a new thread.
 pub fn spawn_export(path: PathBuf, scene: std::sync::Arc<GaussianSet>, tx: Sender<WorkerMsg>) {
     spawn_worker("export", move || {
@@ -146,47 +105,29 @@ pub fn spawn_export(path: PathBuf, scene: std::sync::Arc<GaussianSet>, tx: Sende
     });
 }
 
-/// Opens the save dialog for an export on a new thread.
-pub fn spawn_export_dialog(tx: Sender<WorkerMsg>) {
+/// Opens the native file dialog for `pick` on a new thread (it blocks), reporting through `tx`.
+pub fn spawn_dialog(pick: Pick, tx: Sender<WorkerMsg>) {
     spawn_worker("file-dialog", move || {
-        let picked = rfd::FileDialog::new()
-            .set_title("Export the scene")
-            .add_filter("INRIA PLY", &["ply"])
-            .add_filter("glTF binary (KHR_gaussian_splatting)", &["glb"])
-            .add_filter("antimatter15 splat", &["splat"])
-            .set_file_name("scene.ply")
-            .save_file();
-        let _ = tx.send(WorkerMsg::PickedExport(picked));
-    });
-}
-
-/// Opens the folder dialog for an image set on a new thread.
-pub fn spawn_folder_dialog(tx: Sender<WorkerMsg>) {
-    spawn_worker("file-dialog", move || {
-        let picked = rfd::FileDialog::new()
-            .set_title("Open an image set (COLMAP, transforms.json or opencv_cameras.json)")
-            .pick_folder();
-        let _ = tx.send(WorkerMsg::Picked(picked));
-    });
-}
-
-/// Opens the native file dialog on a new thread (it blocks), reporting through `tx`.
-pub fn spawn_open_dialog(tx: Sender<WorkerMsg>) {
-    spawn_worker("file-dialog", move || {
-        let picked = rfd::FileDialog::new()
-            .set_title("Open a Gaussian scene")
-            .add_filter(
-                "Gaussian splats (.ply, .glb, .splat)",
-                &["ply", "glb", "splat"],
-            )
-            .add_filter("All files", &["*"])
-            .pick_file();
-        let _ = tx.send(WorkerMsg::Picked(picked));
+        let d = rfd::FileDialog::new();
+        let picked = match pick {
+            Pick::Scene => d.set_title("Open a Gaussian scene").add_filter("Gaussian splats (.ply, .glb, .splat)", &["ply", "glb", "splat"]).add_filter("All files", &["*"]).pick_file(),
+            Pick::ImageSet => d.set_title("Open an image set (COLMAP, transforms.json or opencv_cameras.json)").pick_folder(),
+            Pick::Export => d
+                .set_title("Export the scene")
+                .add_filter("INRIA PLY", &["ply"])
+                .add_filter("glTF binary (KHR_gaussian_splatting)", &["glb"])
+                .add_filter("antimatter15 splat", &["splat"])
+                .set_file_name("scene.ply")
+                .save_file(),
+            Pick::Checkpoint => d.set_title("Choose a tttLRM checkpoint").add_filter("Checkpoints (.safetensors, .pt)", &["safetensors", "pt", "pth"]).pick_file(),
+            Pick::Config => d.set_title("Choose the checkpoint's config").add_filter("Configs (.json, .yaml)", &["json", "yaml", "yml"]).pick_file(),
+        };
+        let _ = tx.send(WorkerMsg::Picked(pick, picked));
     });
 }
 
 /// Runs `work` on a new named thread (worker threads never touch egui).
-fn spawn_worker(name: &str, work: impl FnOnce() + Send + 'static) {
+pub(crate) fn spawn_worker(name: &str, work: impl FnOnce() + Send + 'static) {
     std::thread::Builder::new()
         .name(name.into())
         .spawn(work)

@@ -4,9 +4,14 @@
 //! code lives here and no wgpu pipelines: the viewport only hands the
 //! renderer of `ttt-render` to egui through a paint callback.
 
+pub mod chunk_plots;
+pub mod comparison;
+pub mod frusta;
 pub mod help;
 pub mod orbit;
 pub mod status_bar;
+pub mod stream_controls;
+pub mod view_strip;
 pub mod view_settings;
 pub mod viewport;
 

@@ -38,6 +38,9 @@ impl UpAxis {
     }
 }
 
+/// The viewer's vertical field of view, degrees.
+const DEFAULT_FOV_Y: f32 = 50.0;
+
 /// An orbit camera: a target, a distance and two angles around the up axis.
 #[derive(Clone, Debug, PartialEq)]
 pub struct OrbitCamera {
@@ -64,7 +67,7 @@ impl OrbitCamera {
     /// A camera looking at `target` from `distance`, slightly from above.
     pub fn new(target: Vec3, distance: f32) -> Self {
         let (yaw, pitch) = (0.6, 0.35);
-        Self { target, distance, yaw, pitch, fov_y: 50f32.to_radians(), up: UpAxis::NegY, home: (target, distance, yaw, pitch) }
+        Self { target, distance, yaw, pitch, fov_y: DEFAULT_FOV_Y.to_radians(), up: UpAxis::NegY, home: (target, distance, yaw, pitch) }
     }
 
     /// Frames a scene: target its centroid, back off to see most of it.
@@ -74,7 +77,7 @@ impl OrbitCamera {
         let centre = finite.clone().fold(Vec3::ZERO, |a, m| a + Vec3::from(*m)) / n;
         // RMS spread is robust to a few far-away floaters, unlike the bounding box.
         let rms = (finite.fold(0.0, |a, m| a + (Vec3::from(*m) - centre).length_squared()) / n).sqrt();
-        let mut cam = Self::new(centre, 1.6 * rms.max(0.05) / (0.5 * 50f32.to_radians()).tan());
+        let mut cam = Self::new(centre, 1.6 * rms.max(0.05) / (0.5 * DEFAULT_FOV_Y.to_radians()).tan());
         cam.up = up;
         cam
     }
@@ -82,6 +85,7 @@ impl OrbitCamera {
     /// Back to the view this camera was created with.
     pub fn reset(&mut self) {
         (self.target, self.distance, self.yaw, self.pitch) = self.home;
+        self.fov_y = DEFAULT_FOV_Y.to_radians();
     }
 
     /// Orthonormal basis (right, up, back) with `up` the chosen world up.
@@ -102,6 +106,21 @@ impl OrbitCamera {
     /// The eye position.
     pub fn eye(&self) -> Vec3 {
         self.target + self.offset_dir() * self.distance
+    }
+
+    /// Looks through `camera`: its centre, viewing direction and vertical field
+    /// of view, orbiting a target `distance` ahead. An orbit camera has no roll,
+    /// so a camera rolled about its axis is matched up to that roll.
+    pub fn snap_to(&mut self, camera: &Camera, distance: f32) {
+        let eye = camera.center();
+        let forward = (camera.c2w().transform_vector3(Vec3::Z)).normalize();
+        let (e1, up, e2) = self.basis();
+        let back = -forward;
+        self.pitch = back.dot(up).clamp(-1.0, 1.0).asin().clamp(-1.55, 1.55);
+        self.yaw = back.dot(e2).atan2(back.dot(e1));
+        self.distance = distance.max(1e-3);
+        self.target = eye + forward * self.distance;
+        self.fov_y = 2.0 * (0.5 * camera.height as f32 / camera.intrinsics.fy).atan();
     }
 
     /// Rotates around the target by pixel deltas.
@@ -162,6 +181,21 @@ mod tests {
         assert!(cam.distance < 4.0);
         cam.reset();
         assert_eq!(cam, OrbitCamera::new(Vec3::ZERO, 4.0));
+    }
+
+    #[test]
+    fn snapping_looks_through_the_camera() {
+        let target = Camera::look_at(96, 64, 0.8, Vec3::new(2.0, -1.0, -3.0), Vec3::new(0.2, 0.1, 0.0), Vec3::NEG_Y);
+        let mut cam = OrbitCamera::new(Vec3::ZERO, 4.0);
+        cam.snap_to(&target, 2.5);
+        let got = cam.camera(96, 64);
+        assert!((got.center() - target.center()).length() < 1e-4, "{:?}", got.center());
+        assert!((got.intrinsics.fy - target.intrinsics.fy).abs() < 1e-3);
+        // Same picture: points project to the same pixels.
+        for p in [Vec3::new(0.2, 0.1, 0.0), Vec3::new(0.5, -0.3, 0.4)] {
+            let (a, b) = (got.to_camera(p), target.to_camera(p));
+            assert!((a / a.z - b / b.z).length() < 1e-4, "{a} vs {b}");
+        }
     }
 
     #[test]

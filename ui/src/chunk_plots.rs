@@ -1,0 +1,118 @@
+//! Per-chunk plots (held-out PSNR and SSIM, Gaussian count, chunk latency,
+//! fast-weight state bytes) against views pushed, with the current values in a
+//! table; a second run on the same stream can be overlaid (dashed).
+
+use egui_plot::{Legend, Line, LineStyle, Plot, PlotPoints, Points};
+use ttt_recon::model::MergePolicy;
+use ttt_recon::streaming::ChunkStats;
+
+/// The chunks of one run, with a label that says how it ran.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RunSeries {
+    pub label: String,
+    pub points: Vec<ChunkStats>,
+    /// Scores after a refine of the last chunk's Gaussians, with the steps done.
+    pub refined: Option<(ChunkStats, usize)>,
+}
+
+impl RunSeries {
+    /// The label of a run with these settings: the merge policies it used and K.
+    pub fn describe(points: &[ChunkStats], chunk: usize, streaming: bool) -> String {
+        if !streaming {
+            return "feed-forward".into();
+        }
+        let name = |p: MergePolicy| match p {
+            MergePolicy::Regenerate => "regenerate",
+            MergePolicy::PredictMerge => "Predict&Merge",
+        };
+        let first = points.first().map_or(MergePolicy::Regenerate, |p| p.policy);
+        let mixed = points.iter().any(|p| p.policy != first);
+        format!("{}{} K={chunk}", name(first), if mixed { " (policy changed)" } else { "" })
+    }
+}
+
+/// The plots panel over the current run and an optional overlay.
+pub struct ChunkPlots<'a> {
+    pub current: &'a RunSeries,
+    pub overlay: Option<&'a RunSeries>,
+    /// Hide wall-clock values (deterministic snapshots).
+    pub hide_timings: bool,
+}
+
+type Metric = (&'static str, fn(&ChunkStats) -> Option<f64>);
+
+const METRICS: [Metric; 5] = [
+    ("held-out PSNR (dB)", |c| c.psnr),
+    ("held-out SSIM", |c| c.ssim),
+    ("Gaussians", |c| Some(c.gaussians as f64)),
+    ("chunk latency (ms)", |c| Some(1e3 * c.latency_s)),
+    ("fast-weight state (KiB)", |c| Some(c.state_bytes as f64 / 1024.0)),
+];
+
+const CURRENT: egui::Color32 = egui::Color32::from_rgb(90, 170, 255);
+const OVERLAY: egui::Color32 = egui::Color32::from_rgb(255, 160, 60);
+
+impl ChunkPlots<'_> {
+    /// Draws the table and the five plots.
+    pub fn ui(self, ui: &mut egui::Ui) {
+        self.table(ui);
+        ui.add_space(4.0);
+        for (i, (name, metric)) in METRICS.iter().enumerate() {
+            if i == 3 && self.hide_timings {
+                ui.label(egui::RichText::new("chunk latency: hidden in this run").weak());
+                continue;
+            }
+            ui.label(*name);
+            let mut plot = Plot::new(("chunk-plot", i)).height(78.0).allow_drag(false).allow_zoom(false).allow_scroll(false).show_x(true).include_x(0.0);
+            if i == 0 {
+                plot = plot.legend(Legend::default().position(egui_plot::Corner::RightBottom));
+            }
+            let series = |run: &RunSeries| -> Vec<[f64; 2]> { run.points.iter().filter_map(|c| metric(c).map(|v| [c.views as f64, v])).collect() };
+            plot.show(ui, |p| {
+                if let Some(o) = self.overlay {
+                    p.line(Line::new(o.label.clone(), PlotPoints::from(series(o))).color(OVERLAY).style(LineStyle::Dashed { length: 6.0 }));
+                }
+                let cur = series(self.current);
+                p.line(Line::new(self.current.label.clone(), PlotPoints::from(cur.clone())).color(CURRENT).width(2.0));
+                p.points(Points::new(format!("{} chunks", self.current.label), PlotPoints::from(cur)).color(CURRENT).radius(3.0));
+                if let Some((r, _)) = &self.current.refined {
+                    if let Some(v) = metric(r).filter(|_| i != 3) {
+                        p.points(Points::new("refined", PlotPoints::from(vec![[r.views as f64, v]])).color(egui::Color32::from_rgb(120, 220, 120)).radius(4.0).shape(egui_plot::MarkerShape::Diamond));
+                    }
+                }
+            });
+        }
+    }
+
+    fn table(&self, ui: &mut egui::Ui) {
+        let fmt = |v: Option<f64>, digits: usize| v.map_or("-".to_string(), |v| format!("{v:.digits$}"));
+        egui::Grid::new("chunk-table").striped(true).num_columns(3).show(ui, |ui| {
+            ui.strong("");
+            ui.strong(&self.current.label);
+            ui.strong(self.overlay.map_or("", |o| o.label.as_str()));
+            ui.end_row();
+            let last = |r: &RunSeries| r.points.last().copied();
+            let (cur, over) = (last(self.current), self.overlay.and_then(last));
+            let timing = |c: Option<ChunkStats>| if self.hide_timings { "hidden".into() } else { fmt(c.map(|c| 1e3 * c.latency_s), 0) };
+            let rows: [(&str, Box<dyn Fn(Option<ChunkStats>) -> String>); 6] = [
+                ("views", Box::new(|c: Option<ChunkStats>| c.map_or("-".into(), |c| format!("{} / {}", c.views, c.total_views)))),
+                ("PSNR (dB)", Box::new(move |c: Option<ChunkStats>| fmt(c.and_then(|c| c.psnr), 2))),
+                ("SSIM", Box::new(move |c: Option<ChunkStats>| fmt(c.and_then(|c| c.ssim), 3))),
+                ("Gaussians", Box::new(|c: Option<ChunkStats>| c.map_or("-".into(), |c| c.gaussians.to_string()))),
+                ("latency (ms)", Box::new(timing)),
+                ("state (KiB)", Box::new(move |c: Option<ChunkStats>| fmt(c.map(|c| c.state_bytes as f64 / 1024.0), 1))),
+            ];
+            for (name, value) in rows.iter() {
+                ui.label(*name);
+                ui.label(value(cur));
+                ui.label(if self.overlay.is_some() { value(over) } else { String::new() });
+                ui.end_row();
+            }
+            if let Some((r, steps)) = &self.current.refined {
+                ui.label(format!("refined ({steps} steps)"));
+                ui.label(format!("{} dB / {}", fmt(r.psnr, 2), fmt(r.ssim, 3)));
+                ui.end_row();
+            }
+        });
+    }
+}
