@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# Builds ttt-studio, reconstructs the bundled procedural scene
-# (assets/scenes/procedural-objects) with the bundled model and opens the
-# viewer on the result; or runs the arguments given, e.g.
-# `scripts/studio.sh view my.ply` or `scripts/studio.sh reconstruct ...`.
+# Builds ttt-studio and opens the workbench on the bundled procedural scene
+# (assets/scenes/procedural-objects) with the bundled model: press Play to
+# stream it. Or runs the arguments given, e.g. `scripts/studio.sh view my.ply`
+# or `scripts/studio.sh reconstruct ...`.
 #
 # It builds with `cargo test --no-run` so that this command and the test
 # command (scripts/test.sh) share one build: a plain `cargo run` resolves
@@ -13,8 +13,6 @@ bash scripts/setup-system.sh
 cargo test --workspace --locked --no-run
 bin="${CARGO_TARGET_DIR:-target}/debug/ttt-studio"
 if (( $# == 0 )); then
-  out="${CARGO_TARGET_DIR:-target}/bundled-reconstruction.ply"
-  "$bin" reconstruct --input assets/scenes/procedural-objects --out "$out"
-  set -- view "$out"
+  set -- view assets/scenes/procedural-objects
 fi
 exec "$bin" "$@"

@@ -3,40 +3,18 @@
 //!
 //! Run with `UPDATE_SNAPSHOTS=1` to rewrite the baselines after an intended change.
 
-use std::path::PathBuf;
-use std::time::{Duration, Instant};
+mod snapshot_support;
 
-use egui_kittest::{Harness, SnapshotOptions};
+use std::path::PathBuf;
+
+use egui_kittest::Harness;
+use snapshot_support::{harness, options, wait_for_load};
 use ttt_studio::{StudioApp, StudioOptions};
 use ttt_studio_tests::repo;
-
-const SIZE: [f32; 2] = [1100.0, 700.0];
-
-fn options() -> SnapshotOptions {
-    // Lavapipe is deterministic; the threshold absorbs tiny rasterisation
-    // differences across Mesa versions, and a few hundred pixels may differ
-    // (anti-aliased text edges).
-    SnapshotOptions::new().output_path(repo("screenshots")).threshold(0.6).max_failed_pixels(400)
-}
-
-fn harness(opts: StudioOptions) -> Harness<'static, StudioApp> {
-    Harness::builder().with_size(SIZE).wgpu().build_eframe(move |cc| StudioApp::new(cc, opts))
-}
 
 /// The app showing the procedural demo scene of `n` Gaussians, already in memory.
 fn harness_with_demo(n: usize, name: &str) -> Harness<'static, StudioApp> {
     harness(StudioOptions { scene: Some((ttt_recon::demo::demo_scene(n), name.into())), hide_frame_time: true, ..Default::default() })
-}
-
-/// Steps the app until its background load finishes.
-fn wait_for_load(h: &mut Harness<'static, StudioApp>) {
-    let start = Instant::now();
-    while h.state().is_loading() {
-        assert!(start.elapsed() < Duration::from_secs(60), "loading did not finish");
-        h.step();
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    h.run();
 }
 
 fn demo_ply() -> PathBuf {
@@ -164,28 +142,4 @@ fn dropping_a_ply_opens_it() {
     assert!(h.state().is_loading(), "a drop starts loading");
     wait_for_load(&mut h);
     assert_eq!(h.state().scene().map(|s| s.len()), Some(30_000));
-}
-
-#[test]
-fn an_image_set_is_reconstructed_with_the_bundled_model() {
-    // Relative path: the status line, and so the snapshot, stays independent of the checkout.
-    let scene = PathBuf::from("../assets/scenes/procedural-objects");
-    assert!(scene.is_dir(), "run from the tests/ crate folder (cargo test does)");
-    let mut h = harness(StudioOptions { open: Some(scene), hide_frame_time: true, ..Default::default() });
-    wait_for_load(&mut h);
-    assert!(h.state().error().is_none(), "{:?}", h.state().error());
-    // 10 input views (every 8th of 12 held out) x one Gaussian per pixel at 96x64, less the pruned.
-    let n = h.state().scene().map(|s| s.len()).unwrap_or(0);
-    assert!(n > 0 && n <= 10 * 96 * 64, "{n} Gaussians");
-    assert!(h.state().summary().is_some_and(|s| s.contains("10 input views")), "{:?}", h.state().summary());
-    h.snapshot_options("viewer_bundled_reconstruction", &options());
-}
-
-#[test]
-fn a_folder_without_a_dataset_shows_the_error() {
-    let mut h = harness(StudioOptions { open: Some(PathBuf::from("data")), hide_frame_time: true, ..Default::default() });
-    wait_for_load(&mut h);
-    let error = h.state().error().expect("the error is shown").to_string();
-    assert!(error.contains("no recognisable dataset"), "{error}");
-    assert!(h.state().scene().is_none());
 }

@@ -9,17 +9,20 @@ use ttt_ui::status_bar::StatusBar;
 use ttt_ui::view_settings::ViewSettings;
 use ttt_ui::{OrbitCamera, SceneHandle, Viewport};
 
-use crate::worker::{spawn_export, spawn_export_dialog, spawn_folder_dialog, spawn_load, spawn_open_dialog, spawn_reconstruct, WorkerMsg};
+use crate::workbench::{Workbench, WorkbenchEvent};
+use crate::worker::{spawn_dialog, spawn_export, spawn_load, Pick, WorkerMsg};
 
 /// How the window starts.
 #[derive(Default)]
 pub struct StudioOptions {
-    /// A scene file to load, or an image set (folder or camera file) to
-    /// reconstruct with the bundled model, on start (in the background, like File > Open).
+    /// A scene file to load, or an image set (folder or camera file) to open
+    /// in the streaming workbench, on start (in the background, like File > Open).
     pub open: Option<PathBuf>,
     /// A scene already in memory, with the name to show.
     pub scene: Option<(GaussianSet, String)>,
-    /// Hide the frame time (for deterministic snapshots).
+    /// Press Play as soon as the image set in `open` is ready.
+    pub play: bool,
+    /// Hide wall-clock numbers: frame time and chunk latency (for deterministic snapshots).
     pub hide_frame_time: bool,
 }
 
@@ -30,16 +33,16 @@ pub struct StudioApp {
     status: StatusBar,
     help: HelpOverlay,
     show_settings: bool,
+    show_plots: bool,
     hide_frame_time: bool,
     /// The file being loaded, if any.
     loading: Option<PathBuf>,
     /// The last error, shown until dismissed.
     error: Option<String>,
     dialog_open: bool,
-    /// What the last reconstruction did, shown in the status line.
-    summary: Option<String>,
     /// The last export's result, shown until the next.
     exported: Option<String>,
+    workbench: Workbench,
     tx: Sender<WorkerMsg>,
     rx: Receiver<WorkerMsg>,
 }
@@ -54,12 +57,13 @@ impl StudioApp {
             status: StatusBar::default(),
             help: HelpOverlay::default(),
             show_settings: true,
+            show_plots: true,
             hide_frame_time: options.hide_frame_time,
             loading: None,
             error: None,
             dialog_open: false,
-            summary: None,
             exported: None,
+            workbench: Workbench::new(tx.clone()),
             tx,
             rx,
         };
@@ -68,31 +72,68 @@ impl StudioApp {
         }
         if let Some(path) = options.open {
             app.open(path);
+            app.workbench.play_when_open = options.play;
         }
         app
     }
 
-    /// Starts loading a scene file, or reconstructing an image set (a folder
-    /// or a camera file) with the bundled model, in the background.
+    /// Starts loading a scene file, or opening an image set (a folder or a
+    /// camera file) in the streaming workbench, in the background.
     pub fn open(&mut self, path: PathBuf) {
         tracing::info!(path = %path.display(), "opening");
         self.loading = Some(path.clone());
         self.status.loading = Some((0.0, display_name(&path)));
         if is_image_set(&path) {
-            spawn_reconstruct(path, self.tx.clone());
+            self.workbench.open(path);
         } else {
+            self.workbench.close();
             spawn_load(path, self.tx.clone());
         }
     }
 
-    /// A one-line summary of the last reconstruction (views, time).
+    /// The opened image set's summary (model, views, held-out views).
     pub fn summary(&self) -> Option<&str> {
-        self.summary.as_deref()
+        self.workbench.scene.as_ref().map(|s| s.summary.as_str())
     }
 
-    /// True while a file is loading.
+    /// True while a file loads or an image set is being prepared.
     pub fn is_loading(&self) -> bool {
         self.loading.is_some()
+    }
+
+    /// Puts the viewer at view `index` of the open image set (inputs, then
+    /// held-out views) and selects it.
+    pub fn snap_to_view(&mut self, index: usize) {
+        let Some(camera) = self.workbench.view_camera(index) else { return };
+        self.workbench.selected = Some(index);
+        // Orbit about the point the current target projects to on the view's axis.
+        let forward = camera.c2w().transform_vector3(glam::Vec3::Z).normalize();
+        let distance = (self.viewport.orbit.target - camera.center()).dot(forward).max(0.05);
+        self.viewport.orbit.snap_to(&camera, distance);
+    }
+
+    /// Writes the scene on screen to `path` (format by extension) on a worker;
+    /// the result appears in the window.
+    pub fn export(&mut self, path: PathBuf) {
+        if let Some(scene) = self.scene.as_ref() {
+            self.exported = None;
+            spawn_export(path, scene.set.clone(), self.tx.clone());
+        }
+    }
+
+    /// The last export's result line, if one finished.
+    pub fn exported(&self) -> Option<&str> {
+        self.exported.as_deref()
+    }
+
+    /// The streaming workbench (settings, run history, commands).
+    pub fn workbench(&self) -> &Workbench {
+        &self.workbench
+    }
+
+    /// The streaming workbench, to drive it from tests.
+    pub fn workbench_mut(&mut self) -> &mut Workbench {
+        &mut self.workbench
     }
 
     /// The error shown in the window, if any.
@@ -118,18 +159,26 @@ impl StudioApp {
     fn set_scene(&mut self, scene: GaussianSet, name: String) {
         let up = self.viewport.orbit.up;
         self.viewport.orbit = OrbitCamera::framing(&scene, up);
+        self.show_scene(scene, name);
+    }
+
+    /// Shows `scene` without moving the camera (a new chunk of the same stream).
+    fn show_scene(&mut self, scene: GaussianSet, name: String) {
         self.status.splats = Some(scene.len());
         self.status.file_name = Some(name);
         self.scene = Some(SceneHandle::new(scene));
     }
 
-    fn poll_workers(&mut self) {
+    fn poll_workers(&mut self, ctx: &egui::Context) {
         while let Ok(msg) = self.rx.try_recv() {
             match msg {
-                WorkerMsg::Picked(path) => {
+                WorkerMsg::Picked(pick, path) => {
                     self.dialog_open = false;
-                    if let Some(path) = path {
-                        self.open(path);
+                    let Some(path) = path else { continue };
+                    match pick {
+                        Pick::Scene | Pick::ImageSet => self.open(path),
+                        Pick::Export => self.export(path),
+                        Pick::Checkpoint | Pick::Config => self.workbench.picked_model_file(pick, path),
                     }
                 }
                 WorkerMsg::LoadProgress { path, fraction } => {
@@ -142,9 +191,7 @@ impl StudioApp {
                         continue; // superseded by a later open
                     }
                     tracing::info!(path = %path.display(), gaussians = scene.len(), seconds, "loaded");
-                    self.loading = None;
-                    self.status.loading = None;
-                    self.error = None;
+                    self.finish_loading();
                     self.set_scene(scene, display_name(&path));
                 }
                 WorkerMsg::LoadFailed { path: input, error } | WorkerMsg::ReconFailed { input, error } => {
@@ -161,29 +208,48 @@ impl StudioApp {
                         self.status.loading = Some((fraction, format!("{} ({stage})", display_name(&input))));
                     }
                 }
-                WorkerMsg::Reconstructed { input, scene, summary } => {
-                    if self.loading.as_ref() != Some(&input) {
-                        continue;
-                    }
-                    tracing::info!(input = %input.display(), gaussians = scene.len(), %summary, "reconstructed");
-                    self.loading = None;
-                    self.status.loading = None;
-                    self.error = None;
-                    self.summary = Some(summary);
-                    self.set_scene(scene, format!("{} (reconstructed)", display_name(&input)));
-                }
-                WorkerMsg::PickedExport(path) => {
-                    self.dialog_open = false;
-                    if let (Some(path), Some(scene)) = (path, self.scene.as_ref()) {
-                        spawn_export(path, scene.set.clone(), self.tx.clone());
-                    }
-                }
                 WorkerMsg::Exported { path, result } => match result {
                     Ok(()) => self.exported = Some(format!("exported {}", path.display())),
                     Err(e) => self.error = Some(e),
                 },
+                stream @ (WorkerMsg::StreamOpened { .. } | WorkerMsg::Chunk { .. } | WorkerMsg::RefineProgress { .. } | WorkerMsg::StreamFailed { .. }) => {
+                    let opened = matches!(stream, WorkerMsg::StreamOpened { .. });
+                    let event = self.workbench.handle(stream, ctx);
+                    if opened {
+                        if let Some(input) = self.workbench.input().map(Path::to_path_buf) {
+                            if self.loading.as_ref() == Some(&input) {
+                                self.finish_loading();
+                                self.scene = None;
+                                self.status.splats = None;
+                                self.status.file_name = Some(display_name(&input));
+                            }
+                        }
+                    }
+                    match event {
+                        Some(WorkbenchEvent::Scene { scene, frame }) => {
+                            let name = self.workbench.input().map_or_else(String::new, |p| format!("{} (streamed)", display_name(p)));
+                            if frame {
+                                // Frame the cameras, not the Gaussians: floaters far out would push the view away.
+                                let cams: Vec<ttt_recon::Camera> = self.workbench.scene_views().iter().map(|v| v.camera).collect();
+                                let up = self.viewport.orbit.up;
+                                self.viewport.orbit = OrbitCamera::framing_cameras(&cams, up).unwrap_or_else(|| OrbitCamera::framing(&scene, up));
+                                self.show_scene(scene, name);
+                            } else {
+                                self.show_scene(scene, name);
+                            }
+                        }
+                        Some(WorkbenchEvent::Error(e)) => self.error = Some(e),
+                        None => {}
+                    }
+                }
             }
         }
+    }
+
+    fn finish_loading(&mut self) {
+        self.loading = None;
+        self.status.loading = None;
+        self.error = None;
     }
 
     fn handle_shortcuts(&mut self, ctx: &egui::Context) {
@@ -210,9 +276,13 @@ impl StudioApp {
     }
 
     fn open_dialog(&mut self) {
+        self.dialog(Pick::Scene);
+    }
+
+    fn dialog(&mut self, pick: Pick) {
         if !self.dialog_open {
             self.dialog_open = true;
-            spawn_open_dialog(self.tx.clone());
+            spawn_dialog(pick, self.tx.clone());
         }
     }
 
@@ -222,14 +292,15 @@ impl StudioApp {
                 if ui.add(egui::Button::new("Open...").shortcut_text("Ctrl+O")).clicked() {
                     self.open_dialog();
                 }
-                if ui.button("Open image set...").clicked() && !self.dialog_open {
-                    self.dialog_open = true;
-                    spawn_folder_dialog(self.tx.clone());
+                if ui.button("Open scene folder...").on_hover_text("A folder with COLMAP, transforms.json or opencv_cameras.json, streamed with the model").clicked() {
+                    self.dialog(Pick::ImageSet);
+                }
+                if ui.button("Open bundled scene").on_hover_text("assets/scenes/procedural-objects: 12 rendered views with exact cameras").clicked() {
+                    self.open(crate::bundled::scene_dir());
                 }
                 let can_export = self.scene.is_some() && !self.dialog_open;
-                if ui.add_enabled(can_export, egui::Button::new("Export...")).clicked() {
-                    self.dialog_open = true;
-                    spawn_export_dialog(self.tx.clone());
+                if ui.add_enabled(can_export, egui::Button::new("Export...")).on_hover_text("PLY, .glb or .splat, in the dataset's original world frame").clicked() {
+                    self.dialog(Pick::Export);
                 }
                 ui.separator();
                 if ui.button("Quit").clicked() {
@@ -240,7 +311,9 @@ impl StudioApp {
                 if ui.add(egui::Button::new("Reset view").shortcut_text("R")).clicked() {
                     self.viewport.orbit.reset();
                 }
-                ui.checkbox(&mut self.show_settings, "View settings panel");
+                ui.checkbox(&mut self.show_settings, "Side panel");
+                ui.checkbox(&mut self.show_plots, "Plots panel");
+                ui.checkbox(&mut self.workbench.show_frusta, "Camera frusta");
             });
             ui.menu_button("Help", |ui| {
                 if ui.add(egui::Button::new("Controls").shortcut_text("F1")).clicked() {
@@ -279,61 +352,95 @@ fn display_name(path: &Path) -> String {
     path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| path.display().to_string())
 }
 
+impl StudioApp {
+    /// The central panel: messages, the viewport, frusta and overlays.
+    fn central_ui(&mut self, ui: &mut egui::Ui, ctx: &egui::Context) {
+        self.error_banner(ui);
+        if let Some(line) = self.exported.clone().or_else(|| self.stream_line()) {
+            ui.label(egui::RichText::new(line).weak());
+        }
+        let response = self.viewport.ui(ui, self.scene.as_ref());
+        let painter = ui.painter_at(response.rect);
+        if let Some((frusta, depth)) = self.workbench.frusta() {
+            let ppp = ctx.pixels_per_point();
+            let (w, h) = ((response.rect.width() * ppp).round() as u32, (response.rect.height() * ppp).round() as u32);
+            ttt_ui::frusta::draw_frusta(&painter, response.rect, ppp, &self.viewport.orbit.camera(w, h), &frusta, depth);
+        }
+        let centre_text = |text: &str, color| {
+            painter.text(response.rect.center(), egui::Align2::CENTER_CENTER, text, egui::FontId::proportional(18.0), color);
+        };
+        if let Some((fraction, name)) = &self.status.loading {
+            centre_text(&format!("Loading {name}... {:.0}%", fraction * 100.0), ui.visuals().strong_text_color());
+        } else if self.scene.is_none() && self.workbench.scene.is_some() {
+            centre_text("Press Play (or Step) to stream the views into the model", ui.visuals().strong_text_color());
+        } else if self.scene.is_none() {
+            centre_text("Open an image set or a scene (File menu), or drop a folder, .ply, .glb or .splat here", ui.visuals().weak_text_color());
+        }
+        if ctx.input(|i| !i.raw.hovered_files.is_empty()) {
+            painter.rect_filled(response.rect, 0.0, egui::Color32::from_black_alpha(160));
+            painter.text(response.rect.center(), egui::Align2::CENTER_CENTER, "Drop to open", egui::FontId::proportional(24.0), egui::Color32::WHITE);
+        }
+    }
+
+    /// The opened set and where its stream stands.
+    fn stream_line(&self) -> Option<String> {
+        let summary = self.summary()?;
+        Some(match self.workbench.series().points.last() {
+            Some(c) => format!("{summary}; chunk {}: {} of {} views, {} Gaussians", c.chunk, c.views, c.total_views, c.gaussians),
+            None => summary.to_string(),
+        })
+    }
+}
+
 impl eframe::App for StudioApp {
     fn ui(&mut self, ui: &mut egui::Ui, frame: &mut eframe::Frame) {
         let ctx = ui.ctx().clone();
-        self.poll_workers();
+        self.poll_workers(&ctx);
         self.handle_shortcuts(&ctx);
+        self.workbench.tick();
         // CPU time of the previous frame (UI and rendering, which is all CPU on lavapipe);
         // idle time between frames does not count.
         if let (false, Some(seconds)) = (self.hide_frame_time, frame.info().cpu_usage) {
             self.status.record_frame(seconds);
         }
-        if self.loading.is_some() || self.dialog_open {
+        if self.loading.is_some() || self.dialog_open || self.workbench.is_active() {
             // Workers never touch egui, so poll their channel while they run.
-            ctx.request_repaint_after(std::time::Duration::from_millis(30));
+            ctx.request_repaint_after(self.workbench.next_tick().max(std::time::Duration::from_millis(15)));
         }
 
         egui::Panel::top("menu").show(ui, |ui| self.menu_bar(ui));
         egui::Panel::bottom("status").show(ui, |ui| self.status.ui(ui));
-        if self.show_settings {
-            egui::Panel::left("settings").resizable(false).show(ui, |ui| {
-                ui.heading("View");
-                ui.add_space(4.0);
-                let degree = self.scene.as_ref().map(|s| s.set.sh_degree);
-                ViewSettings { settings: &mut self.viewport.settings, orbit: &mut self.viewport.orbit, scene_sh_degree: degree }.ui(ui);
+        if self.workbench.scene.is_some() {
+            egui::Panel::bottom("views").show(ui, |ui| {
+                if let Some(index) = self.workbench.strip_ui(ui) {
+                    self.snap_to_view(index);
+                }
             });
         }
-        egui::CentralPanel::default().show(ui, |ui| {
-            self.error_banner(ui);
-            if let Some(line) = self.exported.as_ref().or(self.summary.as_ref()) {
-                ui.label(egui::RichText::new(line).weak());
-            }
-            let response = self.viewport.ui(ui, self.scene.as_ref());
-            let painter = ui.painter_at(response.rect);
-            if self.scene.is_none() && self.loading.is_none() {
-                painter.text(
-                    response.rect.center(),
-                    egui::Align2::CENTER_CENTER,
-                    "Open a scene with File > Open (Ctrl+O) or drop a .ply, .glb, .splat or an image-set folder here",
-                    egui::FontId::proportional(18.0),
-                    ui.visuals().weak_text_color(),
-                );
-            }
-            if let Some((fraction, name)) = &self.status.loading {
-                painter.text(
-                    response.rect.center(),
-                    egui::Align2::CENTER_CENTER,
-                    format!("Loading {name}... {:.0}%", fraction * 100.0),
-                    egui::FontId::proportional(18.0),
-                    ui.visuals().strong_text_color(),
-                );
-            }
-            if ctx.input(|i| !i.raw.hovered_files.is_empty()) {
-                painter.rect_filled(response.rect, 0.0, egui::Color32::from_black_alpha(160));
-                painter.text(response.rect.center(), egui::Align2::CENTER_CENTER, "Drop to open", egui::FontId::proportional(24.0), egui::Color32::WHITE);
-            }
-        });
+        if self.show_settings {
+            egui::Panel::left("settings").resizable(false).default_size(260.0).show(ui, |ui| {
+                egui::ScrollArea::vertical().show(ui, |ui| {
+                    if let Some(pick) = self.workbench.controls_ui(ui) {
+                        self.dialog(pick);
+                    }
+                    ui.separator();
+                    ui.heading("View");
+                    ui.add_space(4.0);
+                    let degree = self.scene.as_ref().map(|s| s.set.sh_degree);
+                    ViewSettings { settings: &mut self.viewport.settings, orbit: &mut self.viewport.orbit, scene_sh_degree: degree }.ui(ui);
+                    ui.checkbox(&mut self.workbench.show_frusta, "Camera frusta");
+                });
+            });
+        }
+        if self.show_plots && self.workbench.scene.is_some() {
+            egui::Panel::right("plots").resizable(false).default_size(300.0).show(ui, |ui| {
+                egui::ScrollArea::vertical().show(ui, |ui| self.workbench.plots_ui(ui, self.hide_frame_time));
+            });
+        }
+        egui::CentralPanel::default().show(ui, |ui| self.central_ui(ui, &ctx));
         self.help.ui(&ctx);
+        if let Some(input) = self.workbench.take_reopen() {
+            self.open(input);
+        }
     }
 }

@@ -17,6 +17,11 @@ pub fn checkpoint_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/models/tttlrm-small")
 }
 
+/// The bundled procedural scene (12 views with exact cameras), for File > Open bundled scene.
+pub fn scene_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/scenes/procedural-objects")
+}
+
 /// The bundled model's config.
 pub fn config() -> Result<ModelConfig> {
     let value: serde_json::Value = serde_json::from_str(CONFIG).context("the bundled config is not JSON")?;

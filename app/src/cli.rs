@@ -44,8 +44,11 @@ pub enum NsPrecisionArg {
 pub enum Command {
     /// Open the viewer window (the default without a subcommand).
     View {
-        /// A .ply scene to open.
+        /// A scene (.ply, .glb, .splat) to view, or an image set (dataset folder or camera file) to stream.
         file: Option<PathBuf>,
+        /// Start streaming the image set as soon as it is open (as if Play were pressed).
+        #[arg(long)]
+        play: bool,
     },
     /// Render one camera of an opencv_cameras.json to an 8-bit RGB PNG.
     Render {

@@ -12,6 +12,8 @@ pub mod refine_commands;
 pub mod stream_worker;
 pub mod train_command;
 pub mod train_data;
+pub mod workbench;
+mod workbench_panels;
 pub mod worker;
 
 pub use app::{StudioApp, StudioOptions};

@@ -32,8 +32,8 @@ fn init_logging(verbose: u8) {
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
-    match cli.command.unwrap_or(Command::View { file: None }) {
-        Command::View { file } => view(file),
+    match cli.command.unwrap_or(Command::View { file: None, play: false }) {
+        Command::View { file, play } => view(file, play),
         Command::Render { scene, cameras, frame, width, height, background, sh_degree, backend, out } => {
             commands::render(&commands::RenderArgs { scene, cameras, frame, width, height, background, sh_degree, backend, out })
         }
@@ -68,7 +68,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
-fn view(file: Option<std::path::PathBuf>) -> anyhow::Result<()> {
+fn view(file: Option<std::path::PathBuf>, play: bool) -> anyhow::Result<()> {
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_title("ttt-studio")
@@ -78,7 +78,7 @@ fn view(file: Option<std::path::PathBuf>) -> anyhow::Result<()> {
         wgpu_options: wgpu_configuration(),
         ..Default::default()
     };
-    let opts = StudioOptions { open: file, ..Default::default() };
+    let opts = StudioOptions { open: file, play, ..Default::default() };
     eframe::run_native("ttt-studio", options, Box::new(|cc| Ok(Box::new(StudioApp::new(cc, opts)))))
         .map_err(|e| anyhow::anyhow!("could not open the window: {e}"))
 }

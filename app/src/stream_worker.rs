@@ -45,8 +45,7 @@ pub struct StreamScene {
     pub tests: Vec<PreparedView>,
     /// For each virtual view, the input it carries.
     pub virtual_of: Vec<usize>,
-    /// The model's chunk size (`miniupdate_views`) and selective-update lambda, for defaults.
-    pub model_chunk: usize,
+    /// The model config's selective-update lambda, if it has one.
     pub model_selective: Option<f32>,
     pub summary: String,
 }
@@ -88,7 +87,7 @@ pub fn spawn_stream(input: PathBuf, model: ModelChoice, settings: StreamSettings
 type Opened = (Arc<ttt_recon::model::TttLrm>, Arc<PreparedScene>, StreamScene);
 
 /// Reads the dataset, loads the model and prepares the views at the model's resolution.
-fn open(input: &std::path::Path, choice: &ModelChoice, progress: &dyn Fn(&'static str, f32)) -> Result<Opened> {
+fn open(input: &std::path::Path, choice: &ModelChoice, progress: &(dyn Fn(&'static str, f32) + Sync)) -> Result<Opened> {
     progress("reading the dataset", 0.0);
     let dataset = ttt_recon::dataset::open_dataset(input)?;
     progress("loading the model", 0.05);
@@ -111,7 +110,6 @@ fn open(input: &std::path::Path, choice: &ModelChoice, progress: &dyn Fn(&'stati
         inputs: prepared.inputs.clone(),
         tests: prepared.tests.clone(),
         virtual_of: prepared.virtual_of.clone(),
-        model_chunk: model.config.miniupdate_views.max(1),
         model_selective: model.config.elastic.map(|e| e.lambda),
         summary,
     };

@@ -2,7 +2,7 @@
 //! fast-weight state bytes) against views pushed, with the current values in a
 //! table; a second run on the same stream can be overlaid (dashed).
 
-use egui_plot::{Legend, Line, LineStyle, Plot, PlotPoints, Points};
+use egui_plot::{Line, LineStyle, Plot, PlotPoints, Points};
 use ttt_recon::model::MergePolicy;
 use ttt_recon::streaming::ChunkStats;
 
@@ -63,10 +63,9 @@ impl ChunkPlots<'_> {
                 continue;
             }
             ui.label(*name);
-            let mut plot = Plot::new(("chunk-plot", i)).height(78.0).allow_drag(false).allow_zoom(false).allow_scroll(false).show_x(true).include_x(0.0);
-            if i == 0 {
-                plot = plot.legend(Legend::default().position(egui_plot::Corner::RightBottom));
-            }
+            // No legend over the lines: the table's column headers carry the run colours.
+            let total = self.current.points.last().or(self.overlay.and_then(|o| o.points.last())).map_or(1, |c| c.total_views);
+            let plot = Plot::new(("chunk-plot", i)).height(78.0).allow_drag(false).allow_zoom(false).allow_scroll(false).include_x(0.0).include_x(total as f64);
             let series = |run: &RunSeries| -> Vec<[f64; 2]> { run.points.iter().filter_map(|c| metric(c).map(|v| [c.views as f64, v])).collect() };
             plot.show(ui, |p| {
                 if let Some(o) = self.overlay {
@@ -88,8 +87,8 @@ impl ChunkPlots<'_> {
         let fmt = |v: Option<f64>, digits: usize| v.map_or("-".to_string(), |v| format!("{v:.digits$}"));
         egui::Grid::new("chunk-table").striped(true).num_columns(3).show(ui, |ui| {
             ui.strong("");
-            ui.strong(&self.current.label);
-            ui.strong(self.overlay.map_or("", |o| o.label.as_str()));
+            ui.label(egui::RichText::new(&self.current.label).strong().color(CURRENT));
+            ui.label(egui::RichText::new(self.overlay.map_or(String::new(), |o| format!("{} (dashed)", o.label))).strong().color(OVERLAY));
             ui.end_row();
             let last = |r: &RunSeries| r.points.last().copied();
             let (cur, over) = (last(self.current), self.overlay.and_then(last));

@@ -10,6 +10,8 @@ pub struct Frustum {
     pub color: egui::Color32,
     /// Drawn thicker (the selected view).
     pub highlight: bool,
+    /// Multiplies the drawing depth (virtual views are drawn inset in their input's frustum).
+    pub scale: f32,
 }
 
 /// The world-space centre and image-plane corners at `depth` (top-left first, clockwise).
@@ -30,7 +32,7 @@ pub fn draw_frusta(painter: &egui::Painter, rect: egui::Rect, pixels_per_point: 
         (c.z > 1e-3).then(|| rect.min + egui::vec2(k.fx * c.x / c.z + k.cx, k.fy * c.y / c.z + k.cy) / pixels_per_point)
     };
     for f in frusta {
-        let pts = frustum_points(&f.camera, depth);
+        let pts = frustum_points(&f.camera, depth * f.scale);
         let stroke = egui::Stroke::new(if f.highlight { 2.5 } else { 1.2 }, f.color);
         let segment = |a: Vec3, b: Vec3| {
             if let (Some(a), Some(b)) = (project(a), project(b)) {

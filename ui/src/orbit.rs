@@ -82,6 +82,34 @@ impl OrbitCamera {
         cam
     }
 
+    /// Frames a set of cameras: targets the point their optical axes pass closest
+    /// to (least squares), from a little farther out than the farthest camera,
+    /// so the cameras and what they look at are in view. `None` for no cameras.
+    pub fn framing_cameras(cameras: &[Camera], up: UpAxis) -> Option<Self> {
+        let first = cameras.first()?;
+        // Sum over axes of (I - d d^T) x = sum (I - d d^T) c: the closest point to all lines.
+        let (mut a, mut b) = (glam::Mat3::ZERO, Vec3::ZERO);
+        for cam in cameras {
+            let d = cam.c2w().transform_vector3(Vec3::Z).normalize();
+            let p = glam::Mat3::IDENTITY - glam::Mat3::from_cols(d * d.x, d * d.y, d * d.z);
+            a += p;
+            b += p * cam.center();
+        }
+        let centroid = cameras.iter().map(Camera::center).sum::<Vec3>() / cameras.len() as f32;
+        // Parallel axes (a forward-moving capture) leave the system singular: look ahead of the centroid.
+        let target = if a.determinant().abs() > 1e-4 { a.inverse() * b } else { centroid + first.c2w().transform_vector3(Vec3::Z).normalize() };
+        let reach = cameras.iter().map(|c| (c.center() - target).length()).fold(0.0f32, f32::max).max(1e-3);
+        // Look from behind the first camera, along its axis, as its picture shows the scene.
+        let mut cam = Self::new(target, 1.6 * reach);
+        cam.up = up;
+        let back = -first.c2w().transform_vector3(Vec3::Z).normalize();
+        let (e1, up_v, e2) = cam.basis();
+        cam.pitch = back.dot(up_v).clamp(-1.0, 1.0).asin().clamp(-1.55, 1.55);
+        cam.yaw = back.dot(e2).atan2(back.dot(e1));
+        cam.home = (cam.target, cam.distance, cam.yaw, cam.pitch);
+        Some(cam)
+    }
+
     /// Back to the view this camera was created with.
     pub fn reset(&mut self) {
         (self.target, self.distance, self.yaw, self.pitch) = self.home;
@@ -196,6 +224,21 @@ mod tests {
             let (a, b) = (got.to_camera(p), target.to_camera(p));
             assert!((a / a.z - b / b.z).length() < 1e-4, "{a} vs {b}");
         }
+    }
+
+    #[test]
+    fn framing_cameras_targets_where_they_look() {
+        let target = Vec3::new(0.5, -0.2, 1.0);
+        let cams: Vec<Camera> = (0..6)
+            .map(|i| {
+                let a = i as f32;
+                Camera::look_at(32, 24, 0.8, target + Vec3::new(2.0 * a.cos(), -0.5, 2.0 * a.sin()), target, Vec3::NEG_Y)
+            })
+            .collect();
+        let framed = OrbitCamera::framing_cameras(&cams, UpAxis::NegY).unwrap();
+        assert!((framed.target - target).length() < 1e-3, "{}", framed.target);
+        assert!(framed.distance > 2.0);
+        assert!(OrbitCamera::framing_cameras(&[], UpAxis::NegY).is_none());
     }
 
     #[test]

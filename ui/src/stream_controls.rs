@@ -98,8 +98,8 @@ impl StreamControls<'_> {
         });
         ui.add_enabled_ui(self.settings.streaming, |ui| {
             ui.horizontal(|ui| {
-                ui.label("Views per chunk (K)");
-                ui.add(egui::DragValue::new(&mut self.settings.chunk).range(1..=32));
+                let label = ui.label("Views per chunk (K)");
+                ui.add(egui::DragValue::new(&mut self.settings.chunk).range(1..=32)).labelled_by(label.id);
             });
         });
 

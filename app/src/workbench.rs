@@ -1,0 +1,340 @@
+//! The streaming workbench's state on the UI side: the opened image set, the
+//! run's settings, Play/Pause pacing, the chunk history (and the previous run,
+//! for the overlay), refine, and the model choice. Work runs on the stream
+//! worker; this side only sends commands and folds in the replies.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::Sender;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use ttt_recon::streaming::StreamSettings;
+use ttt_recon::{Camera, GaussianSet};
+use ttt_ui::chunk_plots::RunSeries;
+use ttt_ui::comparison::CompareMode;
+use ttt_ui::stream_controls::{Decoder, StreamAction, StreamStatus};
+
+use crate::models::ModelChoice;
+use crate::stream_worker::{spawn_stream, StreamCommand, StreamOutcome, StreamScene};
+use crate::worker::WorkerMsg;
+
+/// Textures of the opened set: thumbnails (inputs, then held-out views) and the latest held-out renders.
+pub(crate) struct Textures {
+    pub thumbs: Vec<egui::TextureHandle>,
+    pub renders: Vec<egui::TextureHandle>,
+}
+
+/// What the app should do after a worker message.
+pub(crate) enum WorkbenchEvent {
+    /// New Gaussians to show (original world frame); `frame` when the viewport should frame them.
+    Scene { scene: GaussianSet, frame: bool },
+    /// An error to show.
+    Error(String),
+}
+
+/// The workbench.
+pub struct Workbench {
+    tx: Sender<WorkerMsg>,
+    worker: Option<Sender<StreamCommand>>,
+    /// The opened set, once prepared.
+    pub(crate) scene: Option<Box<StreamScene>>,
+    pub(crate) textures: Option<Textures>,
+    /// Messages from other runs (before a reset or reopen) carry other ids.
+    run: u64,
+    pub settings: StreamSettings,
+    pub(crate) lambda: f32,
+    pub(crate) decoder: Decoder,
+    pub(crate) chunks_per_second: f32,
+    playing: bool,
+    /// A chunk or refine is in flight.
+    busy: bool,
+    last_chunk: Option<Instant>,
+    pub(crate) series: RunSeries,
+    pub(crate) overlay: Option<RunSeries>,
+    framed: bool,
+    /// The selected thumbnail (inputs first, then held-out views).
+    pub selected: Option<usize>,
+    pub(crate) compare_mode: CompareMode,
+    pub(crate) show_frusta: bool,
+    pub refine_steps: usize,
+    /// Refine progress (step, total) while one runs.
+    pub refining: Option<(usize, usize)>,
+    cancel: Arc<AtomicBool>,
+    pub(crate) model: ModelChoice,
+    /// Press Play once the opened set is ready (`ttt-studio view DIR --play`).
+    pub(crate) play_when_open: bool,
+    /// The image set of the last open, kept when opening it failed (to retry with another model).
+    last_input: Option<PathBuf>,
+    /// An image set the app should reopen (the model changed).
+    reopen: Option<PathBuf>,
+}
+
+impl Workbench {
+    /// An empty workbench; replies come through `tx`.
+    pub fn new(tx: Sender<WorkerMsg>) -> Self {
+        Self {
+            tx,
+            worker: None,
+            scene: None,
+            textures: None,
+            run: 0,
+            settings: StreamSettings::default(),
+            lambda: 0.5,
+            decoder: Decoder::Gaussian,
+            chunks_per_second: 2.0,
+            playing: false,
+            busy: false,
+            last_chunk: None,
+            series: RunSeries::default(),
+            overlay: None,
+            framed: false,
+            selected: None,
+            compare_mode: CompareMode::SideBySide,
+            show_frusta: true,
+            refine_steps: 50,
+            refining: None,
+            cancel: Arc::new(AtomicBool::new(false)),
+            model: ModelChoice::Bundled,
+            play_when_open: false,
+            last_input: None,
+            reopen: None,
+        }
+    }
+
+    /// Opens an image set for streaming with the chosen model (nothing is pushed until Play or Step).
+    pub fn open(&mut self, input: PathBuf) {
+        self.close();
+        self.last_input = Some(input.clone());
+        self.run += 1;
+        self.worker = Some(spawn_stream(input, self.model.clone(), self.settings, self.run, self.tx.clone()));
+    }
+
+    /// Closes the stream (a scene file was opened instead).
+    pub fn close(&mut self) {
+        self.last_input = None;
+        self.cancel.store(true, Ordering::Relaxed);
+        self.cancel = Arc::new(AtomicBool::new(false));
+        self.worker = None;
+        self.scene = None;
+        self.textures = None;
+        self.series = RunSeries::default();
+        self.overlay = None;
+        self.playing = false;
+        self.busy = false;
+        self.refining = None;
+        self.framed = false;
+        self.selected = None;
+    }
+
+    /// The image set being streamed, if one is open.
+    pub fn input(&self) -> Option<&std::path::Path> {
+        self.scene.as_ref().map(|s| s.input.as_path())
+    }
+
+    /// The input views of the open set, in streaming order.
+    pub fn scene_views(&self) -> &[ttt_recon::prepare::PreparedView] {
+        self.scene.as_ref().map_or(&[], |s| &s.inputs)
+    }
+
+    /// Where the run stands.
+    pub fn status(&self) -> StreamStatus {
+        StreamStatus {
+            open: self.scene.is_some() && self.worker.is_some(),
+            views_done: self.series.points.last().map_or(0, |c| c.views),
+            total_views: self.scene.as_ref().map_or(0, |s| s.inputs.len()),
+            busy: self.busy,
+            playing: self.playing,
+        }
+    }
+
+    /// True while a chunk or refine runs, or Play waits for the next chunk.
+    pub fn is_active(&self) -> bool {
+        self.busy || self.playing || self.refining.is_some()
+    }
+
+    /// The chunks of the current run.
+    pub fn series(&self) -> &RunSeries {
+        &self.series
+    }
+
+    /// The overlaid previous run, if any.
+    pub fn overlay(&self) -> Option<&RunSeries> {
+        self.overlay.as_ref()
+    }
+
+    /// Acts on the streaming panel's buttons and toggles.
+    pub fn act(&mut self, action: StreamAction) {
+        match action {
+            StreamAction::Play => self.playing = true,
+            StreamAction::Pause => self.playing = false,
+            StreamAction::Step => self.step(),
+            StreamAction::Reset | StreamAction::Restart => self.restart(),
+            StreamAction::Apply => self.send(StreamCommand::Apply(self.settings)),
+        }
+    }
+
+    /// Pushes the next chunk (when nothing is in flight).
+    pub fn step(&mut self) {
+        let s = self.status();
+        if s.open && !s.busy && !s.finished() && self.refining.is_none() {
+            self.busy = true;
+            self.send(StreamCommand::Step);
+        }
+    }
+
+    /// Starts the run over with the current settings; the old run becomes the overlay.
+    pub fn restart(&mut self) {
+        self.run += 1;
+        self.cancel.store(true, Ordering::Relaxed);
+        self.cancel = Arc::new(AtomicBool::new(false));
+        let old = std::mem::take(&mut self.series);
+        if !old.points.is_empty() {
+            self.overlay = Some(old);
+        }
+        self.playing = false;
+        self.busy = false;
+        self.refining = None;
+        self.send(StreamCommand::Restart { run: self.run, settings: self.settings });
+    }
+
+    /// Refines the Gaussians on screen for `refine_steps` steps.
+    pub fn refine(&mut self) {
+        if self.series.points.is_empty() || self.busy || self.refining.is_some() {
+            return;
+        }
+        self.playing = false;
+        self.busy = true;
+        self.refining = Some((0, self.refine_steps));
+        self.send(StreamCommand::Refine { steps: self.refine_steps, cancel: self.cancel.clone() });
+    }
+
+    /// Stops a running refine after its current step (the result so far is kept).
+    pub fn cancel_refine(&self) {
+        self.cancel.store(true, Ordering::Relaxed);
+    }
+
+    /// Play: pushes the next chunk when the last one is done and the speed allows.
+    pub fn tick(&mut self) {
+        if !self.playing || self.busy {
+            return;
+        }
+        if self.status().finished() {
+            self.playing = false;
+            return;
+        }
+        let wait = Duration::from_secs_f32(1.0 / self.chunks_per_second.max(0.01));
+        if self.last_chunk.is_none_or(|t| t.elapsed() >= wait) {
+            self.step();
+        }
+    }
+
+    /// How long until Play wants the next chunk (for the repaint timer).
+    pub fn next_tick(&self) -> Duration {
+        let wait = Duration::from_secs_f32(1.0 / self.chunks_per_second.max(0.01));
+        self.last_chunk.map_or(Duration::ZERO, |t| wait.saturating_sub(t.elapsed())).min(Duration::from_millis(30))
+    }
+
+    fn send(&mut self, cmd: StreamCommand) {
+        if let Some(w) = &self.worker {
+            if w.send(cmd).is_err() {
+                self.worker = None;
+                self.busy = false;
+                self.playing = false;
+            }
+        }
+    }
+
+    /// Chooses the model; the app then reopens the last image set with it
+    /// (also after that set failed to open with the previous model).
+    pub fn set_model(&mut self, model: ModelChoice) {
+        if model == self.model {
+            return;
+        }
+        self.model = model;
+        self.reopen = self.last_input.clone();
+    }
+
+    /// The image set to reopen after a model change, once.
+    pub(crate) fn take_reopen(&mut self) -> Option<PathBuf> {
+        self.reopen.take()
+    }
+
+    /// Folds in a message of the stream worker; returns what the app must do.
+    pub(crate) fn handle(&mut self, msg: WorkerMsg, ctx: &egui::Context) -> Option<WorkbenchEvent> {
+        match msg {
+            WorkerMsg::StreamOpened { run, scene } if run == self.run => {
+                // A model configured with the selective update starts with it on.
+                if let Some(l) = scene.model_selective {
+                    self.lambda = l;
+                    self.settings.selective = Some(l);
+                    self.send(StreamCommand::Apply(self.settings));
+                }
+                self.textures = Some(Textures { thumbs: thumbnails(ctx, &scene), renders: Vec::new() });
+                self.scene = Some(scene);
+                self.playing = std::mem::take(&mut self.play_when_open);
+                None
+            }
+            WorkerMsg::Chunk { run, outcome } if run == self.run => Some(self.fold_outcome(*outcome, ctx)),
+            WorkerMsg::RefineProgress { run, step, total } if run == self.run => {
+                self.refining = Some((step, total));
+                None
+            }
+            WorkerMsg::StreamFailed { run, error } if run == self.run => {
+                self.busy = false;
+                self.playing = false;
+                self.refining = None;
+                Some(WorkbenchEvent::Error(error))
+            }
+            _ => None,
+        }
+    }
+
+    fn fold_outcome(&mut self, o: StreamOutcome, ctx: &egui::Context) -> WorkbenchEvent {
+        self.busy = false;
+        self.last_chunk = Some(Instant::now());
+        match o.refined {
+            Some((steps, _cancelled)) => {
+                self.refining = None;
+                self.series.refined = Some((o.stats, steps));
+            }
+            None => {
+                self.series.points.push(o.stats);
+                self.series.refined = None;
+                self.series.label = RunSeries::describe(&self.series.points, self.settings.chunk, self.settings.streaming);
+            }
+        }
+        if let Some(t) = &mut self.textures {
+            t.renders = o.renders.iter().enumerate().map(|(i, img)| ctx.load_texture(format!("held-out-render-{i}"), color_image(img.width, img.height, img.rgb.iter().copied()), egui::TextureOptions::LINEAR)).collect();
+        }
+        let frame = !self.framed;
+        self.framed = true;
+        WorkbenchEvent::Scene { scene: o.scene, frame }
+    }
+
+    /// Every view's camera (inputs, then held-out) in the original world frame.
+    pub(crate) fn view_camera(&self, index: usize) -> Option<Camera> {
+        let s = self.scene.as_ref()?;
+        s.inputs.iter().chain(&s.tests).nth(index).map(|v| v.camera)
+    }
+}
+
+/// An egui image from float RGB in [0, 1].
+fn color_image(width: u32, height: u32, rgb: impl Iterator<Item = [f32; 3]>) -> egui::ColorImage {
+    let bytes: Vec<u8> = rgb.flat_map(|c| c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)).collect();
+    egui::ColorImage::from_rgb([width as usize, height as usize], &bytes)
+}
+
+/// Thumbnails of the inputs then the held-out views.
+fn thumbnails(ctx: &egui::Context, scene: &StreamScene) -> Vec<egui::TextureHandle> {
+    scene
+        .inputs
+        .iter()
+        .chain(&scene.tests)
+        .enumerate()
+        .map(|(i, v)| {
+            let rgb = v.rgb.pixels().map(|p| p.0);
+            ctx.load_texture(format!("view-thumb-{i}"), color_image(v.rgb.width(), v.rgb.height(), rgb), egui::TextureOptions::LINEAR)
+        })
+        .collect()
+}

@@ -1,0 +1,176 @@
+//! The workbench's panels: stream controls, model, refine, the plots and
+//! comparison, the thumbnail strip and the frusta over the viewport. They draw
+//! the `Workbench` state and turn clicks into its commands.
+
+use ttt_ui::chunk_plots::ChunkPlots;
+use ttt_ui::comparison::Comparison;
+use ttt_ui::frusta::Frustum;
+use ttt_ui::stream_controls::StreamControls;
+use ttt_ui::view_strip::{role_color, Thumb, ViewRole, ViewStrip, VIRTUAL_COLOR};
+
+use crate::models::ModelChoice;
+use crate::workbench::Workbench;
+use crate::worker::Pick;
+
+impl Workbench {
+    /// The left panel's stream, refine and model sections; returns a file dialog to open.
+    pub(crate) fn controls_ui(&mut self, ui: &mut egui::Ui) -> Option<Pick> {
+        ui.heading("Stream");
+        let status = self.status();
+        if !status.open {
+            ui.weak("Open an image set (File > Open scene folder..., or File > Open bundled scene) to stream it.");
+        }
+        let action = StreamControls { settings: &mut self.settings, decoder: &mut self.decoder, lambda: &mut self.lambda, chunks_per_second: &mut self.chunks_per_second, status }.ui(ui);
+        if let Some(a) = action {
+            self.act(a);
+        }
+
+        ui.separator();
+        ui.heading("Refine");
+        match self.refining {
+            Some((step, total)) => {
+                ui.add(egui::ProgressBar::new(step as f32 / total.max(1) as f32).text(format!("step {step} of {total}")));
+                if ui.button("Cancel").clicked() {
+                    self.cancel_refine();
+                }
+            }
+            None => {
+                ui.horizontal(|ui| {
+                    ui.add(egui::DragValue::new(&mut self.refine_steps).range(1..=5000).suffix(" steps"));
+                    let can = !self.series.points.is_empty() && !status.busy;
+                    if ui.add_enabled(can, egui::Button::new("Refine")).on_hover_text("Optimise the Gaussians on screen against the views streamed so far (the next chunk decodes afresh)").clicked() {
+                        self.refine();
+                    }
+                });
+            }
+        }
+
+        ui.separator();
+        self.model_ui(ui)
+    }
+
+    fn model_ui(&mut self, ui: &mut egui::Ui) -> Option<Pick> {
+        ui.heading("Model");
+        let mut pick = None;
+        let mut bundled = self.model == ModelChoice::Bundled;
+        ui.horizontal(|ui| {
+            if ui.radio_value(&mut bundled, true, "Bundled").on_hover_text("tttlrm-small, trained by ttt-studio (assets/models/tttlrm-small)").clicked() {
+                self.set_model(ModelChoice::Bundled);
+            }
+            if ui.radio_value(&mut bundled, false, "Checkpoint").clicked() && self.model == ModelChoice::Bundled {
+                pick = Some(Pick::Checkpoint);
+            }
+        });
+        if let ModelChoice::Checkpoint { weights, config } = &self.model {
+            ui.weak(format!("weights: {}", weights.display()));
+            ui.weak(match config {
+                Some(c) => format!("config: {}", c.display()),
+                None => "config: beside the checkpoint".into(),
+            });
+        }
+        ui.horizontal(|ui| {
+            if ui.button("Choose checkpoint...").clicked() {
+                pick = Some(Pick::Checkpoint);
+            }
+            let has_checkpoint = matches!(self.model, ModelChoice::Checkpoint { .. });
+            if ui.add_enabled(has_checkpoint, egui::Button::new("Choose config...")).clicked() {
+                pick = Some(Pick::Config);
+            }
+        });
+        pick
+    }
+
+    /// A checkpoint or config chosen in a dialog.
+    pub(crate) fn picked_model_file(&mut self, pick: Pick, path: std::path::PathBuf) {
+        let model = match (pick, &self.model) {
+            (Pick::Config, ModelChoice::Checkpoint { weights, .. }) => ModelChoice::Checkpoint { weights: weights.clone(), config: Some(path) },
+            (Pick::Checkpoint, _) => ModelChoice::Checkpoint { weights: path, config: None },
+            _ => return,
+        };
+        self.set_model(model);
+    }
+
+    /// The right panel: per-chunk plots, the table and the held-out comparison.
+    pub(crate) fn plots_ui(&mut self, ui: &mut egui::Ui, hide_timings: bool) {
+        ui.heading("Chunks");
+        if self.series.points.is_empty() && self.overlay.is_none() {
+            ui.weak("Press Play or Step: each chunk adds a point (held-out PSNR and SSIM, Gaussians, latency, state size).");
+        }
+        ui.horizontal(|ui| {
+            if ui.add_enabled(self.overlay.is_some(), egui::Button::new("Clear overlay")).on_hover_text("Reset keeps the previous run as a dashed overlay").clicked() {
+                self.overlay = None;
+            }
+        });
+        ChunkPlots { current: &self.series, overlay: self.overlay.as_ref(), hide_timings }.ui(ui);
+        ui.separator();
+        self.compare_ui(ui);
+    }
+
+    fn compare_ui(&mut self, ui: &mut egui::Ui) {
+        ui.heading("Held-out view");
+        let (Some(scene), Some(tex)) = (&self.scene, &self.textures) else { return };
+        if scene.tests.is_empty() {
+            ui.weak("This set has no held-out views.");
+            return;
+        }
+        // The selected held-out view, else the first.
+        let n_in = scene.inputs.len();
+        let t = self.selected.filter(|&i| i >= n_in).map_or(0, |i| i - n_in);
+        let Some(rendered) = tex.renders.get(t) else {
+            ui.weak("Rendered after the first chunk.");
+            return;
+        };
+        let caption = format!("frame {} ({}), {}", scene.tests[t].frame, file_name(&scene.tests[t].image_path), if self.selected.is_some_and(|i| i >= n_in) { "selected" } else { "click a held-out thumbnail to choose" });
+        Comparison { rendered, truth: &tex.thumbs[n_in + t], mode: &mut self.compare_mode, caption }.ui(ui);
+    }
+
+    /// The thumbnail strip; returns the index of a clicked view (to snap to).
+    pub(crate) fn strip_ui(&mut self, ui: &mut egui::Ui) -> Option<usize> {
+        let (scene, tex) = (self.scene.as_ref()?, self.textures.as_ref()?);
+        let done = self.status().views_done;
+        let thumbs: Vec<Thumb> = scene
+            .inputs
+            .iter()
+            .enumerate()
+            .map(|(i, v)| Thumb {
+                texture: &tex.thumbs[i],
+                role: ViewRole::Input,
+                is_virtual: scene.virtual_of.contains(&i),
+                streamed: i < done,
+                label: format!("input {} of {}: frame {} ({})", i + 1, scene.inputs.len(), v.frame, file_name(&v.image_path)),
+            })
+            .chain(scene.tests.iter().enumerate().map(|(i, v)| Thumb {
+                texture: &tex.thumbs[scene.inputs.len() + i],
+                role: ViewRole::HeldOut,
+                is_virtual: false,
+                streamed: true,
+                label: format!("held out: frame {} ({})", v.frame, file_name(&v.image_path)),
+            }))
+            .collect();
+        ViewStrip { thumbs: &thumbs, selected: self.selected }.ui(ui)
+    }
+
+    /// Frusta of the input (blue), virtual (green, inset) and held-out (orange) views,
+    /// and the depth to draw them at.
+    pub(crate) fn frusta(&self) -> Option<(Vec<Frustum>, f32)> {
+        let scene = self.scene.as_ref().filter(|_| self.show_frusta)?;
+        let centres: Vec<glam::Vec3> = scene.inputs.iter().map(|v| v.camera.center()).collect();
+        let mean = centres.iter().copied().sum::<glam::Vec3>() / centres.len().max(1) as f32;
+        let spread = (centres.iter().map(|c| (*c - mean).length_squared()).sum::<f32>() / centres.len().max(1) as f32).sqrt();
+        let depth = (0.1 * spread).max(1e-3);
+        let n_in = scene.inputs.len();
+        let mut frusta: Vec<Frustum> = scene
+            .inputs
+            .iter()
+            .chain(&scene.tests)
+            .enumerate()
+            .map(|(i, v)| Frustum { camera: v.camera, color: role_color(if i < n_in { ViewRole::Input } else { ViewRole::HeldOut }), highlight: self.selected == Some(i), scale: 1.0 })
+            .collect();
+        frusta.extend(scene.virtual_of.iter().map(|&i| Frustum { camera: scene.inputs[i].camera, color: VIRTUAL_COLOR, highlight: false, scale: 0.7 }));
+        Some((frusta, depth))
+    }
+}
+
+fn file_name(path: &std::path::Path) -> String {
+    path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned())
+}

@@ -1,0 +1,208 @@
+//! The streaming workbench, headless: the real stream worker with the bundled
+//! model on the bundled scene (assets/scenes/procedural-objects), driven by
+//! clicking the panel's buttons, and snapshots of its states against
+//! `screenshots/` (run with `UPDATE_SNAPSHOTS=1` after an intended change).
+
+mod snapshot_support;
+
+use std::path::PathBuf;
+
+use egui_kittest::kittest::{NodeT, Queryable};
+use egui_kittest::Harness;
+use snapshot_support::{harness_sized, options, wait_for_load, wait_until};
+use ttt_recon::model::MergePolicy;
+use ttt_studio::{StudioApp, StudioOptions};
+
+/// Large enough for the side panel, the plots panel and the thumbnail strip.
+const SIZE: [f32; 2] = [1400.0, 900.0];
+
+/// 12 frames; every 8th (0 and 8) held out, so 10 input views.
+const INPUTS: usize = 10;
+
+/// The app with the bundled scene opened in the workbench (nothing streamed yet).
+fn opened() -> Harness<'static, StudioApp> {
+    // Relative path: the status line, and so the snapshots, stay independent of the checkout.
+    let scene = PathBuf::from("../assets/scenes/procedural-objects");
+    assert!(scene.is_dir(), "run from the tests/ crate folder (cargo test does)");
+    let mut h = harness_sized(StudioOptions { open: Some(scene), hide_frame_time: true, ..Default::default() }, SIZE);
+    wait_for_load(&mut h);
+    assert!(h.state().error().is_none(), "{:?}", h.state().error());
+    let status = h.state().workbench().status();
+    assert!(status.open && status.views_done == 0 && status.total_views == INPUTS, "{status:?}");
+    assert!(h.state().scene().is_none(), "nothing is reconstructed before Play or Step");
+    h
+}
+
+/// Clicks the button (or else the one widget) labelled `label`.
+fn click(h: &mut Harness<'static, StudioApp>, label: &str) {
+    match h.query_by_role_and_label(egui::accesskit::Role::Button, label) {
+        Some(button) => button.click(),
+        None => h.get_by_label(label).click(),
+    }
+    h.step();
+}
+
+/// Waits until the workbench is idle (no chunk in flight, not playing).
+fn wait_idle(h: &mut Harness<'static, StudioApp>) {
+    wait_until(h, 120, "the stream", |app| !app.workbench().is_active());
+}
+
+fn views_done(h: &Harness<'static, StudioApp>) -> usize {
+    h.state().workbench().status().views_done
+}
+
+#[test]
+fn step_pushes_one_chunk_and_shows_its_gaussians() {
+    let mut h = opened();
+    click(&mut h, "Step");
+    wait_idle(&mut h);
+    let series = h.state().workbench().series().clone();
+    assert_eq!(series.points.len(), 1);
+    let c = series.points[0];
+    assert_eq!((c.chunk, c.views, c.total_views), (1, 4, INPUTS));
+    // One Gaussian per pixel of each virtual view at 96x64, less the pruned ones.
+    assert!(c.gaussians > 0 && c.gaussians <= 4 * 96 * 64, "{c:?}");
+    assert_eq!(h.state().scene().map(|s| s.len()), Some(c.gaussians));
+    assert!(c.psnr.is_some_and(|p| p > 8.0) && c.ssim.is_some(), "held-out scores after the first chunk: {c:?}");
+    assert!(c.latency_s > 0.0 && c.state_bytes > 0);
+    h.snapshot_options("workbench_first_chunk", &options());
+}
+
+#[test]
+fn play_streams_to_the_end_and_reset_keeps_the_run_as_overlay() {
+    let mut h = opened();
+    click(&mut h, "Play");
+    wait_idle(&mut h);
+    let regen = h.state().workbench().series().clone();
+    // K = 4: chunks of 4, 4 and 2 views.
+    assert_eq!(regen.points.iter().map(|c| c.views).collect::<Vec<_>>(), vec![4, 8, 10]);
+    assert!(regen.points.iter().all(|c| c.policy == MergePolicy::Regenerate));
+    // The fast-weight state has a fixed size however many views are in.
+    assert!(regen.points.windows(2).all(|w| w[0].state_bytes == w[1].state_bytes));
+    h.snapshot_options("workbench_end_regenerate", &options());
+
+    // Predict&Merge on the same stream; the regenerate run stays as the overlay.
+    click(&mut h, "Predict&Merge");
+    click(&mut h, "Reset");
+    assert_eq!(views_done(&h), 0);
+    click(&mut h, "Play");
+    wait_idle(&mut h);
+    let pm = h.state().workbench().series().clone();
+    assert_eq!(pm.points.len(), 3);
+    assert!(pm.points.iter().all(|c| c.policy == MergePolicy::PredictMerge));
+    assert_eq!(h.state().workbench().overlay().map(|o| o.points.clone()), Some(regen.points.clone()));
+    // Regenerate decodes every virtual view each chunk; Predict&Merge appends only
+    // the new ones. Both end with one set per virtual view, pruned alike.
+    let (r, p) = (regen.points[2], pm.points[2]);
+    eprintln!("held-out PSNR after the last chunk: regenerate {:.2} dB, Predict&Merge {:.2} dB", r.psnr.unwrap(), p.psnr.unwrap());
+    assert!(r.psnr != p.psnr, "the policies differ after more than one chunk");
+    h.snapshot_options("workbench_predict_merge_overlay", &options());
+}
+
+#[test]
+fn toggles_apply_live_and_feed_forward_restarts() {
+    let mut h = opened();
+    click(&mut h, "Step");
+    wait_idle(&mut h);
+    // K = 2 from the next chunk on, with the selective update.
+    h.state_mut().workbench_mut().settings.chunk = 2;
+    h.state_mut().workbench_mut().settings.selective = Some(0.5);
+    h.state_mut().workbench_mut().act(ttt_ui::stream_controls::StreamAction::Apply);
+    click(&mut h, "Step");
+    wait_idle(&mut h);
+    let pts = h.state().workbench().series().points.clone();
+    assert_eq!(pts.iter().map(|c| c.views).collect::<Vec<_>>(), vec![4, 6]);
+    assert!(pts[1].state_bytes > pts[0].state_bytes, "the selective update keeps a Fisher estimate and an anchor");
+
+    // Feed-forward: the run restarts and one step pushes every view.
+    click(&mut h, "Feed-forward");
+    assert_eq!(views_done(&h), 0, "switching the schedule restarts");
+    click(&mut h, "Step");
+    wait_idle(&mut h);
+    let ff = h.state().workbench().series().clone();
+    assert_eq!(ff.points.iter().map(|c| c.views).collect::<Vec<_>>(), vec![INPUTS]);
+    assert_eq!(ff.label, "feed-forward");
+
+    // The triplane decoder is there but disabled.
+    assert!(h.get_by_label("Triplane").accesskit_node().is_disabled());
+}
+
+#[test]
+fn refine_reports_progress_and_cancels_and_snapping_looks_through_a_view() {
+    let mut h = opened();
+    click(&mut h, "Play");
+    wait_idle(&mut h);
+    let before = h.state().workbench().series().points.last().copied().unwrap();
+    h.state_mut().workbench_mut().refine_steps = 8;
+    click(&mut h, "Refine");
+    wait_idle(&mut h);
+    let (refined, steps) = h.state().workbench().series().refined.expect("refine reports its scores");
+    assert_eq!(steps, 8);
+    assert!(refined.psnr.is_some());
+    eprintln!("held-out PSNR {:.2} -> {:.2} dB after {steps} refine steps", before.psnr.unwrap(), refined.psnr.unwrap());
+    assert_eq!(h.state().scene().map(|s| s.len()), Some(refined.gaussians));
+
+    // A long refine stops at Cancel and keeps the steps done.
+    h.state_mut().workbench_mut().refine_steps = 5000;
+    click(&mut h, "Refine");
+    wait_until(&mut h, 60, "the first refine step", |app| app.workbench().refining.is_some_and(|(step, _)| step >= 1));
+    click(&mut h, "Cancel");
+    wait_idle(&mut h);
+    let (_, steps) = h.state().workbench().series().refined.expect("a cancelled refine reports what it did");
+    assert!((1..5000).contains(&steps), "{steps} steps");
+
+    // Snapping to the first input view puts the viewer at that camera.
+    let cam = h.state().workbench().scene_views()[0].camera;
+    h.state_mut().snap_to_view(0);
+    h.run();
+    let eye = h.state().orbit().eye();
+    assert!((eye - cam.center()).length() < 1e-3, "{eye} vs {}", cam.center());
+}
+
+#[test]
+fn export_writes_the_streamed_scene_in_the_world_frame() {
+    let mut h = opened();
+    click(&mut h, "Play");
+    wait_idle(&mut h);
+    let shown = h.state().scene().cloned().expect("a scene after streaming");
+    let out = ttt_studio_tests::scratch("workbench-export").join("streamed.glb");
+    h.state_mut().export(out.clone());
+    wait_until(&mut h, 60, "the export", |app| app.exported().is_some() || app.error().is_some());
+    assert!(h.state().error().is_none(), "{:?}", h.state().error());
+    let back = ttt_recon::scene_file::read_scene(&out).unwrap();
+    assert_eq!(back.len(), shown.len());
+    // The world frame of the dataset: the Gaussians sit in front of its cameras.
+    let cam = h.state().workbench().scene_views()[0].camera;
+    let in_front = back.means.iter().filter(|m| cam.to_camera(glam::Vec3::from(**m)).z > 0.0).count();
+    assert!(in_front * 2 > back.len(), "{in_front} of {}", back.len());
+    assert_eq!(back.means[0], shown.means[0]);
+}
+
+#[test]
+fn a_checkpoint_that_does_not_load_shows_the_error_and_the_bundled_model_still_works() {
+    let mut h = opened();
+    // Not a checkpoint: the error names the file, and the set can be reopened with the bundled model.
+    h.state_mut().workbench_mut().set_model(ttt_studio::models::ModelChoice::Checkpoint { weights: PathBuf::from("data/truncated.ply"), config: Some(PathBuf::from("../assets/models/tttlrm-small/config.json")) });
+    h.step();
+    wait_for_load(&mut h);
+    let error = h.state().error().expect("the error is shown").to_string();
+    assert!(error.contains("truncated.ply"), "{error}");
+    assert!(!h.state().workbench().status().open);
+    h.state_mut().workbench_mut().set_model(ttt_studio::models::ModelChoice::Bundled);
+    h.step();
+    wait_for_load(&mut h);
+    assert!(h.state().error().is_none(), "{:?}", h.state().error());
+    click(&mut h, "Step");
+    wait_idle(&mut h);
+    assert_eq!(views_done(&h), 4);
+}
+
+#[test]
+fn a_folder_without_a_dataset_shows_the_error() {
+    let mut h = harness_sized(StudioOptions { open: Some(PathBuf::from("data")), hide_frame_time: true, ..Default::default() }, SIZE);
+    wait_for_load(&mut h);
+    let error = h.state().error().expect("the error is shown").to_string();
+    assert!(error.contains("no recognisable dataset"), "{error}");
+    assert!(h.state().scene().is_none() && !h.state().workbench().status().open);
+    h.snapshot_options("workbench_open_error", &options());
+}
