@@ -85,7 +85,9 @@ fn play_streams_to_the_end_and_reset_keeps_the_run_as_overlay() {
     click(&mut h, "Predict&Merge");
     click(&mut h, "Reset");
     assert_eq!(views_done(&h), 0);
-    click(&mut h, "Play");
+    // Space is Play.
+    h.key_press(egui::Key::Space);
+    h.step();
     wait_idle(&mut h);
     let pm = h.state().workbench().series().clone();
     assert_eq!(pm.points.len(), 3);
@@ -102,8 +104,11 @@ fn play_streams_to_the_end_and_reset_keeps_the_run_as_overlay() {
 #[test]
 fn toggles_apply_live_and_feed_forward_restarts() {
     let mut h = opened();
-    click(&mut h, "Step");
+    // N is Step.
+    h.key_press(egui::Key::N);
+    h.step();
     wait_idle(&mut h);
+    assert_eq!(views_done(&h), 4);
     // K = 2 from the next chunk on, with the selective update.
     h.state_mut().workbench_mut().settings.chunk = 2;
     h.state_mut().workbench_mut().settings.selective = Some(0.5);

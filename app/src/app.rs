@@ -9,6 +9,8 @@ use ttt_ui::status_bar::StatusBar;
 use ttt_ui::view_settings::ViewSettings;
 use ttt_ui::{OrbitCamera, SceneHandle, Viewport};
 
+use ttt_ui::stream_controls::StreamAction;
+
 use crate::workbench::{Workbench, WorkbenchEvent};
 use crate::worker::{spawn_dialog, spawn_export, spawn_load, Pick, WorkerMsg};
 
@@ -254,13 +256,25 @@ impl StudioApp {
 
     fn handle_shortcuts(&mut self, ctx: &egui::Context) {
         let typing = ctx.egui_wants_keyboard_input();
-        let (open, help, reset, dropped) = ctx.input_mut(|i| {
+        let (open, help, reset, play, step, dropped) = ctx.input_mut(|i| {
             let open = i.consume_key(egui::Modifiers::COMMAND, egui::Key::O);
             let help = i.consume_key(egui::Modifiers::NONE, egui::Key::F1);
             let reset = !typing && i.consume_key(egui::Modifiers::NONE, egui::Key::R);
+            let play = !typing && i.consume_key(egui::Modifiers::NONE, egui::Key::Space);
+            let step = !typing && i.consume_key(egui::Modifiers::NONE, egui::Key::N);
             let dropped: Vec<PathBuf> = i.raw.dropped_files.iter().map(|f| f.path().to_path_buf()).filter(|p| !p.as_os_str().is_empty()).collect();
-            (open, help, reset, dropped)
+            (open, help, reset, play, step, dropped)
         });
+        if play {
+            let status = self.workbench.status();
+            let action = if status.playing { StreamAction::Pause } else { StreamAction::Play };
+            if status.open && (status.playing || !status.finished()) {
+                self.workbench.act(action);
+            }
+        }
+        if step {
+            self.workbench.step();
+        }
         if open {
             self.open_dialog();
         }

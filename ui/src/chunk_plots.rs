@@ -115,3 +115,20 @@ impl ChunkPlots<'_> {
         });
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn chunk(policy: MergePolicy) -> ChunkStats {
+        ChunkStats { chunk: 1, views: 4, total_views: 8, gaussians: 10, latency_s: 0.1, state_bytes: 1, policy, psnr: None, ssim: None }
+    }
+
+    #[test]
+    fn run_labels_say_how_the_run_went() {
+        assert_eq!(RunSeries::describe(&[], 4, false), "feed-forward");
+        assert_eq!(RunSeries::describe(&[chunk(MergePolicy::Regenerate)], 4, true), "regenerate K=4");
+        let mixed = [chunk(MergePolicy::PredictMerge), chunk(MergePolicy::Regenerate)];
+        assert_eq!(RunSeries::describe(&mixed, 2, true), "Predict&Merge (policy changed) K=2");
+    }
+}

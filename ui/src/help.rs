@@ -8,8 +8,11 @@ pub const CONTROLS: &[(&str, &str)] = &[
     ("W A S D", "fly forward / left / back / right"),
     ("Q / E", "fly down / up"),
     ("Double click, R", "reset the view"),
-    ("Ctrl+O", "open a scene (.ply)"),
-    ("Drop a .ply file", "open it"),
+    ("Ctrl+O", "open a scene (.ply, .glb, .splat)"),
+    ("Drop a file or folder", "open a scene, or stream an image set"),
+    ("Space", "play / pause the stream"),
+    ("N", "push the next chunk (Step)"),
+    ("Click a thumbnail", "look through that view"),
     ("F1", "show or hide this help"),
 ];
 
