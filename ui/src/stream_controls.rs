@@ -78,8 +78,10 @@ impl StreamControls<'_> {
                 action = Some(StreamAction::Reset);
             }
         });
-        let progress = if s.total_views > 0 { s.views_done as f32 / s.total_views as f32 } else { 0.0 };
-        ui.add(egui::ProgressBar::new(progress).text(format!("{} of {} views", s.views_done, s.total_views)));
+        if s.open {
+            let progress = s.views_done as f32 / s.total_views.max(1) as f32;
+            ui.add(egui::ProgressBar::new(progress).text(format!("{} of {} views", s.views_done, s.total_views)));
+        }
         ui.add(egui::Slider::new(self.chunks_per_second, 0.25..=8.0).logarithmic(true).text("chunks/s")).on_hover_text("Play speed (at most; a chunk takes as long as it takes)");
 
         ui.add_space(6.0);
