@@ -215,36 +215,35 @@ impl StudioApp {
                     Err(e) => self.error = Some(e),
                 },
                 stream @ (WorkerMsg::StreamOpened { .. } | WorkerMsg::Chunk { .. } | WorkerMsg::RefineProgress { .. } | WorkerMsg::StreamFailed { .. }) => {
-                    let opened = matches!(stream, WorkerMsg::StreamOpened { .. });
-                    let event = self.workbench.handle(stream, ctx);
-                    if opened {
-                        if let Some(input) = self.workbench.input().map(Path::to_path_buf) {
-                            if self.loading.as_ref() == Some(&input) {
-                                self.finish_loading();
-                                self.scene = None;
-                                self.status.splats = None;
-                                self.status.file_name = Some(display_name(&input));
-                            }
-                        }
-                    }
-                    match event {
-                        Some(WorkbenchEvent::Scene { scene, frame }) => {
-                            let name = self.workbench.input().map_or_else(String::new, |p| format!("{} (streamed)", display_name(p)));
-                            if frame {
-                                // Frame the cameras, not the Gaussians: floaters far out would push the view away.
-                                let cams: Vec<ttt_recon::Camera> = self.workbench.scene_views().iter().map(|v| v.camera).collect();
-                                let up = self.viewport.orbit.up;
-                                self.viewport.orbit = OrbitCamera::framing_cameras(&cams, up).unwrap_or_else(|| OrbitCamera::framing(&scene, up));
-                                self.show_scene(scene, name);
-                            } else {
-                                self.show_scene(scene, name);
-                            }
-                        }
-                        Some(WorkbenchEvent::Error(e)) => self.error = Some(e),
-                        None => {}
+                    if let Some(event) = self.workbench.handle(stream, ctx) {
+                        self.on_workbench(event);
                     }
                 }
             }
+        }
+    }
+
+    fn on_workbench(&mut self, event: WorkbenchEvent) {
+        match event {
+            WorkbenchEvent::Opened(input) => {
+                if self.loading.as_ref() == Some(&input) {
+                    self.finish_loading();
+                    self.scene = None;
+                    self.status.splats = None;
+                    self.status.file_name = Some(display_name(&input));
+                }
+            }
+            WorkbenchEvent::Scene { scene, frame } => {
+                let name = self.workbench.input().map_or_else(String::new, |p| format!("{} (streamed)", display_name(p)));
+                if frame {
+                    // Frame the cameras, not the Gaussians: floaters far out would push the view away.
+                    let cams: Vec<ttt_recon::Camera> = self.workbench.scene_views().iter().map(|v| v.camera).collect();
+                    let up = self.viewport.orbit.up;
+                    self.viewport.orbit = OrbitCamera::framing_cameras(&cams, up).unwrap_or_else(|| OrbitCamera::framing(&scene, up));
+                }
+                self.show_scene(scene, name);
+            }
+            WorkbenchEvent::Error(e) => self.error = Some(e),
         }
     }
 

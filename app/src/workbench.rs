@@ -27,6 +27,8 @@ pub(crate) struct Textures {
 
 /// What the app should do after a worker message.
 pub(crate) enum WorkbenchEvent {
+    /// The image set is prepared and ready to stream.
+    Opened(PathBuf),
     /// New Gaussians to show (original world frame); `frame` when the viewport should frame them.
     Scene { scene: GaussianSet, frame: bool },
     /// An error to show.
@@ -271,9 +273,10 @@ impl Workbench {
                     self.send(StreamCommand::Apply(self.settings));
                 }
                 self.textures = Some(Textures { thumbs: thumbnails(ctx, &scene), renders: Vec::new() });
+                let input = scene.input.clone();
                 self.scene = Some(scene);
                 self.playing = std::mem::take(&mut self.play_when_open);
-                None
+                Some(WorkbenchEvent::Opened(input))
             }
             WorkerMsg::Chunk { run, outcome } if run == self.run => Some(self.fold_outcome(*outcome, ctx)),
             WorkerMsg::RefineProgress { run, step, total } if run == self.run => {
