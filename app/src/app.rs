@@ -240,6 +240,8 @@ impl StudioApp {
                     let cams: Vec<ttt_recon::Camera> = self.workbench.scene_views().iter().map(|v| v.camera).collect();
                     let up = self.viewport.orbit.up;
                     self.viewport.orbit = OrbitCamera::framing_cameras(&cams, up).unwrap_or_else(|| OrbitCamera::framing(&scene, up));
+                    // The model composites on white (as the official renderer): show its scenes that way.
+                    self.viewport.settings.background = [1.0; 3];
                 }
                 self.show_scene(scene, name);
             }
