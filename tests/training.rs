@@ -25,11 +25,11 @@ fn every_weight_gets_a_gradient_in_both_schedules() {
     let weights = random_state_dict(&config, 1, &candle_core::Device::Cpu).unwrap();
     let model = TrainableModel::from_state_dict(config, &weights).unwrap();
     let data = TrainData::Procedural { seed: 5 };
-    let sample = data.sample(0, 4, 2, (24, 16)).unwrap();
+    let sample = data.sample(0, 4, 2, (24, 16), 8).unwrap();
     let renderer = CpuDiffRenderer { settings: WHITE };
     for schedule in [Schedule::Full, Schedule::Ar] {
         let m = model.model().unwrap();
-        let (loss, _) = sample_loss(&m, &sample, schedule, &renderer, &LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0 }).unwrap();
+        let (loss, _) = sample_loss(&m, &sample, schedule, &renderer, &LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0, points: 0.0 }).unwrap();
         let grads = loss.backward().unwrap();
         let mut dead = Vec::new();
         for (name, var) in &model.vars {
@@ -50,10 +50,10 @@ fn a_short_run_learns_and_resumes_exactly() {
     let weights = random_state_dict(&config, 2, &candle_core::Device::Cpu).unwrap();
     let options = TrainOptions { total_steps: 40, peak_lr: 3e-3, warmup_steps: 5, ..TrainOptions::default() };
     let renderer = CpuDiffRenderer { settings: WHITE };
-    let loss = LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0 };
+    let loss = LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0, points: 0.0 };
     // The same scene every step, so the loss must fall.
     let data = TrainData::Procedural { seed: 9 };
-    let mut sample = |_step: usize| data.sample(0, 4, 2, (24, 16));
+    let mut sample = |_step: usize| data.sample(0, 4, 2, (24, 16), 8);
     let cancel = AtomicBool::new(false);
     let mut a = Trainer::new(config, &weights, options).unwrap();
     a.train(20, &mut |_| Schedule::Full, &mut sample, &renderer, &loss, &mut |_| {}, &cancel).unwrap();
@@ -70,4 +70,50 @@ fn a_short_run_learns_and_resumes_exactly() {
     let (la, lb): (Vec<f32>, Vec<f32>) = (a.state.history[20..].iter().map(|e| e.loss).collect(), b.state.history[20..].iter().map(|e| e.loss).collect());
     assert_eq!(la, lb, "a resumed run must continue exactly");
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn procedural_samples_know_the_surface_each_input_pixel_sees() {
+    let data = TrainData::Procedural { seed: 5 };
+    let sample = data.sample(0, 4, 2, (24, 16), 8).unwrap();
+    let t = sample.points.clone().expect("procedural samples carry their geometry");
+    let (o, d, k) = (t.origins.to_vec2::<f32>().unwrap(), t.distances.to_vec2::<f32>().unwrap(), t.known.to_vec2::<f32>().unwrap());
+    assert_eq!(o.len(), 4 * 24 * 16);
+    let known = k.iter().filter(|k| k[0] > 0.0).count();
+    assert!(known > o.len() / 4, "{known} of {} pixels see the scene", o.len());
+    // Patch-major order (view, patch row, patch col, row, col): the surface point
+    // of each known pixel projects to the centre of that pixel in its camera.
+    let mut idx = 0;
+    let mut surface = Vec::new();
+    for cam in &sample.cameras {
+        let c2w = glam::Mat4::from_cols_array_2d(&cam.c2w).transpose();
+        let w2c = c2w.inverse();
+        let [fx, fy, cx, cy] = cam.fxfycxcy;
+        for pr in 0..2 {
+            for pc in 0..3 {
+                for i in 0..8 {
+                    for j in 0..8 {
+                        let (col, row) = ((pc * 8 + j) as f32 + 0.5, (pr * 8 + i) as f32 + 0.5);
+                        let dir = c2w.transform_vector3(glam::Vec3::new((col - cx) / fx, (row - cy) / fy, 1.0)).normalize();
+                        let origin = glam::Vec3::from_slice(&o[idx]);
+                        assert!((origin - c2w.w_axis.truncate()).length() < 1e-4, "ray {idx} starts at its camera");
+                        let p = origin + dir * d[idx][0];
+                        if k[idx][0] > 0.0 {
+                            let q = w2c.transform_point3(p);
+                            let (u, v) = (fx * q.x / q.z + cx, fy * q.y / q.z + cy);
+                            assert!((u - col).abs() < 1e-2 && (v - row).abs() < 1e-2, "point {idx} projects to ({u}, {v}), not ({col}, {row})");
+                        }
+                        surface.extend_from_slice(&p.to_array());
+                        idx += 1;
+                    }
+                }
+            }
+        }
+    }
+    // The loss is zero on the surface and grows off it.
+    let on = candle_core::Tensor::from_vec(surface, (idx, 3), &candle_core::Device::Cpu).unwrap();
+    let loss = |xyz: &candle_core::Tensor| ttt_recon::train::lrm::point_loss(xyz, &t).unwrap().to_scalar::<f32>().unwrap();
+    assert!(loss(&on) < 1e-4, "{}", loss(&on));
+    let far = ((&on - &t.origins).unwrap() * 2.0).unwrap().add(&t.origins).unwrap();
+    assert!((loss(&far) - 2f32.ln()).abs() < 1e-3, "twice as far is ln 2 off: {}", loss(&far));
 }

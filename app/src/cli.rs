@@ -167,6 +167,10 @@ pub enum Command {
         /// Length of the cosine schedule (default: --steps for a new run; kept on --resume unless given).
         #[arg(long)]
         total_steps: Option<usize>,
+        /// Weight of the point loss on procedural scenes (each input pixel's Gaussian
+        /// against the surface point it sees; not in the paper); 0 turns it off.
+        #[arg(long, default_value_t = 0.0)]
+        point_loss: f32,
     },
     /// Score a checkpoint folder on the procedural test set (and a real dataset) and append it to its MODEL_CARD.md.
     ModelCard {

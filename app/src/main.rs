@@ -52,8 +52,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 out: &out,
             })
         }
-        Command::Train { out, resume, steps, config, data, input_views, target_views, schedule, save_every, seed, lr, total_steps } => {
-            train_command::train_command(&train_command::TrainCommand { out, resume, steps, config, data, input_views, target_views, schedule, save_every, seed, lr, total_steps })
+        Command::Train { out, resume, steps, config, data, input_views, target_views, schedule, save_every, seed, lr, total_steps, point_loss } => {
+            train_command::train_command(&train_command::TrainCommand { out, resume, steps, config, data, input_views, target_views, schedule, save_every, seed, lr, total_steps, point_loss })
         }
         Command::ModelCard { dir, scenes, refine, real } => {
             let dir = dir.unwrap_or_else(ttt_studio::bundled::checkpoint_dir);

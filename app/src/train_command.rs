@@ -37,6 +37,8 @@ pub struct TrainCommand {
     pub seed: u64,
     pub lr: f64,
     pub total_steps: Option<usize>,
+    /// Weight of the point loss (procedural data only).
+    pub point_loss: f32,
 }
 
 fn schedule_of(name: &str, step: usize) -> Schedule {
@@ -92,7 +94,7 @@ pub fn train_command(c: &TrainCommand) -> Result<()> {
     trainer.state.runs.push(RunRecord {
         from_step: start_step,
         to_step: start_step,
-        recipe: format!("{}, {} in, {} targets, {data_name}", c.schedule, c.input_views, c.target_views),
+        recipe: format!("{}, {} in, {} targets, {data_name}{}", c.schedule, c.input_views, c.target_views, if c.point_loss > 0.0 && c.data.is_none() { format!(", point loss {}", c.point_loss) } else { String::new() }),
         wall_seconds: 0.0,
         hardware: hardware(),
     });
@@ -106,7 +108,7 @@ pub fn train_command(c: &TrainCommand) -> Result<()> {
         c.steps
     );
     let renderer = CpuDiffRenderer { settings: WHITE };
-    let loss = LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0 };
+    let loss = LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0, points: c.point_loss };
     let pb = crate::pipeline_commands::bar(c.steps as u64, "training");
     let cancel = AtomicBool::new(false);
     let started = Instant::now();
@@ -114,6 +116,7 @@ pub fn train_command(c: &TrainCommand) -> Result<()> {
     while done < c.steps {
         let n = c.save_every.max(1).min(c.steps - done);
         let chunk = trainer.model.config.miniupdate_views.max(1);
+        let patch = trainer.model.config.patch;
         let (inputs, targets, schedule) = (c.input_views, c.target_views, c.schedule.clone());
         trainer.train(
             n,
@@ -121,7 +124,7 @@ pub fn train_command(c: &TrainCommand) -> Result<()> {
             // The ar recipe: a random number of input views, in whole chunks.
             &mut |step| {
                 let k = if schedule_of(&schedule, step) == Schedule::Ar { (chunk * (1 + step % (inputs / chunk).max(1))).min(inputs) } else { inputs };
-                data.sample(step, k, targets, resolution)
+                data.sample(step, k, targets, resolution, patch)
             },
             &renderer,
             &loss,

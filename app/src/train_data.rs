@@ -8,7 +8,7 @@ use ttt_recon::camera::Camera;
 use ttt_recon::demo::SplitMix64;
 use ttt_recon::model::ViewCamera;
 use ttt_recon::prepare::{images_tensor, Normalization, PreparedView, SceneTransform};
-use ttt_recon::train::lrm::TrainSample;
+use ttt_recon::train::lrm::{SurfaceTargets, TrainSample};
 use ttt_recon::train::procedural::{generate, SceneKind};
 use ttt_render::RenderSettings;
 
@@ -29,32 +29,82 @@ pub fn hwc(img: &Rgb32FImage) -> Result<Tensor> {
     Tensor::from_vec(img.as_raw().clone(), (h as usize, w as usize, 3), &Device::Cpu)
 }
 
-fn render(set: &ttt_recon::GaussianSet, cam: &Camera) -> Rgb32FImage {
-    let img = ttt_render::cpu::render(set, cam, &WHITE);
-    Rgb32FImage::from_raw(cam.width, cam.height, img.rgb.into_iter().flatten().collect()).expect("image size")
+/// A procedural view with the geometry it sees: per pixel (row-major) the
+/// expected depth along the camera axis, and the alpha the scene covers it with.
+pub struct ViewGeometry {
+    pub depth: Vec<f32>,
+    pub alpha: Vec<f32>,
 }
 
 /// The procedural scene `index` with `views` views: which kind, the views
 /// rendered, in trajectory order.
-pub fn procedural_views(seed: u64, index: u64, views: usize, (w, h): (u32, u32)) -> Vec<PreparedView> {
+pub fn procedural_views(seed: u64, index: u64, views: usize, resolution: (u32, u32)) -> Vec<PreparedView> {
+    procedural_views_with_geometry(seed, index, views, resolution).into_iter().map(|(v, _)| v).collect()
+}
+
+/// `procedural_views` with each view's geometry (for the point loss).
+pub fn procedural_views_with_geometry(seed: u64, index: u64, views: usize, (w, h): (u32, u32)) -> Vec<(PreparedView, ViewGeometry)> {
     let kind = if index % 3 == 2 { SceneKind::Room } else { SceneKind::Objects };
     let scene = generate(seed.wrapping_mul(1_000_003).wrapping_add(index), kind, views, w, h);
     scene
         .cameras
         .iter()
         .enumerate()
-        .map(|(i, cam)| PreparedView { frame: i, image_path: format!("procedural-{index}-{i}").into(), camera: *cam, rgb: render(&scene.gaussians, cam) })
+        .map(|(i, cam)| {
+            let img = ttt_render::cpu::render(&scene.gaussians, cam, &WHITE);
+            let rgb = Rgb32FImage::from_raw(cam.width, cam.height, img.rgb.into_iter().flatten().collect()).expect("image size");
+            (PreparedView { frame: i, image_path: format!("procedural-{index}-{i}").into(), camera: *cam, rgb }, ViewGeometry { depth: img.depth, alpha: img.alpha })
+        })
         .collect()
 }
 
-/// A sample from `views`: `inputs` (normalised frame) and `targets`.
-pub fn sample_from(views: &[PreparedView], inputs: &[usize], targets: &[usize]) -> Result<TrainSample> {
+/// The surface each input pixel sees, in the decoder's patch-major order and
+/// the normalised frame; see `ttt_recon::train::lrm::point_loss`. Pixels mostly
+/// background (alpha <= 0.5) are unknown.
+fn surface_targets(views: &[(&PreparedView, &ViewGeometry)], t: &SceneTransform, patch: usize) -> Result<SurfaceTargets> {
+    let (mut origins, mut distances, mut known) = (Vec::new(), Vec::new(), Vec::new());
+    for (view, geo) in views {
+        let cam = view.camera;
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        let centre = t.point_to_normalized(cam.center().as_dvec3());
+        let c2w = cam.c2w();
+        for pr in 0..h / patch {
+            for pc in 0..w / patch {
+                for i in 0..patch {
+                    for j in 0..patch {
+                        let (row, col) = (pr * patch + i, pc * patch + j);
+                        let px = row * w + col;
+                        let (z, a) = (geo.depth[px], geo.alpha[px]);
+                        let dir = ttt_recon::camera::pixel_direction(cam.intrinsics, row as f32, col as f32);
+                        let p = t.point_to_normalized(c2w.transform_point3(dir * z).as_dvec3());
+                        let dist = (p - centre).length();
+                        let ok = a > 0.5 && z > 0.0 && dist > 1e-6;
+                        origins.extend_from_slice(&centre.as_vec3().to_array());
+                        distances.push(if ok { dist as f32 } else { 1.0 });
+                        known.push(if ok { 1.0f32 } else { 0.0 });
+                    }
+                }
+            }
+        }
+    }
+    let g = known.len();
+    let dev = Device::Cpu;
+    Ok(SurfaceTargets { origins: Tensor::from_vec(origins, (g, 3), &dev)?, distances: Tensor::from_vec(distances, (g, 1), &dev)?, known: Tensor::from_vec(known, (g, 1), &dev)? })
+}
+
+/// A sample from `views`: `inputs` (normalised frame) and `targets`; with the
+/// views' geometry (`patch` the model's), the surface the input pixels see.
+pub fn sample_from(views: &[PreparedView], inputs: &[usize], targets: &[usize], geometry: Option<(&[ViewGeometry], usize)>) -> Result<TrainSample> {
     let input_views: Vec<PreparedView> = inputs.iter().map(|&i| views[i].clone()).collect();
     let cams: Vec<Camera> = input_views.iter().map(|v| v.camera).collect();
     let t = SceneTransform::fit(&cams, Normalization::MeanCamera);
     let cameras: Vec<ViewCamera> = cams.iter().map(|c| ViewCamera::from_camera(&t.camera_to_normalized(c))).collect();
     let targets = targets.iter().map(|&i| Ok((t.camera_to_normalized(&views[i].camera), hwc(&views[i].rgb)?))).collect::<Result<Vec<_>>>()?;
-    Ok(TrainSample { images: images_tensor(&input_views, &Device::Cpu)?, cameras, targets })
+    let points = match geometry {
+        Some((geo, patch)) => Some(surface_targets(&inputs.iter().map(|&i| (&views[i], &geo[i])).collect::<Vec<_>>(), &t, patch)?),
+        None => None,
+    };
+    Ok(TrainSample { images: images_tensor(&input_views, &Device::Cpu)?, cameras, targets, points })
 }
 
 /// Evenly spread `k` of `0..n`, and the rest.
@@ -65,13 +115,15 @@ pub fn split_even(n: usize, k: usize) -> (Vec<usize>, Vec<usize>) {
 }
 
 impl TrainData {
-    /// The sample of `step`: `inputs` input views, `targets` other views (plus inputs when none are left).
-    pub fn sample(&self, step: usize, inputs: usize, targets: usize, resolution: (u32, u32)) -> Result<TrainSample> {
+    /// The sample of `step`: `inputs` input views, `targets` other views (plus
+    /// inputs when none are left); procedural samples carry their surface
+    /// points for a model of patch size `patch`.
+    pub fn sample(&self, step: usize, inputs: usize, targets: usize, resolution: (u32, u32), patch: usize) -> Result<TrainSample> {
         match self {
             Self::Procedural { seed } => {
-                let views = procedural_views(*seed, step as u64, inputs + targets, resolution);
+                let (views, geometry): (Vec<PreparedView>, Vec<ViewGeometry>) = procedural_views_with_geometry(*seed, step as u64, inputs + targets, resolution).into_iter().unzip();
                 let (inp, rest) = split_even(views.len(), inputs);
-                sample_from(&views, &inp, &rest)
+                sample_from(&views, &inp, &rest, Some((&geometry, patch)))
             }
             Self::Views(all) => {
                 let mut rng = SplitMix64::new(step as u64 ^ 0xA5A5);
@@ -86,7 +138,7 @@ impl TrainData {
                 if tgt.is_empty() {
                     tgt = inp.clone();
                 }
-                sample_from(all, &inp, &tgt)
+                sample_from(all, &inp, &tgt, None)
             }
         }
     }

@@ -61,6 +61,11 @@ impl SceneTransform {
         Camera::new(cam.width, cam.height, cam.intrinsics, c2w.inverse().as_mat4())
     }
 
+    /// A point of the original world in the normalised frame.
+    pub fn point_to_normalized(&self, p: DVec3) -> DVec3 {
+        self.frame.inverse().transform_point3(p) / self.scale
+    }
+
     /// A point of the normalised frame in the original world.
     pub fn point_to_original(&self, p: DVec3) -> DVec3 {
         self.frame.transform_point3(p * self.scale)

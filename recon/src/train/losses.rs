@@ -16,12 +16,15 @@ pub struct LossWeights {
     pub l1: f32,
     pub l2: f32,
     pub ssim: f32,
+    /// Weight of the point loss against known scene geometry (training on
+    /// procedural scenes; see `lrm::point_loss`); 0 turns it off.
+    pub points: f32,
 }
 
 impl Default for LossWeights {
     /// 3DGS's choice: 0.8 L1 + 0.2 D-SSIM.
     fn default() -> Self {
-        Self { l1: 0.8, l2: 0.0, ssim: 0.2 }
+        Self { l1: 0.8, l2: 0.0, ssim: 0.2, points: 0.0 }
     }
 }
 
@@ -125,12 +128,12 @@ mod tests {
         let s = ssim(ta.as_tensor(), &tb).unwrap().to_scalar::<f32>().unwrap() as f64;
         assert!((s - crate::metrics::ssim(&a, &b, w, h)).abs() < 1e-5, "{s}");
         // Gradient by central differences on a few pixels.
-        let loss = weighted(ta.as_tensor(), &tb, &LossWeights { l1: 0.3, l2: 0.5, ssim: 0.2 }).unwrap();
+        let loss = weighted(ta.as_tensor(), &tb, &LossWeights { l1: 0.3, l2: 0.5, ssim: 0.2, points: 0.0 }).unwrap();
         let grads = loss.backward().unwrap();
         let g: Vec<f32> = grads.get(&ta).unwrap().flatten_all().unwrap().to_vec1().unwrap();
         let f = |v: &[f32]| {
             let t = Tensor::from_vec(v.to_vec(), (h, w, 3), &dev).unwrap();
-            weighted(&t, &tb, &LossWeights { l1: 0.3, l2: 0.5, ssim: 0.2 }).unwrap().to_scalar::<f32>().unwrap() as f64
+            weighted(&t, &tb, &LossWeights { l1: 0.3, l2: 0.5, ssim: 0.2, points: 0.0 }).unwrap().to_scalar::<f32>().unwrap() as f64
         };
         for p in [0usize, 100, 517, 1000] {
             let mut up = a.clone();

@@ -67,6 +67,32 @@ pub struct TrainSample {
     pub cameras: Vec<ViewCamera>,
     /// Cameras and `[H, W, 3]` images the loss compares against.
     pub targets: Vec<(Camera, Tensor)>,
+    /// Where the scene is known (procedural scenes): the surface each input pixel sees.
+    pub points: Option<SurfaceTargets>,
+}
+
+/// For every input pixel, in the decoder's patch-major order (normalised frame):
+/// its ray origin `[G, 3]`, the distance along the ray to the surface it sees
+/// `[G, 1]`, and 1 where it sees one (0 for background) `[G, 1]`.
+#[derive(Clone, Debug)]
+pub struct SurfaceTargets {
+    pub origins: Tensor,
+    pub distances: Tensor,
+    pub known: Tensor,
+}
+
+/// The point loss: the mean over pixels with known geometry of the L1 error of
+/// the log distance from the camera of the pixel's Gaussian to that of the
+/// surface it sees. The decoder's distance is `sigmoid(x) * max_dist`, so the
+/// log error is about linear in the raw output and bounded where the relative
+/// error is not. An auxiliary signal for the small model (not in the paper):
+/// procedural scenes know their geometry, and the photometric loss alone lets
+/// the model park unneeded Gaussians far away instead of on the surface.
+pub fn point_loss(xyz: &Tensor, t: &SurfaceTargets) -> Result<Tensor> {
+    let count = t.known.sum_all()?.to_scalar::<f32>()?.max(1.0);
+    let dist = (xyz - &t.origins)?.sqr()?.sum_keepdim(1)?.sqrt()?;
+    let err = ((dist + 1e-6)?.log()? - t.distances.log()?)?.abs()?;
+    (err * &t.known)?.sum_all()? / count as f64
 }
 
 /// The loss of one sample: the model's Gaussians rendered at every target,
@@ -89,5 +115,9 @@ pub fn sample_loss(model: &TttLrm, sample: &TrainSample, schedule: Schedule, ren
         renders.push(img);
     }
     let total = total.ok_or_else(|| candle_core::Error::Msg("a training sample needs target views".into()))?;
-    Ok(((total / sample.targets.len() as f64)?, renders))
+    let mut total = (total / sample.targets.len() as f64)?;
+    if let (Some(targets), true) = (&sample.points, weights.points > 0.0) {
+        total = (total + (point_loss(&gaussians.xyz, targets)? * weights.points as f64)?)?;
+    }
+    Ok((total, renders))
 }
