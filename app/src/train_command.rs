@@ -183,7 +183,7 @@ fn write_card(dir: &Path, t: &Trainer) -> Result<()> {
          - Data: procedural scenes (`recon/src/train/procedural.rs`: textured spheres, boxes and cylinders on a \
          ground disc with orbiting cameras, and textured rooms with forward-moving cameras; baked Lambert light), \
          rendered on white by the project's CPU rasterizer. Inputs are views spread along each trajectory, targets the others.\n\
-         - Loss: L2 on the target renders. Optimiser: AdamW (peak lr {}, {} warm-up steps, cosine to {}x over {} steps, \
+         - Loss: L2 on the target renders; runs whose recipe says \"point loss W\" add W times the point loss          (`recon/src/train/lrm.rs`: the L1 error of the log distance of each input pixel's Gaussian to the surface it sees,          from the generator's exact geometry; an auxiliary signal that is not in the paper). Optimiser: AdamW (peak lr {}, {} warm-up steps, cosine to {}x over {} steps, \
          weight decay {}, global-norm clip {}). Schedules: `mixed` alternates `full` steps and `ar` steps with 4 or 8 input views in 4-view chunks.\n\
          - Continue training: `ttt-studio train --out assets/models/tttlrm-small --resume --steps N` (appends a row below).\n\n\
          ## Runs\n\n| from step | to step | recipe | wall | hardware | train PSNR (last 50 steps) |\n| ---: | ---: | --- | ---: | --- | ---: |\n",
@@ -212,6 +212,10 @@ pub fn model_card_command(dir: &Path, scenes: usize, refine_steps: usize, real: 
     let model = std::sync::Arc::new(ttt_recon::model::TttLrm::from_state_dict(config, &weights, &candle_core::Device::Cpu)?);
     let state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("train_state.json"))?)?;
     let step = state["step"].as_u64().unwrap_or(0);
+    // Refresh the description and the runs table first (this binary's wording).
+    if let Ok(trainer) = Trainer::resume(dir) {
+        write_card(dir, &trainer)?;
+    }
     let start = Instant::now();
     let s = crate::model_eval::procedural_test_set(&model, scenes, refine_steps)?;
     let mut text = format!(
