@@ -183,9 +183,9 @@ fn write_card(dir: &Path, t: &Trainer) -> Result<()> {
          - Data: procedural scenes (`recon/src/train/procedural.rs`: textured spheres, boxes and cylinders on a \
          ground disc with orbiting cameras, and textured rooms with forward-moving cameras; baked Lambert light), \
          rendered on white by the project's CPU rasterizer. Inputs are views spread along each trajectory, targets the others.\n\
-         - Loss: L2 on the target renders; runs whose recipe says \"point loss W\" add W times the point loss          (`recon/src/train/lrm.rs`: the L1 error of the log distance of each input pixel's Gaussian to the surface it sees,          from the generator's exact geometry; an auxiliary signal that is not in the paper). Optimiser: AdamW (peak lr {}, {} warm-up steps, cosine to {}x over {} steps, \
+         - Loss: L2 on the target renders; runs whose recipe says \"point loss W\" add W times the point loss (`recon/src/train/lrm.rs`: the L1 error of the log distance of each input pixel's Gaussian to the surface it sees, from the generator's exact geometry; an auxiliary signal that is not in the paper). Optimiser: AdamW (peak lr {}, {} warm-up steps, cosine to {}x over {} steps, \
          weight decay {}, global-norm clip {}). Schedules: `mixed` alternates `full` steps and `ar` steps with 4 or 8 input views in 4-view chunks.\n\
-         - Continue training: `ttt-studio train --out assets/models/tttlrm-small --resume --steps N` (appends a row below).\n\n\
+         - Continue training: `ttt-studio train --out assets/models/tttlrm-small --resume --steps N --point-loss 0.01` (appends a row below; `--total-steps` sets a new cosine length).\n\n\
          ## Runs\n\n| from step | to step | recipe | wall | hardware | train PSNR (last 50 steps) |\n| ---: | ---: | --- | ---: | --- | ---: |\n",
         cfg.d, cfg.n_layer, cfg.attn_head_dim, cfg.lact_head_dim, cfg.lact_inter_multi, cfg.patch, cfg.sh_degree, w, h,
         t.model.parameter_count(), t.model.parameter_count() as f64 * 4.0 / 1e6,
