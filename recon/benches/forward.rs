@@ -16,15 +16,9 @@ use candle_core::{Device, Tensor};
 use ttt_recon::model::random_init::random_state_dict;
 use ttt_recon::model::{ModelConfig, Schedule, SceneViews, TttLrm, ViewCamera};
 
-fn arg(name: &str) -> Option<String> {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned())
-}
+mod support;
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    v[v.len() / 2]
-}
+use support::{arg, camera, median};
 
 /// Peak resident memory of this process so far, in MiB (Linux).
 fn peak_rss_mib() -> Option<f64> {
@@ -70,15 +64,6 @@ fn gemm_gflops(dev: &Device) -> f64 {
         })
         .collect();
     2.0 * 1024f64.powi(3) / median(times) / 1e9
-}
-
-fn camera(i: usize, n: usize, h: usize, w: usize) -> ViewCamera {
-    let a = std::f32::consts::TAU * i as f32 / n as f32;
-    let (s, c) = a.sin_cos();
-    ViewCamera {
-        fxfycxcy: [0.9 * w as f32, 0.9 * w as f32, w as f32 / 2.0, h as f32 / 2.0],
-        c2w: [[c, 0.0, -s, 3.0 * s], [0.0, 1.0, 0.0, 0.0], [s, 0.0, c, -3.0 * c], [0.0, 0.0, 0.0, 1.0]],
-    }
 }
 
 fn main() {

@@ -83,19 +83,21 @@ pub fn reconstruct(model: &Arc<TttLrm>, dataset: &Dataset, opts: &ReconstructOpt
         return Err(PipelineError::Options(format!("resolution {w}x{h} (width x height) is not a multiple of the model's patch size {p}")));
     }
     let start = Instant::now();
-    let prepared = prepare(dataset, &opts.prepare, &|done, total| progress(Progress::Loading { done, total }))?;
+    let prepared = Arc::new(prepare(dataset, &opts.prepare, &|done, total| progress(Progress::Loading { done, total }))?);
     let prepare_s = start.elapsed().as_secs_f64();
     let start = Instant::now();
     let normalised = run_model(model, &prepared, opts, progress)?;
     let normalised = if opts.prune { prune::prune_by_opacity(&normalised, model.config.prune_keep, model.config.prune_random, opts.prepare.seed) } else { normalised };
     let model_s = start.elapsed().as_secs_f64();
     let scene = prepared.transform.gaussians_to_original(&normalised);
+    // The streaming run has let go of its handle by now.
+    let prepared = Arc::try_unwrap(prepared).unwrap_or_else(|shared| (*shared).clone());
     tracing::info!(gaussians = scene.len(), prepare_s, model_s, "reconstructed");
     Ok(Reconstruction { scene, prepared, timings: Timings { prepare_s, model_s } })
 }
 
 /// The model on prepared views; Gaussians in the normalised frame.
-fn run_model(model: &Arc<TttLrm>, prepared: &PreparedScene, opts: &ReconstructOptions, progress: &(dyn Fn(Progress) + Sync)) -> Result<GaussianSet, PipelineError> {
+fn run_model(model: &Arc<TttLrm>, prepared: &Arc<PreparedScene>, opts: &ReconstructOptions, progress: &(dyn Fn(Progress) + Sync)) -> Result<GaussianSet, PipelineError> {
     let device = Device::Cpu;
     let cameras = prepared.input_cameras();
     let total = cameras.len();
@@ -111,7 +113,7 @@ fn run_model(model: &Arc<TttLrm>, prepared: &PreparedScene, opts: &ReconstructOp
     // Streaming: the `ar` schedule replays exactly; `full` streams causally (bounded state).
     let mode = if opts.schedule == Schedule::Ar { StreamMode::Replay } else { StreamMode::Causal };
     let settings = StreamSettings { chunk: model.config.miniupdate_views.max(1), policy, streaming: true, selective: model.config.elastic.map(|e| e.lambda) };
-    let mut run = StreamRun::new(model.clone(), Arc::new(prepared.clone()), settings, mode, None)?;
+    let mut run = StreamRun::new(model.clone(), prepared.clone(), settings, mode, None)?;
     let mut last = None;
     while let Some(step) = run.step()? {
         progress(Progress::Model { done: step.stats.views, total });
