@@ -144,14 +144,21 @@ fn serve(model: Arc<ttt_recon::model::TttLrm>, prepared: Arc<PreparedScene>, set
                 }
             }
             StreamCommand::Step => {
-                let Ok(s) = &mut stream else { continue };
+                // Every Step gets an answer, or the UI would wait for it forever.
+                let s = match &mut stream {
+                    Ok(s) => s,
+                    Err(e) => {
+                        fail(run, e);
+                        continue;
+                    }
+                };
                 match s.step() {
                     Ok(Some(step)) => {
                         let outcome = outcome(&prepared, &step.gaussians, step.stats, None);
                         current = Some((step.gaussians, step.stats));
                         let _ = tx.send(WorkerMsg::Chunk { run, outcome: Box::new(outcome) });
                     }
-                    Ok(None) => {}
+                    Ok(None) => fail(run, &"every view is in already: Reset to stream again"),
                     Err(e) => fail(run, &e),
                 }
             }
