@@ -10,6 +10,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup-system.sh
+# Vulkan/EGL loaders complain without a runtime dir on headless machines (as in scripts/test.sh).
+export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp/xdg-runtime-$(id -u)}"
+mkdir -p -m 0700 "$XDG_RUNTIME_DIR"
 cargo test --workspace --locked --no-run
 bin="${CARGO_TARGET_DIR:-target}/debug/ttt-studio"
 if (( $# == 0 )); then
