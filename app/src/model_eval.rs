@@ -10,10 +10,9 @@ use candle_core::Device;
 use ttt_recon::model::stream::StreamMode;
 use ttt_recon::model::{MergePolicy, SceneViews, StreamSession, TttLrm, ViewCamera};
 use ttt_recon::prepare::{images_tensor, Normalization, PreparedView, SceneTransform};
-use ttt_recon::train::{refine, RefineOptions, RefineView};
 use ttt_recon::GaussianSet;
 
-use crate::train_data::{hwc, procedural_views, split_even, WHITE};
+use crate::train_data::{procedural_views, split_even};
 
 /// Seed of the procedural test scenes (training uses `seed * 1_000_003 + step`).
 pub const TEST_SEED: u64 = 77;
@@ -61,13 +60,7 @@ pub fn score_scene(model: &Arc<TttLrm>, views: &[PreparedView], inputs: &[usize]
         }
     }
     if refine_steps > 0 {
-        let rv = in_views
-            .iter()
-            .map(|v| Ok(RefineView { camera: t.camera_to_normalized(&v.camera), image: hwc(&v.rgb)? }))
-            .collect::<candle_core::Result<Vec<_>>>()?;
-        let renderer = ttt_render::diff::CpuDiffRenderer { settings: WHITE };
-        let opts = RefineOptions { prune_every: 0, ..RefineOptions::new(refine_steps, 2.0) };
-        let r = refine(&ff, &rv, &renderer, &opts, &mut |_| {}, &AtomicBool::new(false))?;
+        let r = crate::held_out::refine_on_inputs(&ff, &in_views, &t, refine_steps, &mut |_| {}, &AtomicBool::new(false))?;
         s.refined = score(&r.scene, &tg);
     }
     Ok(s)

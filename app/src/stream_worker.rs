@@ -13,13 +13,11 @@ use ttt_recon::model::stream::StreamMode;
 use ttt_recon::pipeline::ReconstructOptions;
 use ttt_recon::prepare::{PreparedScene, PreparedView};
 use ttt_recon::streaming::{ChunkStats, StreamRun, StreamSettings};
-use ttt_recon::train::{refine, RefineOptions, RefineView};
 use ttt_recon::{Camera, GaussianSet};
 use ttt_render::Image;
 
 use crate::held_out::render_and_score;
 use crate::models::ModelChoice;
-use crate::train_data::{hwc, WHITE};
 use crate::worker::WorkerMsg;
 
 /// What the UI asks of a streaming worker.
@@ -39,12 +37,8 @@ pub enum StreamCommand {
 #[derive(Debug)]
 pub struct StreamScene {
     pub input: PathBuf,
-    /// Model inputs, in the order they are streamed.
-    pub inputs: Vec<PreparedView>,
-    /// Held-out views.
-    pub tests: Vec<PreparedView>,
-    /// For each virtual view, the input it carries.
-    pub virtual_of: Vec<usize>,
+    /// Inputs in streaming order, held-out views and virtual views (shared with the worker).
+    pub prepared: Arc<PreparedScene>,
     /// The model config's selective-update lambda, if it has one.
     pub model_selective: Option<f32>,
     pub summary: String,
@@ -105,15 +99,9 @@ fn open(input: &std::path::Path, choice: &ModelChoice, progress: &(dyn Fn(&'stat
     for w in dataset.warnings() {
         summary.push_str(&format!("; warning: {w}"));
     }
-    let scene = StreamScene {
-        input: input.to_path_buf(),
-        inputs: prepared.inputs.clone(),
-        tests: prepared.tests.clone(),
-        virtual_of: prepared.virtual_of.clone(),
-        model_selective: model.config.elastic.map(|e| e.lambda),
-        summary,
-    };
-    Ok((model, Arc::new(prepared), scene))
+    let prepared = Arc::new(prepared);
+    let scene = StreamScene { input: input.to_path_buf(), prepared: prepared.clone(), model_selective: model.config.elastic.map(|e| e.lambda), summary };
+    Ok((model, prepared, scene))
 }
 
 /// The command loop: runs until the UI drops its sender.
@@ -193,13 +181,6 @@ fn outcome(prepared: &PreparedScene, set: &GaussianSet, mut stats: ChunkStats, r
 
 /// Refines `set` on the first `views` inputs; returns the result, steps done and whether it was cancelled.
 fn refine_current(prepared: &PreparedScene, set: &GaussianSet, views: usize, steps: usize, cancel: &AtomicBool, progress: &dyn Fn(usize, usize)) -> Result<(GaussianSet, usize, bool)> {
-    let rv = prepared.inputs[..views]
-        .iter()
-        .map(|v| Ok(RefineView { camera: prepared.transform.camera_to_normalized(&v.camera), image: hwc(&v.rgb)? }))
-        .collect::<candle_core::Result<Vec<_>>>()?;
-    let renderer = ttt_render::diff::CpuDiffRenderer { settings: WHITE };
-    // The normalised frame puts the cameras within unit distance: extent 2 sets the learning rates.
-    let opts = RefineOptions { prune_every: 0, ..RefineOptions::new(steps, 2.0) };
-    let r = refine(set, &rv, &renderer, &opts, &mut |p| progress(p.step, p.total), cancel)?;
+    let r = crate::held_out::refine_on_inputs(set, &prepared.inputs[..views], &prepared.transform, steps, &mut |p| progress(p.step, p.total), cancel)?;
     Ok((r.scene, r.steps_done, r.cancelled))
 }

@@ -136,7 +136,7 @@ impl Workbench {
 
     /// The input views of the open set, in streaming order.
     pub fn scene_views(&self) -> &[ttt_recon::prepare::PreparedView] {
-        self.scene.as_ref().map_or(&[], |s| &s.inputs)
+        self.scene.as_ref().map_or(&[], |s| &s.prepared.inputs)
     }
 
     /// Where the run stands.
@@ -144,7 +144,7 @@ impl Workbench {
         StreamStatus {
             open: self.scene.is_some() && self.worker.is_some(),
             views_done: self.series.points.last().map_or(0, |c| c.views),
-            total_views: self.scene.as_ref().map_or(0, |s| s.inputs.len()),
+            total_views: self.scene.as_ref().map_or(0, |s| s.prepared.inputs.len()),
             busy: self.busy,
             playing: self.playing,
         }
@@ -318,7 +318,7 @@ impl Workbench {
     /// Every view's camera (inputs, then held-out) in the original world frame.
     pub(crate) fn view_camera(&self, index: usize) -> Option<Camera> {
         let s = self.scene.as_ref()?;
-        s.inputs.iter().chain(&s.tests).nth(index).map(|v| v.camera)
+        s.prepared.inputs.iter().chain(&s.prepared.tests).nth(index).map(|v| v.camera)
     }
 }
 
@@ -331,9 +331,10 @@ fn color_image(width: u32, height: u32, rgb: impl Iterator<Item = [f32; 3]>) -> 
 /// Thumbnails of the inputs then the held-out views.
 fn thumbnails(ctx: &egui::Context, scene: &StreamScene) -> Vec<egui::TextureHandle> {
     scene
+        .prepared
         .inputs
         .iter()
-        .chain(&scene.tests)
+        .chain(&scene.prepared.tests)
         .enumerate()
         .map(|(i, v)| {
             let rgb = v.rgb.pixels().map(|p| p.0);

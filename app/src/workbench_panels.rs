@@ -109,18 +109,18 @@ impl Workbench {
     fn compare_ui(&mut self, ui: &mut egui::Ui) {
         ui.heading("Held-out view");
         let (Some(scene), Some(tex)) = (&self.scene, &self.textures) else { return };
-        if scene.tests.is_empty() {
+        if scene.prepared.tests.is_empty() {
             ui.weak("This set has no held-out views.");
             return;
         }
         // The selected held-out view, else the first.
-        let n_in = scene.inputs.len();
+        let n_in = scene.prepared.inputs.len();
         let t = self.selected.filter(|&i| i >= n_in).map_or(0, |i| i - n_in);
         let Some(rendered) = tex.renders.get(t) else {
             ui.weak("Rendered after the first chunk.");
             return;
         };
-        let caption = format!("frame {} ({}), {}", scene.tests[t].frame, file_name(&scene.tests[t].image_path), if self.selected.is_some_and(|i| i >= n_in) { "selected" } else { "click a held-out thumbnail to choose" });
+        let caption = format!("frame {} ({}), {}", scene.prepared.tests[t].frame, file_name(&scene.prepared.tests[t].image_path), if self.selected.is_some_and(|i| i >= n_in) { "selected" } else { "click a held-out thumbnail to choose" });
         Comparison { rendered, truth: &tex.thumbs[n_in + t], mode: &mut self.compare_mode, caption }.ui(ui);
     }
 
@@ -129,18 +129,19 @@ impl Workbench {
         let (scene, tex) = (self.scene.as_ref()?, self.textures.as_ref()?);
         let done = self.status().views_done;
         let thumbs: Vec<Thumb> = scene
+            .prepared
             .inputs
             .iter()
             .enumerate()
             .map(|(i, v)| Thumb {
                 texture: &tex.thumbs[i],
                 role: ViewRole::Input,
-                is_virtual: scene.virtual_of.contains(&i),
+                is_virtual: scene.prepared.virtual_of.contains(&i),
                 streamed: i < done,
-                label: format!("input {} of {}: frame {} ({})", i + 1, scene.inputs.len(), v.frame, file_name(&v.image_path)),
+                label: format!("input {} of {}: frame {} ({})", i + 1, scene.prepared.inputs.len(), v.frame, file_name(&v.image_path)),
             })
-            .chain(scene.tests.iter().enumerate().map(|(i, v)| Thumb {
-                texture: &tex.thumbs[scene.inputs.len() + i],
+            .chain(scene.prepared.tests.iter().enumerate().map(|(i, v)| Thumb {
+                texture: &tex.thumbs[scene.prepared.inputs.len() + i],
                 role: ViewRole::HeldOut,
                 is_virtual: false,
                 streamed: true,
@@ -154,19 +155,20 @@ impl Workbench {
     /// and the depth to draw them at.
     pub(crate) fn frusta(&self) -> Option<(Vec<Frustum>, f32)> {
         let scene = self.scene.as_ref().filter(|_| self.show_frusta)?;
-        let centres: Vec<glam::Vec3> = scene.inputs.iter().map(|v| v.camera.center()).collect();
+        let centres: Vec<glam::Vec3> = scene.prepared.inputs.iter().map(|v| v.camera.center()).collect();
         let mean = centres.iter().copied().sum::<glam::Vec3>() / centres.len().max(1) as f32;
         let spread = (centres.iter().map(|c| (*c - mean).length_squared()).sum::<f32>() / centres.len().max(1) as f32).sqrt();
         let depth = (0.1 * spread).max(1e-3);
-        let n_in = scene.inputs.len();
+        let n_in = scene.prepared.inputs.len();
         let mut frusta: Vec<Frustum> = scene
+            .prepared
             .inputs
             .iter()
-            .chain(&scene.tests)
+            .chain(&scene.prepared.tests)
             .enumerate()
             .map(|(i, v)| Frustum { camera: v.camera, color: role_color(if i < n_in { ViewRole::Input } else { ViewRole::HeldOut }), highlight: self.selected == Some(i), scale: 1.0 })
             .collect();
-        frusta.extend(scene.virtual_of.iter().map(|&i| Frustum { camera: scene.inputs[i].camera, color: VIRTUAL_COLOR, highlight: false, scale: 0.7 }));
+        frusta.extend(scene.prepared.virtual_of.iter().map(|&i| Frustum { camera: scene.prepared.inputs[i].camera, color: VIRTUAL_COLOR, highlight: false, scale: 0.7 }));
         Some((frusta, depth))
     }
 }
