@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Builds ttt-studio and opens the workbench on the bundled procedural scene
-# (assets/scenes/procedural-objects) with the bundled model: press Play to
+# (assets/scenes/procedural-objects, shipped inside the binary) with the bundled model: press Play to
 # stream it. Or runs the arguments given, e.g. `scripts/studio.sh view my.ply`
 # or `scripts/studio.sh reconstruct ...`.
 #
@@ -16,6 +16,6 @@ mkdir -p -m 0700 "$XDG_RUNTIME_DIR"
 cargo test --workspace --locked --no-run
 bin="${CARGO_TARGET_DIR:-target}/debug/ttt-studio"
 if (( $# == 0 )); then
-  set -- view assets/scenes/procedural-objects
+  set -- view
 fi
 exec "$bin" "$@"

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 #[path = "cli_support.rs"]
 mod cli_support;
-use cli_support::{assert_clean_failure, scratch, stderr, studio};
+use cli_support::{assert_clean_failure, fixture, scratch, stderr, studio};
 
 /// A camera file with one frame looking at the origin from -z.
 fn write_cameras(path: &Path, w: u32, h: u32) {
@@ -31,8 +31,17 @@ fn render_writes_a_png_of_the_frame_size_on_both_backends() {
     for backend in ["cpu", "gpu"] {
         let out = dir.join(format!("{backend}.png"));
         let o = studio(&[
-            "render", "--scene", demo().to_str().unwrap(), "--cameras", cams.to_str().unwrap(),
-            "--background", "1,1,1", "--backend", backend, "--out", out.to_str().unwrap(),
+            "render",
+            "--scene",
+            demo().to_str().unwrap(),
+            "--cameras",
+            cams.to_str().unwrap(),
+            "--background",
+            "1,1,1",
+            "--backend",
+            backend,
+            "--out",
+            out.to_str().unwrap(),
         ]);
         assert!(o.status.success(), "{}", stderr(&o));
         let img = image::open(&out).unwrap().to_rgb8();
@@ -45,7 +54,17 @@ fn render_writes_a_png_of_the_frame_size_on_both_backends() {
     assert!(max <= 2, "cpu and gpu PNGs differ by {max}/255");
     // --width alone keeps the aspect ratio.
     let out = dir.join("wide.png");
-    let o = studio(&["render", "--scene", demo().to_str().unwrap(), "--cameras", cams.to_str().unwrap(), "--width", "48", "--out", out.to_str().unwrap()]);
+    let o = studio(&[
+        "render",
+        "--scene",
+        demo().to_str().unwrap(),
+        "--cameras",
+        cams.to_str().unwrap(),
+        "--width",
+        "48",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(image::open(&out).unwrap().to_rgb8().dimensions(), (48, 32));
 }
@@ -69,7 +88,10 @@ fn bad_input_fails_cleanly() {
     let out = dir.join("o.png");
     let (c, o) = (cams.to_str().unwrap(), out.to_str().unwrap());
     let missing = dir.join("missing.ply");
-    assert_clean_failure(&studio(&["render", "--scene", missing.to_str().unwrap(), "--cameras", c, "--out", o]), &["missing.ply"]);
+    assert_clean_failure(
+        &studio(&["render", "--scene", missing.to_str().unwrap(), "--cameras", c, "--out", o]),
+        &["missing.ply"],
+    );
     let not_ply = dir.join("not.ply");
     std::fs::write(&not_ply, "hello").unwrap();
     assert_clean_failure(&studio(&["convert", not_ply.to_str().unwrap(), o]), &["not.ply", "not a PLY"]);
@@ -78,19 +100,34 @@ fn bad_input_fails_cleanly() {
     assert_clean_failure(&studio(&["convert", empty.to_str().unwrap(), o]), &["empty.ply", "empty"]);
     let d = demo();
     let demo = d.to_str().unwrap();
-    assert_clean_failure(&studio(&["render", "--scene", demo, "--cameras", c, "--frame", "5", "--out", o]), &["cams.json", "no frame 5"]);
+    assert_clean_failure(
+        &studio(&["render", "--scene", demo, "--cameras", c, "--frame", "5", "--out", o]),
+        &["cams.json", "no frame 5"],
+    );
     let bad_json = dir.join("bad.json");
     std::fs::write(&bad_json, "{\"frames\": [{\"w\": 3}]}").unwrap();
-    assert_clean_failure(&studio(&["render", "--scene", demo, "--cameras", bad_json.to_str().unwrap(), "--out", o]), &["bad.json", "missing field"]);
-    assert_clean_failure(&studio(&["render", "--scene", demo, "--cameras", c, "--background", "2,0,0", "--out", o]), &["outside 0..1"]);
-    assert_clean_failure(&studio(&["render", "--scene", demo, "--cameras", c, "--backend", "tpu", "--out", o]), &["tpu"]);
+    assert_clean_failure(
+        &studio(&["render", "--scene", demo, "--cameras", bad_json.to_str().unwrap(), "--out", o]),
+        &["bad.json", "missing field"],
+    );
+    assert_clean_failure(
+        &studio(&["render", "--scene", demo, "--cameras", c, "--background", "2,0,0", "--out", o]),
+        &["outside 0..1"],
+    );
+    assert_clean_failure(
+        &studio(&["render", "--scene", demo, "--cameras", c, "--backend", "tpu", "--out", o]),
+        &["tpu"],
+    );
     let no_dir = dir.join("no/such/dir/o.png");
-    assert_clean_failure(&studio(&["render", "--scene", demo, "--cameras", c, "--out", no_dir.to_str().unwrap()]), &["o.png"]);
+    assert_clean_failure(
+        &studio(&["render", "--scene", demo, "--cameras", c, "--out", no_dir.to_str().unwrap()]),
+        &["o.png"],
+    );
     assert!(!out.exists(), "no output may be left behind by a failed run");
 }
 
 fn parity_fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures/tttlrm-parity").join(name)
+    fixture(&format!("tttlrm-parity/{name}"))
 }
 
 #[test]
@@ -100,12 +137,20 @@ fn forward_reproduces_the_fixtures() {
         let f = parity_fixture(name);
         let out = dir.join(format!("{name}.safetensors"));
         let o = studio(&[
-            "forward", "--checkpoint", f.join(weights).to_str().unwrap(), "--config", f.join("config.json").to_str().unwrap(),
-            "--inputs", f.join("inputs.safetensors").to_str().unwrap(), "--out", out.to_str().unwrap(),
+            "forward",
+            "--checkpoint",
+            f.join(weights).to_str().unwrap(),
+            "--config",
+            f.join("config.json").to_str().unwrap(),
+            "--inputs",
+            f.join("inputs.safetensors").to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
         ]);
         assert!(o.status.success(), "{}", stderr(&o));
         let ours = candle_core::safetensors::load(&out, &candle_core::Device::Cpu).unwrap();
-        let reference = candle_core::safetensors::load(f.join("outputs_ns_fp32.safetensors"), &candle_core::Device::Cpu).unwrap();
+        let reference =
+            candle_core::safetensors::load(f.join("outputs_ns_fp32.safetensors"), &candle_core::Device::Cpu).unwrap();
         assert_eq!(ours.len(), 5);
         for (key, r) in &reference {
             let a: Vec<f32> = ours[key].flatten_all().unwrap().to_vec1().unwrap();
@@ -124,7 +169,17 @@ fn forward_rejects_bad_inputs() {
     let (w, c) = (f.join("weights.safetensors"), f.join("config.json"));
     let out = dir.join("o.safetensors");
     let run = |inputs: &Path, weights: &Path, config: &Path| {
-        studio(&["forward", "--checkpoint", weights.to_str().unwrap(), "--config", config.to_str().unwrap(), "--inputs", inputs.to_str().unwrap(), "--out", out.to_str().unwrap()])
+        studio(&[
+            "forward",
+            "--checkpoint",
+            weights.to_str().unwrap(),
+            "--config",
+            config.to_str().unwrap(),
+            "--inputs",
+            inputs.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
     };
     // An inputs file without virtual views' indices.
     let mut t = candle_core::safetensors::load(f.join("inputs.safetensors"), &candle_core::Device::Cpu).unwrap();
@@ -134,7 +189,10 @@ fn forward_rejects_bad_inputs() {
     assert_clean_failure(&run(&partial, &w, &c), &["partial.safetensors", "virtual_input_indices"]);
     // Weights of another model: the tensor, the expected and the found shape.
     let other = parity_fixture("ar_sh0").join("weights.safetensors");
-    assert_clean_failure(&run(&f.join("inputs.safetensors"), &other, &c), &["blocks.0.module_list.1.f.w0", "expected [1, 64, 128]", "[1, 64, 256]"]);
+    assert_clean_failure(
+        &run(&f.join("inputs.safetensors"), &other, &c),
+        &["blocks.0.module_list.1.f.w0", "expected [1, 64, 128]", "[1, 64, 256]"],
+    );
     // Not a checkpoint, not a config.
     assert_clean_failure(&run(&f.join("inputs.safetensors"), &c, &c), &["config.json"]);
     let bad_cfg = dir.join("bad.yaml");

@@ -5,35 +5,53 @@ use std::path::{Path, PathBuf};
 
 #[path = "cli_support.rs"]
 mod cli_support;
-use cli_support::{assert_clean_failure, scratch, stderr, studio};
-
-fn shared(rel: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared").join(rel)
-}
+use cli_support::{assert_clean_failure, fixture, scratch, shared_data, stderr, studio};
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
 fn checkpoint() -> PathBuf {
-    shared("fixtures/tttlrm-parity/full_sh0/weights.safetensors")
+    fixture("tttlrm-parity/full_sh0/weights.safetensors")
 }
 
 #[test]
 fn reconstruct_then_eval_on_the_figurine() {
     let dir = scratch("recon");
-    let input = shared("data/colmap-figurine");
+    let Some(input) = shared_data("colmap-figurine") else { return };
     let scene = dir.join("scene.ply");
-    let o = studio(&["reconstruct", "--input", s(&input), "--checkpoint", s(&checkpoint()), "--views", "12", "--out", s(&scene)]);
+    let o = studio(&[
+        "reconstruct",
+        "--input",
+        s(&input),
+        "--checkpoint",
+        s(&checkpoint()),
+        "--views",
+        "12",
+        "--out",
+        s(&scene),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("23 frames"), "{}", stderr(&o));
-    let set = ttt_recon::ply::read_ply(&scene).unwrap();
+    let set = ttt_formats::ply::read_ply(&scene).unwrap();
     assert_eq!(set.len(), 12 * 32 * 48);
 
     // eval with the checkpoint reconstructs the same way and scores the 3 held-out views.
     let metrics = dir.join("metrics.json");
     let renders = dir.join("renders");
-    let o = studio(&["eval", "--input", s(&input), "--checkpoint", s(&checkpoint()), "--views", "12", "--json", s(&metrics), "--renders", s(&renders)]);
+    let o = studio(&[
+        "eval",
+        "--input",
+        s(&input),
+        "--checkpoint",
+        s(&checkpoint()),
+        "--views",
+        "12",
+        "--json",
+        s(&metrics),
+        "--renders",
+        s(&renders),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&metrics).unwrap()).unwrap();
     let views = m["views"].as_array().unwrap();
@@ -59,27 +77,43 @@ fn reconstruct_then_eval_on_the_figurine() {
 #[test]
 fn streaming_options_and_formats() {
     let dir = scratch("stream");
-    let input = shared("data/colmap-figurine");
+    let Some(input) = shared_data("colmap-figurine") else { return };
     for (merge, out) in [("regenerate", "r.glb"), ("predict-merge", "p.splat")] {
         let out = dir.join(out);
         let o = studio(&[
-            "reconstruct", "--input", s(&input), "--checkpoint", s(&checkpoint()), "--views", "8", "--chunk", "4", "--merge", merge,
-            "--schedule", "ar", "--virtual-views", "4", "--out", s(&out),
+            "reconstruct",
+            "--input",
+            s(&input),
+            "--checkpoint",
+            s(&checkpoint()),
+            "--views",
+            "8",
+            "--chunk",
+            "4",
+            "--merge",
+            merge,
+            "--schedule",
+            "ar",
+            "--virtual-views",
+            "4",
+            "--out",
+            s(&out),
         ]);
         assert!(o.status.success(), "{merge}: {}", stderr(&o));
-        let set = ttt_recon::scene_file::read_scene(&out).unwrap();
+        let set = ttt_formats::scene_file::read_scene(&out).unwrap();
         assert_eq!(set.len(), 4 * 32 * 48, "{merge}");
     }
 }
 
 #[test]
 fn cameras_converts_colmap_to_opencv_cameras_json() {
+    let Some(input) = shared_data("colmap-figurine") else { return };
     let dir = scratch("cameras");
     let out = dir.join("opencv_cameras.json");
-    let o = studio(&["cameras", "--input", s(&shared("data/colmap-figurine")), "--out", s(&out)]);
+    let o = studio(&["cameras", "--input", s(&input), "--out", s(&out)]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let back = ttt_recon::dataset::open_dataset(&out).unwrap();
-    let colmap = ttt_recon::dataset::open_dataset(&shared("data/colmap-figurine")).unwrap();
+    let back = ttt_datasets::open_dataset(&out).unwrap();
+    let colmap = ttt_datasets::open_dataset(&input).unwrap();
     assert_eq!(back.frames.len(), 23);
     for (a, b) in back.frames.iter().zip(&colmap.frames) {
         assert_eq!(std::fs::canonicalize(&a.image_path).unwrap(), std::fs::canonicalize(&b.image_path).unwrap());
@@ -96,11 +130,11 @@ fn convert_between_all_scene_formats() {
         let o = studio(&["convert", s(a), s(b)]);
         assert!(o.status.success(), "{} -> {}: {}", a.display(), b.display(), stderr(&o));
     }
-    let original = ttt_recon::ply::read_ply(&demo).unwrap();
-    let via_glb = ttt_recon::ply::read_ply(&ply).unwrap();
+    let original = ttt_formats::ply::read_ply(&demo).unwrap();
+    let via_glb = ttt_formats::ply::read_ply(&ply).unwrap();
     assert_eq!(via_glb.sh_degree, original.sh_degree);
     assert_eq!(via_glb.means, original.means);
-    let via_splat = ttt_recon::ply::read_ply(&ply2).unwrap();
+    let via_splat = ttt_formats::ply::read_ply(&ply2).unwrap();
     assert_eq!(via_splat.sh_degree, 0);
     assert_eq!(via_splat.len(), original.len());
     assert_clean_failure(&studio(&["convert", s(&demo), s(&dir.join("a.obj"))]), &["a.obj", "unknown scene format"]);
@@ -118,7 +152,7 @@ fn synthetic(dir: &Path) -> serde_json::Value {
     let frames: Vec<serde_json::Value> = (0..9)
         .map(|i| {
             let a = i as f32 * 0.4;
-            let cam = ttt_recon::Camera::look_at(48, 32, 0.8, glam::Vec3::new(3.0 * a.cos(), 0.5, 3.0 * a.sin()), glam::Vec3::ZERO, glam::Vec3::NEG_Y);
+            let cam = ttt_scene::Camera::look_at(48, 32, 0.8, glam::Vec3::new(3.0 * a.cos(), 0.5, 3.0 * a.sin()), glam::Vec3::ZERO, glam::Vec3::NEG_Y);
             png(&dir.join(format!("images/{i}.png")), 48, 32);
             let k = cam.intrinsics;
             serde_json::json!({"file_path": format!("images/{i}.png"), "w": 48, "h": 32, "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy,
@@ -132,7 +166,9 @@ fn synthetic(dir: &Path) -> serde_json::Value {
 fn bad_datasets_fail_cleanly_naming_the_file() {
     let dir = scratch("bad-datasets");
     let out = dir.join("scene.ply");
-    let run = |input: &Path| studio(&["reconstruct", "--input", s(input), "--checkpoint", s(&checkpoint()), "--out", s(&out)]);
+    let run = |input: &Path| {
+        studio(&["reconstruct", "--input", s(input), "--checkpoint", s(&checkpoint()), "--out", s(&out)])
+    };
     let good = synthetic(&dir);
     let cams = dir.join("opencv_cameras.json");
     let write = |v: &serde_json::Value| std::fs::write(&cams, serde_json::to_string(v).unwrap()).unwrap();
@@ -177,7 +213,20 @@ fn bad_datasets_fail_cleanly_naming_the_file() {
     assert_clean_failure(&run(&t), &["transforms.json", "frame 0", "non-finite"]);
     // Options the pipeline cannot use.
     write(&good);
-    assert_clean_failure(&studio(&["reconstruct", "--input", s(&dir), "--checkpoint", s(&checkpoint()), "--resolution", "30x48", "--out", s(&out)]), &["30", "patch size 8"]);
+    assert_clean_failure(
+        &studio(&[
+            "reconstruct",
+            "--input",
+            s(&dir),
+            "--checkpoint",
+            s(&checkpoint()),
+            "--resolution",
+            "30x48",
+            "--out",
+            s(&out),
+        ]),
+        &["30", "patch size 8"],
+    );
     assert!(!out.exists(), "a failed run must not leave a scene behind");
     // Without --checkpoint the bundled model runs.
     let o = studio(&["reconstruct", "--input", s(&dir), "--out", s(&out)]);
@@ -187,59 +236,123 @@ fn bad_datasets_fail_cleanly_naming_the_file() {
 #[test]
 fn refine_from_colmap_points_and_after_reconstruct() {
     let dir = scratch("refine");
-    let input = shared("data/colmap-figurine");
+    let Some(input) = shared_data("colmap-figurine") else { return };
     let (out, json) = (dir.join("refined.ply"), dir.join("refine.json"));
-    let o = studio(&["refine", "--input", s(&input), "--from-points", "--steps", "40", "--resolution", "64x96", "--json", s(&json), "--out", s(&out)]);
+    let o = studio(&[
+        "refine",
+        "--input",
+        s(&input),
+        "--from-points",
+        "--steps",
+        "40",
+        "--resolution",
+        "64x96",
+        "--json",
+        s(&json),
+        "--out",
+        s(&out),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     let (before, after) = (m["mean"]["psnr_before"].as_f64().unwrap(), m["mean"]["psnr_after"].as_f64().unwrap());
     assert!(after > before + 2.0, "{before} -> {after}");
     assert_eq!(m["steps"], 40);
-    assert_eq!(ttt_recon::ply::read_ply(&out).unwrap().len(), m["gaussians"]["after"].as_u64().unwrap() as usize);
+    assert_eq!(ttt_formats::ply::read_ply(&out).unwrap().len(), m["gaussians"]["after"].as_u64().unwrap() as usize);
     // Refining the refined scene again starts where it ended.
     let again = dir.join("again.ply");
-    let o = studio(&["refine", "--input", s(&input), "--scene", s(&out), "--steps", "2", "--resolution", "64x96", "--out", s(&again)]);
+    let o = studio(&[
+        "refine",
+        "--input",
+        s(&input),
+        "--scene",
+        s(&out),
+        "--steps",
+        "2",
+        "--resolution",
+        "64x96",
+        "--out",
+        s(&again),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     // --refine after the model.
     let rec = dir.join("rec.ply");
-    let o = studio(&["reconstruct", "--input", s(&input), "--checkpoint", s(&checkpoint()), "--views", "4", "--refine", "3", "--out", s(&rec)]);
+    let o = studio(&[
+        "reconstruct",
+        "--input",
+        s(&input),
+        "--checkpoint",
+        s(&checkpoint()),
+        "--views",
+        "4",
+        "--refine",
+        "3",
+        "--out",
+        s(&rec),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("refined 3 steps"), "{}", stderr(&o));
     // A dataset without sparse points cannot start from them.
     let syn = dir.join("syn");
     let cams = synthetic(&syn);
     std::fs::write(syn.join("opencv_cameras.json"), serde_json::to_string(&cams).unwrap()).unwrap();
-    assert_clean_failure(&studio(&["refine", "--input", s(&syn), "--from-points", "--out", s(&dir.join("x.ply"))]), &["no sparse points"]);
+    assert_clean_failure(
+        &studio(&["refine", "--input", s(&syn), "--from-points", "--out", s(&dir.join("x.ply"))]),
+        &["no sparse points"],
+    );
     assert_clean_failure(&studio(&["refine", "--input", s(&syn), "--out", s(&dir.join("x.ply"))]), &["--scene"]);
 }
 
 #[test]
 fn train_resume_and_model_card_from_the_command_line() {
     let dir = scratch("train");
-    let mut cfg = ttt_recon::model::ModelConfig::new(32, 1, 16, 32, 1);
+    let mut cfg = ttt_model::ModelConfig::new(32, 1, 16, 32, 1);
     cfg.image_size = Some((16, 24));
     let cfg_path = dir.join("tiny.json");
     std::fs::write(&cfg_path, serde_json::to_string(&cfg.to_json()).unwrap()).unwrap();
     let ckpt = dir.join("ckpt");
-    let o = studio(&["train", "--out", s(&ckpt), "--config", s(&cfg_path), "--steps", "2", "--save-every", "1", "--input-views", "4", "--target-views", "2"]);
+    let o = studio(&[
+        "train",
+        "--out",
+        s(&ckpt),
+        "--config",
+        s(&cfg_path),
+        "--steps",
+        "2",
+        "--save-every",
+        "1",
+        "--input-views",
+        "4",
+        "--target-views",
+        "2",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     for f in ["model.safetensors", "config.json", "optimizer.safetensors", "train_state.json", "MODEL_CARD.md"] {
         assert!(ckpt.join(f).is_file(), "{f} missing");
     }
     // A second run without --resume refuses to overwrite; with it, continues and adds a row.
     assert_clean_failure(&studio(&["train", "--out", s(&ckpt), "--steps", "1"]), &["--resume"]);
-    let o = studio(&["train", "--out", s(&ckpt), "--resume", "--steps", "1", "--input-views", "4", "--target-views", "2"]);
+    let o =
+        studio(&["train", "--out", s(&ckpt), "--resume", "--steps", "1", "--input-views", "4", "--target-views", "2"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let card = std::fs::read_to_string(ckpt.join("MODEL_CARD.md")).unwrap();
     assert!(card.contains("| 0 | 2 |") && card.contains("| 2 | 3 |"), "{card}");
-    let state: serde_json::Value = serde_json::from_slice(&std::fs::read(ckpt.join("train_state.json")).unwrap()).unwrap();
+    let state: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(ckpt.join("train_state.json")).unwrap()).unwrap();
     assert_eq!(state["step"], 3);
     // The trained checkpoint reconstructs a procedural dataset written by the CLI.
     let scene = dir.join("scene");
     let o = studio(&["procedural", "--out", s(&scene), "--views", "6", "--resolution", "32x48"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = dir.join("r.ply");
-    let o = studio(&["reconstruct", "--input", s(&scene), "--checkpoint", s(&ckpt.join("model.safetensors")), "--out", s(&out)]);
+    let o = studio(&[
+        "reconstruct",
+        "--input",
+        s(&scene),
+        "--checkpoint",
+        s(&ckpt.join("model.safetensors")),
+        "--out",
+        s(&out),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let o = studio(&["model-card", "--dir", s(&ckpt), "--scenes", "1", "--refine", "2"]);
     assert!(o.status.success(), "{}", stderr(&o));

@@ -2,9 +2,26 @@
 
 use std::path::PathBuf;
 
-/// A path under the project's `../shared` folder (fixtures and data, read-only).
-pub fn shared(rel: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared").join(rel)
+/// A reference fixture committed in `tests/fixtures` (copied from the
+/// official code's and gsplat's outputs: data, not code).
+pub fn fixture(rel: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures").join(rel)
+}
+
+/// A real capture under `../shared/data` (beside the checkout; its licence
+/// keeps it out of the repository). `None`, with a line saying the test is
+/// skipped and why, when the folder is not there (a clone on its own).
+pub fn shared_data(rel: &str) -> Option<PathBuf> {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data").join(rel);
+    if path.exists() {
+        Some(path)
+    } else {
+        eprintln!(
+            "skipped: {} is not there (the real capture lives beside the checkout in ../shared/data; CI has it)",
+            path.display()
+        );
+        None
+    }
 }
 
 /// A path under the repository root.
@@ -24,7 +41,7 @@ pub fn scratch(name: &str) -> PathBuf {
 pub mod gsplat_fixture {
     use glam::Mat4;
     use safetensors::SafeTensors;
-    use ttt_recon::{Camera, GaussianSet, Intrinsics};
+    use ttt_scene::{Camera, GaussianSet, Intrinsics};
 
     /// The fixture's scene, camera (see its README) and expected image [H][W][RGBA].
     pub struct Case {
@@ -40,7 +57,8 @@ pub mod gsplat_fixture {
 
     /// Loads `tiny_case.safetensors`.
     pub fn tiny_case() -> Case {
-        let bytes = std::fs::read(super::shared("fixtures/gsplat-reference/tiny_case.safetensors")).expect("reading the gsplat fixture");
+        let bytes = std::fs::read(super::fixture("gsplat-reference/tiny_case.safetensors"))
+            .expect("reading the gsplat fixture");
         let st = SafeTensors::deserialize(&bytes).expect("parsing the gsplat fixture");
         let means = floats(&st, "means");
         let scales = floats(&st, "scales");
@@ -59,7 +77,13 @@ pub mod gsplat_fixture {
                 &sh,
             );
         }
-        let w2c = Mat4::from_cols_array_2d(&[[1.0, 0.0, 0.0, -0.123], [0.0, 1.0, 0.0, -0.456], [0.0, 0.0, 1.0, 8.0], [0.0, 0.0, 0.0, 1.0]]).transpose();
+        let w2c = Mat4::from_cols_array_2d(&[
+            [1.0, 0.0, 0.0, -0.123],
+            [0.0, 1.0, 0.0, -0.456],
+            [0.0, 0.0, 1.0, 8.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ])
+        .transpose();
         let camera = Camera::new(123, 82, Intrinsics { fx: 61.5, fy: 61.5, cx: 61.5, cy: 41.0 }, w2c);
         let img = floats(&st, "out_img");
         assert_eq!(img.len(), 82 * 123 * 4);
@@ -68,17 +92,17 @@ pub mod gsplat_fixture {
     }
 }
 
-/// The tttLRM parity fixtures (`../shared/fixtures/tttlrm-parity/NAME`).
+/// The tttLRM parity fixtures (`tests/fixtures/tttlrm-parity/NAME`).
 pub mod tttlrm_fixture {
     use std::collections::HashMap;
     use std::path::{Path, PathBuf};
 
     use candle_core::{DType, Device, Tensor};
-    use ttt_recon::model::ViewCamera;
+    use ttt_model::ViewCamera;
 
     /// The folder of fixture `name`.
     pub fn dir(name: &str) -> PathBuf {
-        super::shared(&format!("fixtures/tttlrm-parity/{name}"))
+        super::fixture(&format!("tttlrm-parity/{name}"))
     }
 
     /// All tensors of a safetensors file.
@@ -92,7 +116,10 @@ pub mod tttlrm_fixture {
         let m: Vec<Vec<Vec<f32>>> = c2w.get(0).unwrap().to_vec3().unwrap();
         k.iter()
             .zip(&m)
-            .map(|(k, m)| ViewCamera { fxfycxcy: [k[0], k[1], k[2], k[3]], c2w: [0, 1, 2, 3].map(|r| [m[r][0], m[r][1], m[r][2], m[r][3]]) })
+            .map(|(k, m)| ViewCamera {
+                fxfycxcy: [k[0], k[1], k[2], k[3]],
+                c2w: [0, 1, 2, 3].map(|r| [m[r][0], m[r][1], m[r][2], m[r][3]]),
+            })
             .collect()
     }
 
@@ -120,7 +147,13 @@ pub mod tttlrm_fixture {
 
     /// Worst ratio of |ours - ref| to the bound 1e-4 + 1e-4*|ref| (<= 1 passes).
     pub fn worst_ratio(ours: &Tensor, reference: &Tensor) -> f32 {
-        assert_eq!(ours.elem_count(), reference.elem_count(), "element counts differ: {:?} vs {:?}", ours.dims(), reference.dims());
+        assert_eq!(
+            ours.elem_count(),
+            reference.elem_count(),
+            "element counts differ: {:?} vs {:?}",
+            ours.dims(),
+            reference.dims()
+        );
         let a: Vec<f32> = ours.flatten_all().unwrap().to_dtype(DType::F32).unwrap().to_vec1().unwrap();
         let b: Vec<f32> = reference.flatten_all().unwrap().to_dtype(DType::F32).unwrap().to_vec1().unwrap();
         a.iter().zip(&b).map(|(x, r)| (x - r).abs() / (1e-4 + 1e-4 * r.abs())).fold(0.0, f32::max)

@@ -4,16 +4,17 @@
 
 use std::sync::Arc;
 
-use ttt_recon::dataset::{colmap, open_dataset, DatasetFormat};
-use ttt_recon::model::{ModelConfig, Schedule, StateDict, TttLrm};
-use ttt_recon::pipeline::{reconstruct, ReconstructOptions};
-use ttt_recon::prepare::{Normalization, PrepareOptions};
-use ttt_render::RenderSettings;
-use ttt_studio_tests::shared;
+use ttt_datasets::prepare::{Normalization, PrepareOptions};
+use ttt_datasets::{colmap, open_dataset, DatasetFormat};
+use ttt_model::{ModelConfig, Schedule, StateDict, TttLrm};
+use ttt_pipeline::reconstruct::{reconstruct, ReconstructOptions};
+use ttt_raster::RenderSettings;
+use ttt_scene::Resolution;
+use ttt_studio_tests::{fixture, shared_data};
 
 #[test]
 fn binary_and_text_models_give_the_same_cameras() {
-    let root = shared("data/colmap-figurine");
+    let Some(root) = shared_data("colmap-figurine") else { return };
     let binary = open_dataset(&root).expect("reading the binary model");
     assert_eq!(binary.format, DatasetFormat::ColmapBinary);
     let text = colmap::read(&root.join("sparse_txt/0"), &root.join("images")).expect("reading the text model");
@@ -41,8 +42,9 @@ fn binary_and_text_models_give_the_same_cameras() {
 
 #[test]
 fn the_distorted_model_is_read_with_its_parameters_and_flagged() {
-    let root = shared("data/colmap-figurine");
-    let ds = colmap::read(&root.join("original_distorted_model/sparse/0"), &root.join("images")).expect("reading the distorted model");
+    let Some(root) = shared_data("colmap-figurine") else { return };
+    let ds = colmap::read(&root.join("original_distorted_model/sparse/0"), &root.join("images"))
+        .expect("reading the distorted model");
     assert_eq!(ds.frames.len(), 23);
     for f in &ds.frames {
         let d = f.distortion.as_ref().expect("SIMPLE_RADIAL has a distortion parameter");
@@ -56,12 +58,12 @@ fn the_distorted_model_is_read_with_its_parameters_and_flagged() {
     assert_eq!(w.len(), 1);
     assert!(w[0].contains("23 of 23") && w[0].contains("SIMPLE_RADIAL"), "{}", w[0]);
     // Its photos are not the undistorted images: the size check says so.
-    let e = ttt_recon::dataset::check_images(&ds).unwrap_err().to_string();
+    let e = ttt_datasets::check_images(&ds).unwrap_err().to_string();
     assert!(e.contains("DSC_5283.jpg") && e.contains("1000x658") && e.contains("3031x2006"), "{e}");
 }
 
 fn fixture_model() -> Arc<TttLrm> {
-    let dir = shared("fixtures/tttlrm-parity/full_sh0");
+    let dir = fixture("tttlrm-parity/full_sh0");
     let device = candle_core::Device::Cpu;
     let config = ModelConfig::from_file(&dir.join("config.json")).expect("fixture config");
     let weights = StateDict::load(&dir.join("weights.safetensors"), &device).expect("fixture weights");
@@ -70,11 +72,19 @@ fn fixture_model() -> Arc<TttLrm> {
 
 #[test]
 fn reconstruction_lands_in_the_original_world_frame() {
-    let ds = open_dataset(&shared("data/colmap-figurine")).unwrap();
+    let Some(root) = shared_data("colmap-figurine") else { return };
+    let ds = open_dataset(&root).unwrap();
     let model = fixture_model();
     for normalization in [Normalization::MeanCamera, Normalization::FirstCamera] {
         let opts = ReconstructOptions {
-            prepare: PrepareOptions { resolution: (48, 32), views: Some(8), virtual_views: Some(4), normalization, holdout: true, seed: 3 },
+            prepare: PrepareOptions {
+                resolution: Resolution::new(48, 32),
+                views: Some(8),
+                virtual_views: Some(4),
+                normalization,
+                holdout: true,
+                seed: 3,
+            },
             schedule: Schedule::Full,
             merge: None,
             prune: false,
@@ -88,17 +98,17 @@ fn reconstruction_lands_in_the_original_world_frame() {
         assert_eq!(rec.scene.len(), 4 * 32 * 48);
         // Rendering the normalised scene from the normalised camera and the
         // exported scene from the original camera must give the same picture.
-        let settings = RenderSettings { background: [1.0; 3], sh_degree_cap: 3 };
+        let settings = RenderSettings::WHITE;
         let view = &p.tests[1];
-        let original = ttt_render::cpu::render(&rec.scene, &view.camera, &settings);
-        let inverse = ttt_recon::prepare::SceneTransform { frame: p.transform.frame.inverse(), scale: 1.0 };
+        let original = ttt_raster::cpu::render(&rec.scene, &view.camera, &settings);
+        let inverse = ttt_datasets::prepare::SceneTransform { frame: p.transform.frame.inverse(), scale: 1.0 };
         let mut normalised = inverse.gaussians_to_original(&rec.scene);
         for (m, s) in normalised.means.iter_mut().zip(&mut normalised.log_scales) {
             *m = m.map(|v| v / p.transform.scale as f32);
             *s = s.map(|v| v - (p.transform.scale as f32).ln());
         }
         let cam_n = p.transform.camera_to_normalized(&view.camera);
-        let again = ttt_render::cpu::render(&normalised, &cam_n, &settings);
+        let again = ttt_raster::cpu::render(&normalised, &cam_n, &settings);
         let diff = original.mean_abs_rgb_diff(&again);
         assert!(diff < 2e-3, "{normalization:?}: mean |diff| {diff}");
         // And the scene sits where the cameras look: in front of the test camera.
@@ -109,34 +119,55 @@ fn reconstruction_lands_in_the_original_world_frame() {
 
 #[test]
 fn streaming_with_one_chunk_matches_the_forward_pass() {
-    let ds = open_dataset(&shared("data/colmap-figurine")).unwrap();
+    let Some(root) = shared_data("colmap-figurine") else { return };
+    let ds = open_dataset(&root).unwrap();
     let mut config = fixture_model().config.clone();
     config.miniupdate_views = 64;
-    let dir = shared("fixtures/tttlrm-parity/full_sh0");
+    let dir = fixture("tttlrm-parity/full_sh0");
     let device = candle_core::Device::Cpu;
     let weights = StateDict::load(&dir.join("weights.safetensors"), &device).unwrap();
     let model = Arc::new(TttLrm::from_state_dict(config, &weights, &device).unwrap());
-    let prepare = PrepareOptions { resolution: (48, 32), views: Some(6), virtual_views: None, normalization: Normalization::MeanCamera, holdout: true, seed: 0 };
+    let prepare = PrepareOptions {
+        resolution: Resolution::new(48, 32),
+        views: Some(6),
+        virtual_views: None,
+        normalization: Normalization::MeanCamera,
+        holdout: true,
+        seed: 0,
+    };
     let run = |merge| {
         let opts = ReconstructOptions { prepare: prepare.clone(), schedule: Schedule::Full, merge, prune: false };
         reconstruct(&model, &ds, &opts, &|_| {}).unwrap().scene
     };
     let one_pass = run(None);
-    let streamed = run(Some(ttt_recon::model::MergePolicy::Regenerate));
+    let streamed = run(Some(ttt_model::MergePolicy::Regenerate));
     assert_eq!(one_pass.len(), streamed.len());
-    let worst = one_pass.means.iter().zip(&streamed.means).map(|(a, b)| (0..3).map(|i| (a[i] - b[i]).abs()).fold(0.0f32, f32::max)).fold(0.0f32, f32::max);
+    let worst = one_pass
+        .means
+        .iter()
+        .zip(&streamed.means)
+        .map(|(a, b)| (0..3).map(|i| (a[i] - b[i]).abs()).fold(0.0f32, f32::max))
+        .fold(0.0f32, f32::max);
     assert!(worst < 1e-3, "max centre difference {worst}");
 }
 
 #[test]
 fn a_stream_run_takes_new_settings_between_chunks() {
-    use ttt_recon::model::stream::StreamMode;
-    use ttt_recon::model::MergePolicy;
-    use ttt_recon::streaming::{StreamRun, StreamSettings};
-    let ds = open_dataset(&shared("data/colmap-figurine")).unwrap();
+    use ttt_model::stream::StreamMode;
+    use ttt_model::MergePolicy;
+    use ttt_pipeline::streaming::{StreamRun, StreamSettings};
+    let Some(root) = shared_data("colmap-figurine") else { return };
+    let ds = open_dataset(&root).unwrap();
     let model = fixture_model();
-    let prepare = PrepareOptions { resolution: (48, 32), views: Some(7), virtual_views: None, normalization: Normalization::MeanCamera, holdout: true, seed: 0 };
-    let prepared = Arc::new(ttt_recon::prepare::prepare(&ds, &prepare, &|_, _| {}).unwrap());
+    let prepare = PrepareOptions {
+        resolution: Resolution::new(48, 32),
+        views: Some(7),
+        virtual_views: None,
+        normalization: Normalization::MeanCamera,
+        holdout: true,
+        seed: 0,
+    };
+    let prepared = Arc::new(ttt_datasets::prepare::prepare(&ds, &prepare, &|_, _| {}).unwrap());
     let per_view = 32 * 48;
     let settings = StreamSettings { chunk: 2, policy: MergePolicy::PredictMerge, streaming: true, selective: None };
     let mut run = StreamRun::new(model.clone(), prepared.clone(), settings, StreamMode::Causal, None).unwrap();
@@ -151,7 +182,10 @@ fn a_stream_run_takes_new_settings_between_chunks() {
     // Regenerate from the third chunk: every virtual view decoded from the final state.
     run.apply(StreamSettings { chunk: 3, policy: MergePolicy::Regenerate, ..settings }).unwrap();
     let third = run.step().unwrap().unwrap();
-    assert_eq!((third.stats.chunk, third.stats.views, third.stats.gaussians, third.stats.policy), (3, 7, 7 * per_view, MergePolicy::Regenerate));
+    assert_eq!(
+        (third.stats.chunk, third.stats.views, third.stats.gaussians, third.stats.policy),
+        (3, 7, 7 * per_view, MergePolicy::Regenerate)
+    );
     assert!(run.is_finished() && run.step().unwrap().is_none());
     assert!(run.apply(StreamSettings { streaming: false, ..settings }).is_err(), "feed-forward needs a new run");
 
@@ -163,6 +197,12 @@ fn a_stream_run_takes_new_settings_between_chunks() {
     let opts = ReconstructOptions { prepare, schedule: Schedule::Full, merge: None, prune: false };
     let one_pass = reconstruct(&model, &ds, &opts, &|_| {}).unwrap();
     let in_original = prepared.transform.gaussians_to_original(&all.gaussians);
-    let worst = one_pass.scene.means.iter().zip(&in_original.means).map(|(a, b)| (0..3).map(|i| (a[i] - b[i]).abs()).fold(0.0f32, f32::max)).fold(0.0f32, f32::max);
+    let worst = one_pass
+        .scene
+        .means
+        .iter()
+        .zip(&in_original.means)
+        .map(|(a, b)| (0..3).map(|i| (a[i] - b[i]).abs()).fold(0.0f32, f32::max))
+        .fold(0.0f32, f32::max);
     assert!(worst < 1e-3, "max centre difference {worst}");
 }

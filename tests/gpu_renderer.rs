@@ -7,10 +7,10 @@
 //! max abs RGB 4e-2 with half floats; 1e-4 and 2e-3 with float32.
 
 use glam::Vec3;
-use ttt_recon::demo::{demo_scene, random_scene};
-use ttt_recon::Camera;
-use ttt_render::gpu::{render_offscreen, GpuContext};
-use ttt_render::{cpu, RenderSettings};
+use ttt_raster::{cpu, RenderSettings};
+use ttt_render::{render_offscreen, GpuContext};
+use ttt_scene::demo::{demo_scene, random_scene};
+use ttt_scene::Camera;
 use ttt_studio_tests::gsplat_fixture::tiny_case;
 
 fn context() -> GpuContext {
@@ -18,14 +18,18 @@ fn context() -> GpuContext {
 }
 
 fn bounds(ctx: &GpuContext) -> (f32, f32) {
-    if ctx.device.features().contains(wgpu_feature()) { (1e-4, 2e-3) } else { (2e-3, 4e-2) }
+    if ctx.device.features().contains(wgpu_feature()) {
+        (1e-4, 2e-3)
+    } else {
+        (2e-3, 4e-2)
+    }
 }
 
-fn wgpu_feature() -> ttt_render::gpu::Features {
-    ttt_render::gpu::Features::FLOAT32_BLENDABLE
+fn wgpu_feature() -> ttt_render::Features {
+    ttt_render::Features::FLOAT32_BLENDABLE
 }
 
-fn compare(ctx: &GpuContext, scene: &ttt_recon::GaussianSet, cam: &Camera, settings: &RenderSettings, what: &str) {
+fn compare(ctx: &GpuContext, scene: &ttt_scene::GaussianSet, cam: &Camera, settings: &RenderSettings, what: &str) {
     let cpu_img = cpu::render(scene, cam, settings);
     let gpu_img = render_offscreen(ctx, scene, cam, settings).expect("GPU render");
     let (mean, max) = (gpu_img.mean_abs_rgb_diff(&cpu_img), gpu_img.max_abs_rgb_diff(&cpu_img));
@@ -51,13 +55,25 @@ fn gpu_matches_cpu_on_random_and_demo_scenes() {
     let settings = RenderSettings { background: [1.0, 1.0, 1.0], sh_degree_cap: 3 };
     compare(&ctx, &random_scene(3000, 3, 11), &cam, &settings, "random SH3");
     let demo_cam = Camera::look_at(200, 130, 0.9, Vec3::new(3.0, -2.0, -4.0), Vec3::ZERO, Vec3::NEG_Y);
-    compare(&ctx, &demo_scene(20_000), &demo_cam, &RenderSettings { background: [0.1, 0.2, 0.3], sh_degree_cap: 1 }, "demo");
+    compare(
+        &ctx,
+        &demo_scene(20_000),
+        &demo_cam,
+        &RenderSettings { background: [0.1, 0.2, 0.3], sh_degree_cap: 1 },
+        "demo",
+    );
 }
 
 #[test]
 fn gpu_handles_empty_scenes() {
     let ctx = context();
     let cam = Camera::look_at(32, 16, 0.9, Vec3::new(0.0, 0.0, -3.0), Vec3::ZERO, Vec3::NEG_Y);
-    let img = render_offscreen(&ctx, &ttt_recon::GaussianSet::empty(0), &cam, &RenderSettings { background: [0.5, 0.25, 1.0], sh_degree_cap: 3 }).unwrap();
+    let img = render_offscreen(
+        &ctx,
+        &ttt_scene::GaussianSet::empty(0),
+        &cam,
+        &RenderSettings { background: [0.5, 0.25, 1.0], sh_degree_cap: 3 },
+    )
+    .unwrap();
     assert!(img.rgb.iter().all(|c| *c == [0.5, 0.25, 1.0]));
 }

@@ -1,7 +1,7 @@
 //! The CPU reference rasterizer against gsplat 1.5's own render of `tiny_case`
 //! (../shared/fixtures/gsplat-reference). Bound: 1e-4 max abs on RGB and alpha.
 
-use ttt_render::{cpu, RenderSettings};
+use ttt_raster::{cpu, RenderSettings};
 use ttt_studio_tests::gsplat_fixture::tiny_case;
 
 const BOUND: f32 = 1e-4;
@@ -48,11 +48,15 @@ fn differentiable_op_matches_gsplat_and_has_finite_gradients_on_tiny_case() {
     // meets the same bound; its backward on the fixture is finite everywhere.
     let case = tiny_case();
     let settings = RenderSettings { background: [0.0; 3], sh_degree_cap: 3 };
-    let packed = ttt_recon::train::packed::pack(&case.scene, &candle_core::Device::Cpu).unwrap();
+    let packed = ttt_raster::packed::pack(&case.scene, &candle_core::Device::Cpu).unwrap();
     let var = candle_core::Var::from_tensor(&packed).unwrap();
-    let img = ttt_render::diff::render_packed(var.as_tensor(), &case.camera, &settings, case.scene.sh_degree).unwrap();
+    let img = ttt_raster::diff::render_packed(var.as_tensor(), &case.camera, &settings, case.scene.sh_degree).unwrap();
     let rgb: Vec<f32> = img.flatten_all().unwrap().to_vec1().unwrap();
-    let max = rgb.chunks_exact(3).zip(&case.expected).map(|(p, e)| (0..3).map(|c| (p[c] - e[c]).abs()).fold(0.0f32, f32::max)).fold(0.0f32, f32::max);
+    let max = rgb
+        .chunks_exact(3)
+        .zip(&case.expected)
+        .map(|(p, e)| (0..3).map(|c| (p[c] - e[c]).abs()).fold(0.0f32, f32::max))
+        .fold(0.0f32, f32::max);
     assert!(max <= BOUND, "op RGB differs from gsplat by {max}");
     let grads = img.sqr().unwrap().sum_all().unwrap().backward().unwrap();
     let g: Vec<f32> = grads.get(&var).unwrap().flatten_all().unwrap().to_vec1().unwrap();

@@ -4,23 +4,21 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use ttt_recon::dataset::open_dataset;
-use ttt_recon::metrics::psnr;
-use ttt_recon::prepare::{prepare, PrepareOptions};
-use ttt_recon::train::init::gaussians_from_points;
-use ttt_recon::train::{refine, RefineOptions, RefineView};
-use ttt_recon::GaussianSet;
-use ttt_render::diff::CpuDiffRenderer;
-use ttt_render::RenderSettings;
-use ttt_studio_tests::shared;
+use ttt_datasets::open_dataset;
+use ttt_datasets::prepare::{prepare, PrepareOptions};
+use ttt_raster::diff::CpuDiffRenderer;
+use ttt_raster::RenderSettings;
+use ttt_scene::metrics::psnr;
+use ttt_scene::{GaussianSet, Resolution};
+use ttt_studio_tests::shared_data;
+use ttt_train::init::gaussians_from_points;
+use ttt_train::{refine, RefineOptions, RefineView};
 
-const WHITE: RenderSettings = RenderSettings { background: [1.0; 3], sh_degree_cap: 3 };
-
-fn mean_psnr(scene: &GaussianSet, views: &[ttt_recon::prepare::PreparedView]) -> f64 {
+fn mean_psnr(scene: &GaussianSet, views: &[ttt_datasets::prepare::PreparedView]) -> f64 {
     views
         .iter()
         .map(|v| {
-            let img = ttt_render::cpu::render(scene, &v.camera, &WHITE);
+            let img = ttt_raster::cpu::render(scene, &v.camera, &RenderSettings::WHITE);
             let r: Vec<f32> = img.rgb.iter().flatten().copied().collect();
             psnr(&r, v.rgb.as_raw())
         })
@@ -30,20 +28,26 @@ fn mean_psnr(scene: &GaussianSet, views: &[ttt_recon::prepare::PreparedView]) ->
 
 #[test]
 fn refining_colmap_points_raises_held_out_psnr() {
-    let ds = open_dataset(&shared("data/colmap-figurine")).unwrap();
-    let opts = PrepareOptions { resolution: (96, 64), ..PrepareOptions::default() };
+    let Some(root) = shared_data("colmap-figurine") else { return };
+    let ds = open_dataset(&root).unwrap();
+    let opts = PrepareOptions { resolution: Resolution::new(96, 64), ..PrepareOptions::default() };
     let prepared = prepare(&ds, &opts, &|_, _| {}).unwrap();
     let init = gaussians_from_points(&ds.points, 0);
     assert_eq!(init.len(), 1443);
     let views: Vec<RefineView> = prepared
         .inputs
         .iter()
-        .map(|v| RefineView { camera: v.camera, image: candle_core::Tensor::from_vec(v.rgb.as_raw().clone(), (64, 96, 3), &candle_core::Device::Cpu).unwrap() })
+        .map(|v| RefineView {
+            camera: v.camera,
+            image: candle_core::Tensor::from_vec(v.rgb.as_raw().clone(), (64, 96, 3), &candle_core::Device::Cpu)
+                .unwrap(),
+        })
         .collect();
-    let renderer = CpuDiffRenderer { settings: WHITE };
+    let renderer = CpuDiffRenderer { settings: RenderSettings::WHITE };
     let mut steps_seen = 0;
     let cancel = AtomicBool::new(false);
-    let result = refine(&init, &views, &renderer, &RefineOptions::new(60, 6.0), &mut |p| steps_seen = p.step, &cancel).unwrap();
+    let result =
+        refine(&init, &views, &renderer, &RefineOptions::new(60, 6.0), &mut |p| steps_seen = p.step, &cancel).unwrap();
     assert_eq!((result.steps_done, steps_seen, result.cancelled), (60, 60, false));
     let (before, after) = (mean_psnr(&init, &prepared.tests), mean_psnr(&result.scene, &prepared.tests));
     eprintln!("held-out PSNR {before:.2} -> {after:.2} dB");
@@ -53,11 +57,18 @@ fn refining_colmap_points_raises_held_out_psnr() {
 
     // Cancelling from the progress callback stops after that step, with what was done kept.
     let cancel = AtomicBool::new(false);
-    let stopped = refine(&init, &views, &renderer, &RefineOptions::new(50, 6.0), &mut |p| {
-        if p.step == 3 {
-            cancel.store(true, Ordering::Relaxed);
-        }
-    }, &cancel)
+    let stopped = refine(
+        &init,
+        &views,
+        &renderer,
+        &RefineOptions::new(50, 6.0),
+        &mut |p| {
+            if p.step == 3 {
+                cancel.store(true, Ordering::Relaxed);
+            }
+        },
+        &cancel,
+    )
     .unwrap();
     assert!(stopped.cancelled);
     assert_eq!(stopped.steps_done, 3);

@@ -35,7 +35,11 @@ pub fn harness(opts: StudioOptions) -> Harness<'static, StudioApp> {
 pub fn wait_until(h: &mut Harness<'static, StudioApp>, seconds: u64, what: &str, done: impl Fn(&StudioApp) -> bool) {
     let start = Instant::now();
     while !done(h.state()) {
-        assert!(start.elapsed() < Duration::from_secs(seconds), "{what} did not happen in {seconds} s; error: {:?}", h.state().error());
+        assert!(
+            start.elapsed() < Duration::from_secs(seconds),
+            "{what} did not happen in {seconds} s; error: {:?}",
+            h.state().error()
+        );
         h.step();
         std::thread::sleep(Duration::from_millis(10));
     }

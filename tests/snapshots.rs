@@ -14,7 +14,11 @@ use ttt_studio_tests::repo;
 
 /// The app showing the procedural demo scene of `n` Gaussians, already in memory.
 fn harness_with_demo(n: usize, name: &str) -> Harness<'static, StudioApp> {
-    harness(StudioOptions { scene: Some((ttt_recon::demo::demo_scene(n), name.into())), hide_frame_time: true, ..Default::default() })
+    harness(StudioOptions {
+        scene: Some((ttt_scene::demo::demo_scene(n), name.into())),
+        hide_frame_time: true,
+        ..Default::default()
+    })
 }
 
 fn demo_ply() -> PathBuf {

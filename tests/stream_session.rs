@@ -5,8 +5,8 @@ use std::collections::HashMap;
 use std::sync::Arc;
 
 use candle_core::{Device, Tensor};
-use ttt_recon::model::stream::StreamMode;
-use ttt_recon::model::{GaussianTensors, MergePolicy, ModelConfig, StateDict, StreamSession, TttLrm, ViewCamera};
+use ttt_model::stream::StreamMode;
+use ttt_model::{GaussianTensors, MergePolicy, ModelConfig, StateDict, StreamSession, TttLrm, ViewCamera};
 use ttt_studio_tests::tttlrm_fixture::{cameras, dir as fixture, load, worst_ratio};
 
 struct Fixture {
@@ -41,7 +41,13 @@ fn fixture_data(name: &str) -> Fixture {
 }
 
 fn assert_outputs(g: &GaussianTensors, reference: &HashMap<String, Tensor>, what: &str) {
-    for (key, ours) in [("xyz", &g.xyz), ("features", &g.features), ("scaling", &g.scaling), ("rotation", &g.rotation), ("opacity", &g.opacity)] {
+    for (key, ours) in [
+        ("xyz", &g.xyz),
+        ("features", &g.features),
+        ("scaling", &g.scaling),
+        ("rotation", &g.rotation),
+        ("opacity", &g.opacity),
+    ] {
         let r = worst_ratio(ours, &reference[key]);
         assert!(r <= 1.0, "{what}: {key} off by {r} x the bound");
     }
@@ -50,7 +56,8 @@ fn assert_outputs(g: &GaussianTensors, reference: &HashMap<String, Tensor>, what
 #[test]
 fn one_chunk_of_all_views_equals_the_full_schedule() {
     let f = fixture_data("full_sh0");
-    let mut s = StreamSession::new(f.model.clone(), f.hw.0, f.hw.1, MergePolicy::Regenerate, StreamMode::Causal).unwrap();
+    let mut s =
+        StreamSession::new(f.model.clone(), f.hw.0, f.hw.1, MergePolicy::Regenerate, StreamMode::Causal).unwrap();
     let report = s.push(&f.images, &f.cams, &f.virtual_views).unwrap();
     assert_eq!(report.gaussians, 2 * f.hw.0 * f.hw.1);
     assert_outputs(s.gaussians().unwrap(), &f.outputs, "one chunk");
@@ -61,8 +68,10 @@ fn chunks_then_one_decode_equal_the_ar_schedule() {
     let f = fixture_data("ar_sh0");
     let chunk = f.model.config.miniupdate_views;
     assert_eq!(chunk, 1);
-    let mut replay = StreamSession::new(f.model.clone(), f.hw.0, f.hw.1, MergePolicy::Regenerate, StreamMode::Replay).unwrap();
-    let mut causal = StreamSession::new(f.model.clone(), f.hw.0, f.hw.1, MergePolicy::Regenerate, StreamMode::Causal).unwrap();
+    let mut replay =
+        StreamSession::new(f.model.clone(), f.hw.0, f.hw.1, MergePolicy::Regenerate, StreamMode::Replay).unwrap();
+    let mut causal =
+        StreamSession::new(f.model.clone(), f.hw.0, f.hw.1, MergePolicy::Regenerate, StreamMode::Causal).unwrap();
     let mut bytes = Vec::new();
     for v in 0..f.cams.len() {
         let img = f.images.narrow(0, v, 1).unwrap();
@@ -98,7 +107,16 @@ fn merge_policies() {
         assert_eq!(second.gaussians, 2 * hw);
         assert_eq!((first.chunk, second.chunk, second.views_pushed), (1, 2, 3));
         let head = s.gaussians().unwrap().xyz.narrow(0, 0, hw).unwrap();
-        let moved = (head - after_first).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+        let moved = (head - after_first)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
         moved
     };
     assert_eq!(run(MergePolicy::PredictMerge), 0.0, "Predict&Merge keeps the earlier Gaussians");

@@ -4,13 +4,14 @@
 
 use std::sync::atomic::AtomicBool;
 
-use ttt_recon::model::random_init::random_state_dict;
-use ttt_recon::model::{ModelConfig, Schedule};
-use ttt_recon::train::losses::LossWeights;
-use ttt_recon::train::lrm::{sample_loss, TrainableModel};
-use ttt_recon::train::trainer::{TrainOptions, Trainer};
-use ttt_render::diff::CpuDiffRenderer;
-use ttt_studio::train_data::{TrainData, WHITE};
+use ttt_model::random_init::random_state_dict;
+use ttt_model::{ModelConfig, Schedule};
+use ttt_raster::diff::CpuDiffRenderer;
+use ttt_raster::RenderSettings;
+use ttt_train::data::TrainData;
+use ttt_train::losses::LossWeights;
+use ttt_train::lrm::{sample_loss, TrainableModel};
+use ttt_train::trainer::{TrainOptions, Trainer};
 
 fn tiny_config() -> ModelConfig {
     let mut c = ModelConfig::new(32, 2, 16, 32, 2);
@@ -25,15 +26,18 @@ fn every_weight_gets_a_gradient_in_both_schedules() {
     let weights = random_state_dict(&config, 1, &candle_core::Device::Cpu).unwrap();
     let model = TrainableModel::from_state_dict(config, &weights).unwrap();
     let data = TrainData::Procedural { seed: 5 };
-    let sample = data.sample(0, 4, 2, (24, 16), 8).unwrap();
-    let renderer = CpuDiffRenderer { settings: WHITE };
+    let sample = data.sample(0, 4, 2, ttt_scene::Resolution::new(24, 16), 8).unwrap();
+    let renderer = CpuDiffRenderer { settings: RenderSettings::WHITE };
     for schedule in [Schedule::Full, Schedule::Ar] {
         let m = model.model().unwrap();
-        let (loss, _) = sample_loss(&m, &sample, schedule, &renderer, &LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0, points: 0.0 }).unwrap();
+        let (loss, _) =
+            sample_loss(&m, &sample, schedule, &renderer, &LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0, points: 0.0 })
+                .unwrap();
         let grads = loss.backward().unwrap();
         let mut dead = Vec::new();
         for (name, var) in &model.vars {
-            let g = grads.get(var).map(|g| g.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap()).unwrap_or(0.0);
+            let g =
+                grads.get(var).map(|g| g.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap()).unwrap_or(0.0);
             if !(g > 0.0 && g.is_finite()) {
                 dead.push(name.clone());
             }
@@ -49,11 +53,11 @@ fn a_short_run_learns_and_resumes_exactly() {
     let config = tiny_config();
     let weights = random_state_dict(&config, 2, &candle_core::Device::Cpu).unwrap();
     let options = TrainOptions { total_steps: 40, peak_lr: 3e-3, warmup_steps: 5, ..TrainOptions::default() };
-    let renderer = CpuDiffRenderer { settings: WHITE };
+    let renderer = CpuDiffRenderer { settings: RenderSettings::WHITE };
     let loss = LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0, points: 0.0 };
     // The same scene every step, so the loss must fall.
     let data = TrainData::Procedural { seed: 9 };
-    let mut sample = |_step: usize| data.sample(0, 4, 2, (24, 16), 8);
+    let mut sample = |_step: usize| data.sample(0, 4, 2, ttt_scene::Resolution::new(24, 16), 8);
     let cancel = AtomicBool::new(false);
     let mut a = Trainer::new(config, &weights, options).unwrap();
     a.train(20, &mut |_| Schedule::Full, &mut sample, &renderer, &loss, &mut |_| {}, &cancel).unwrap();
@@ -67,7 +71,10 @@ fn a_short_run_learns_and_resumes_exactly() {
     assert_eq!(b.state.step, 20);
     a.train(3, &mut |_| Schedule::Full, &mut sample, &renderer, &loss, &mut |_| {}, &cancel).unwrap();
     b.train(3, &mut |_| Schedule::Full, &mut sample, &renderer, &loss, &mut |_| {}, &cancel).unwrap();
-    let (la, lb): (Vec<f32>, Vec<f32>) = (a.state.history[20..].iter().map(|e| e.loss).collect(), b.state.history[20..].iter().map(|e| e.loss).collect());
+    let (la, lb): (Vec<f32>, Vec<f32>) = (
+        a.state.history[20..].iter().map(|e| e.loss).collect(),
+        b.state.history[20..].iter().map(|e| e.loss).collect(),
+    );
     assert_eq!(la, lb, "a resumed run must continue exactly");
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -75,9 +82,10 @@ fn a_short_run_learns_and_resumes_exactly() {
 #[test]
 fn procedural_samples_know_the_surface_each_input_pixel_sees() {
     let data = TrainData::Procedural { seed: 5 };
-    let sample = data.sample(0, 4, 2, (24, 16), 8).unwrap();
+    let sample = data.sample(0, 4, 2, ttt_scene::Resolution::new(24, 16), 8).unwrap();
     let t = sample.points.clone().expect("procedural samples carry their geometry");
-    let (o, d, k) = (t.origins.to_vec2::<f32>().unwrap(), t.distances.to_vec2::<f32>().unwrap(), t.known.to_vec2::<f32>().unwrap());
+    let (o, d, k) =
+        (t.origins.to_vec2::<f32>().unwrap(), t.distances.to_vec2::<f32>().unwrap(), t.known.to_vec2::<f32>().unwrap());
     assert_eq!(o.len(), 4 * 24 * 16);
     let known = k.iter().filter(|k| k[0] > 0.0).count();
     assert!(known > o.len() / 4, "{known} of {} pixels see the scene", o.len());
@@ -94,14 +102,18 @@ fn procedural_samples_know_the_surface_each_input_pixel_sees() {
                 for i in 0..8 {
                     for j in 0..8 {
                         let (col, row) = ((pc * 8 + j) as f32 + 0.5, (pr * 8 + i) as f32 + 0.5);
-                        let dir = c2w.transform_vector3(glam::Vec3::new((col - cx) / fx, (row - cy) / fy, 1.0)).normalize();
+                        let dir =
+                            c2w.transform_vector3(glam::Vec3::new((col - cx) / fx, (row - cy) / fy, 1.0)).normalize();
                         let origin = glam::Vec3::from_slice(&o[idx]);
                         assert!((origin - c2w.w_axis.truncate()).length() < 1e-4, "ray {idx} starts at its camera");
                         let p = origin + dir * d[idx][0];
                         if k[idx][0] > 0.0 {
                             let q = w2c.transform_point3(p);
                             let (u, v) = (fx * q.x / q.z + cx, fy * q.y / q.z + cy);
-                            assert!((u - col).abs() < 1e-2 && (v - row).abs() < 1e-2, "point {idx} projects to ({u}, {v}), not ({col}, {row})");
+                            assert!(
+                                (u - col).abs() < 1e-2 && (v - row).abs() < 1e-2,
+                                "point {idx} projects to ({u}, {v}), not ({col}, {row})"
+                            );
                         }
                         surface.extend_from_slice(&p.to_array());
                         idx += 1;
@@ -112,7 +124,7 @@ fn procedural_samples_know_the_surface_each_input_pixel_sees() {
     }
     // The loss is zero on the surface and grows off it.
     let on = candle_core::Tensor::from_vec(surface, (idx, 3), &candle_core::Device::Cpu).unwrap();
-    let loss = |xyz: &candle_core::Tensor| ttt_recon::train::lrm::point_loss(xyz, &t).unwrap().to_scalar::<f32>().unwrap();
+    let loss = |xyz: &candle_core::Tensor| ttt_train::lrm::point_loss(xyz, &t).unwrap().to_scalar::<f32>().unwrap();
     assert!(loss(&on) < 1e-4, "{}", loss(&on));
     let far = ((&on - &t.origins).unwrap() * 2.0).unwrap().add(&t.origins).unwrap();
     assert!((loss(&far) - 2f32.ln()).abs() < 1e-3, "twice as far is ln 2 off: {}", loss(&far));

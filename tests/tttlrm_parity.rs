@@ -7,8 +7,8 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
-use ttt_recon::model::lact::newton_schulz;
-use ttt_recon::model::{ModelConfig, NsPrecision, SceneViews, StateDict, TttLrm};
+use ttt_model::lact::newton_schulz;
+use ttt_model::{ModelConfig, NsPrecision, SceneViews, StateDict, TttLrm};
 use ttt_studio_tests::tttlrm_fixture::{dir as fixture, inputs, load, worst_ratio, Inputs};
 
 fn model(dir: &Path, weights: &str, precision: NsPrecision) -> TttLrm {
@@ -20,7 +20,12 @@ fn model(dir: &Path, weights: &str, precision: NsPrecision) -> TttLrm {
 
 fn run(m: &TttLrm, inp: &Inputs) -> (HashMap<String, Tensor>, HashMap<String, Tensor>) {
     let mut trace = HashMap::new();
-    let scene = SceneViews { images: &inp.images, cameras: &inp.cameras, virtual_cameras: &inp.virtual_cameras, virtual_indices: &inp.virtual_indices };
+    let scene = SceneViews {
+        images: &inp.images,
+        cameras: &inp.cameras,
+        virtual_cameras: &inp.virtual_cameras,
+        virtual_indices: &inp.virtual_indices,
+    };
     let out = {
         let mut rec = |name: &str, t: &Tensor| {
             trace.insert(name.to_string(), t.clone());
@@ -51,7 +56,10 @@ fn check_fixture(name: &str) {
         let mut worst = (0.0f32, String::new());
         let mut checked = 0;
         for (key, reference) in ref_int.iter().filter(|(k, _)| !k.starts_with("ns_probe")).chain(&ref_out) {
-            let ours = trace.get(key).or_else(|| outputs.get(key)).unwrap_or_else(|| panic!("{name}: no tensor {key} recorded"));
+            let ours = trace
+                .get(key)
+                .or_else(|| outputs.get(key))
+                .unwrap_or_else(|| panic!("{name}: no tensor {key} recorded"));
             let r = worst_ratio(ours, reference);
             assert!(r <= 1.0, "{name} ({weights}): {key} is off by {r} x the bound");
             if r > worst.0 {
@@ -84,7 +92,16 @@ fn newton_schulz_matches_the_probe_in_both_precisions() {
         assert!(r <= 1.0, "{name}: float32 NS off by {r}");
         let bf16 = load(&dir.join("intermediates.safetensors"));
         let ours = newton_schulz(&bf16["ns_probe.G"], 5, NsPrecision::Bf16).unwrap();
-        let diff = (ours - &bf16["ns_probe.out"]).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+        let diff = (ours - &bf16["ns_probe.out"])
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
         println!("{name}: bf16 NS vs official probe: max abs {diff:e}, float32 NS ratio {r:.3}");
         // Bit-exact on the public fixtures; two bf16 ulps (|x| < 1) allowed for accumulation order.
         assert!(diff <= 1.0 / 128.0, "{name}: bf16 NS differs by {diff}");

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use egui_kittest::kittest::{NodeT, Queryable};
 use egui_kittest::Harness;
 use snapshot_support::{harness_sized, options, wait_for_load, wait_until};
-use ttt_recon::model::MergePolicy;
+use ttt_model::MergePolicy;
 use ttt_studio::{StudioApp, StudioOptions};
 
 /// Large enough for the side panel, the plots panel and the thumbnail strip.
@@ -96,7 +96,11 @@ fn play_streams_to_the_end_and_reset_keeps_the_run_as_overlay() {
     // Regenerate decodes every virtual view each chunk; Predict&Merge appends only
     // the new ones. Both end with one set per virtual view, pruned alike.
     let (r, p) = (regen.points[2], pm.points[2]);
-    eprintln!("held-out PSNR after the last chunk: regenerate {:.2} dB, Predict&Merge {:.2} dB", r.psnr.unwrap(), p.psnr.unwrap());
+    eprintln!(
+        "held-out PSNR after the last chunk: regenerate {:.2} dB, Predict&Merge {:.2} dB",
+        r.psnr.unwrap(),
+        p.psnr.unwrap()
+    );
     assert!(r.psnr != p.psnr, "the policies differ after more than one chunk");
     h.snapshot_options("workbench_predict_merge_overlay", &options());
 }
@@ -144,7 +148,11 @@ fn refine_reports_progress_and_cancels_and_snapping_looks_through_a_view() {
     let (refined, steps) = h.state().workbench().series().refined.expect("refine reports its scores");
     assert_eq!(steps, 8);
     assert!(refined.psnr.is_some());
-    eprintln!("held-out PSNR {:.2} -> {:.2} dB after {steps} refine steps", before.psnr.unwrap(), refined.psnr.unwrap());
+    eprintln!(
+        "held-out PSNR {:.2} -> {:.2} dB after {steps} refine steps",
+        before.psnr.unwrap(),
+        refined.psnr.unwrap()
+    );
     assert_eq!(h.state().scene().map(|s| s.len()), Some(refined.gaussians));
 
     // A long refine stops at Cancel and keeps the steps done.
@@ -174,7 +182,7 @@ fn export_writes_the_streamed_scene_in_the_world_frame() {
     h.state_mut().export(out.clone());
     wait_until(&mut h, 60, "the export", |app| app.exported().is_some() || app.error().is_some());
     assert!(h.state().error().is_none(), "{:?}", h.state().error());
-    let back = ttt_recon::scene_file::read_scene(&out).unwrap();
+    let back = ttt_formats::scene_file::read_scene(&out).unwrap();
     assert_eq!(back.len(), shown.len());
     // The world frame of the dataset: the Gaussians sit in front of its cameras.
     let cam = h.state().workbench().scene_views()[0].camera;
@@ -187,13 +195,16 @@ fn export_writes_the_streamed_scene_in_the_world_frame() {
 fn a_checkpoint_that_does_not_load_shows_the_error_and_the_bundled_model_still_works() {
     let mut h = opened();
     // Not a checkpoint: the error names the file, and the set can be reopened with the bundled model.
-    h.state_mut().workbench_mut().set_model(ttt_studio::models::ModelChoice::Checkpoint { weights: PathBuf::from("data/truncated.ply"), config: Some(PathBuf::from("../assets/models/tttlrm-small/config.json")) });
+    h.state_mut().workbench_mut().set_model(ttt_process::models::ModelChoice::Checkpoint {
+        weights: PathBuf::from("data/truncated.ply"),
+        config: Some(PathBuf::from("../assets/models/tttlrm-small/config.json")),
+    });
     h.step();
     wait_for_load(&mut h);
     let error = h.state().error().expect("the error is shown").to_string();
     assert!(error.contains("truncated.ply"), "{error}");
     assert!(!h.state().workbench().status().open);
-    h.state_mut().workbench_mut().set_model(ttt_studio::models::ModelChoice::Bundled);
+    h.state_mut().workbench_mut().set_model(ttt_process::models::ModelChoice::Bundled);
     h.step();
     wait_for_load(&mut h);
     assert!(h.state().error().is_none(), "{:?}", h.state().error());
@@ -204,7 +215,10 @@ fn a_checkpoint_that_does_not_load_shows_the_error_and_the_bundled_model_still_w
 
 #[test]
 fn a_folder_without_a_dataset_shows_the_error() {
-    let mut h = harness_sized(StudioOptions { open: Some(PathBuf::from("data")), hide_frame_time: true, ..Default::default() }, SIZE);
+    let mut h = harness_sized(
+        StudioOptions { open: Some(PathBuf::from("data")), hide_frame_time: true, ..Default::default() },
+        SIZE,
+    );
     wait_for_load(&mut h);
     let error = h.state().error().expect("the error is shown").to_string();
     assert!(error.contains("no recognisable dataset"), "{error}");

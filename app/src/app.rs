@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{channel, Receiver, Sender};
 
-use ttt_recon::GaussianSet;
+use ttt_scene::GaussianSet;
 use ttt_ui::help::HelpOverlay;
 use ttt_ui::status_bar::StatusBar;
 use ttt_ui::view_settings::ViewSettings;
@@ -83,6 +83,10 @@ impl StudioApp {
     /// camera file) in the streaming workbench, in the background.
     pub fn open(&mut self, path: PathBuf) {
         tracing::info!(path = %path.display(), "opening");
+        if !path.exists() {
+            self.error = Some(format!("{}: no such file or folder", path.display()));
+            return;
+        }
         self.loading = Some(path.clone());
         self.status.loading = Some((0.0, display_name(&path)));
         if is_image_set(&path) {
@@ -196,26 +200,17 @@ impl StudioApp {
                     self.finish_loading();
                     self.set_scene(scene, display_name(&path));
                 }
-                WorkerMsg::LoadFailed { path: input, error } | WorkerMsg::ReconFailed { input, error } => {
-                    if self.loading.as_ref() != Some(&input) {
-                        continue;
-                    }
-                    tracing::warn!(%error, "open failed");
-                    self.loading = None;
-                    self.status.loading = None;
-                    self.error = Some(error);
-                }
-                WorkerMsg::ReconProgress { input, stage, fraction } => {
-                    if self.loading.as_ref() == Some(&input) {
-                        self.status.loading = Some((fraction, format!("{} ({stage})", display_name(&input))));
+                WorkerMsg::LoadFailed { path, error } => {
+                    if self.loading.as_ref() == Some(&path) {
+                        self.open_failed(error);
                     }
                 }
                 WorkerMsg::Exported { path, result } => match result {
                     Ok(()) => self.exported = Some(format!("exported {}", path.display())),
                     Err(e) => self.error = Some(e),
                 },
-                stream @ (WorkerMsg::StreamOpened { .. } | WorkerMsg::Chunk { .. } | WorkerMsg::RefineProgress { .. } | WorkerMsg::StreamFailed { .. }) => {
-                    if let Some(event) = self.workbench.handle(stream, ctx) {
+                WorkerMsg::Stream(msg) => {
+                    if let Some(event) = self.workbench.handle(msg, ctx) {
                         self.on_workbench(event);
                     }
                 }
@@ -223,8 +218,25 @@ impl StudioApp {
         }
     }
 
+    fn open_failed(&mut self, error: String) {
+        tracing::warn!(%error, "open failed");
+        self.loading = None;
+        self.status.loading = None;
+        self.error = Some(error);
+    }
+
     fn on_workbench(&mut self, event: WorkbenchEvent) {
         match event {
+            WorkbenchEvent::Progress { input, stage, fraction } => {
+                if self.loading.as_ref() == Some(&input) {
+                    self.status.loading = Some((fraction, format!("{} ({stage})", display_name(&input))));
+                }
+            }
+            WorkbenchEvent::OpenFailed { input, error } => {
+                if self.loading.as_ref() == Some(&input) {
+                    self.open_failed(error);
+                }
+            }
             WorkbenchEvent::Opened(input) => {
                 if self.loading.as_ref() == Some(&input) {
                     self.finish_loading();
@@ -234,12 +246,14 @@ impl StudioApp {
                 }
             }
             WorkbenchEvent::Scene { scene, frame } => {
-                let name = self.workbench.input().map_or_else(String::new, |p| format!("{} (streamed)", display_name(p)));
+                let name =
+                    self.workbench.input().map_or_else(String::new, |p| format!("{} (streamed)", display_name(p)));
                 if frame {
                     // Frame the cameras, not the Gaussians: floaters far out would push the view away.
-                    let cams: Vec<ttt_recon::Camera> = self.workbench.scene_views().iter().map(|v| v.camera).collect();
+                    let cams: Vec<ttt_scene::Camera> = self.workbench.scene_views().iter().map(|v| v.camera).collect();
                     let up = self.viewport.orbit.up;
-                    self.viewport.orbit = OrbitCamera::framing_cameras(&cams, up).unwrap_or_else(|| OrbitCamera::framing(&scene, up));
+                    self.viewport.orbit =
+                        OrbitCamera::framing_cameras(&cams, up).unwrap_or_else(|| OrbitCamera::framing(&scene, up));
                     // The model composites on white (as the official renderer): show its scenes that way.
                     self.viewport.settings.background = [1.0; 3];
                 }
@@ -263,7 +277,13 @@ impl StudioApp {
             let reset = !typing && i.consume_key(egui::Modifiers::NONE, egui::Key::R);
             let play = !typing && i.consume_key(egui::Modifiers::NONE, egui::Key::Space);
             let step = !typing && i.consume_key(egui::Modifiers::NONE, egui::Key::N);
-            let dropped: Vec<PathBuf> = i.raw.dropped_files.iter().map(|f| f.path().to_path_buf()).filter(|p| !p.as_os_str().is_empty()).collect();
+            let dropped: Vec<PathBuf> = i
+                .raw
+                .dropped_files
+                .iter()
+                .map(|f| f.path().to_path_buf())
+                .filter(|p| !p.as_os_str().is_empty())
+                .collect();
             (open, help, reset, play, step, dropped)
         });
         if play {
@@ -307,14 +327,33 @@ impl StudioApp {
                 if ui.add(egui::Button::new("Open...").shortcut_text("Ctrl+O")).clicked() {
                     self.open_dialog();
                 }
-                if ui.button("Open scene folder...").on_hover_text("A folder with COLMAP, transforms.json or opencv_cameras.json, streamed with the model").clicked() {
+                if ui
+                    .button("Open scene folder...")
+                    .on_hover_text(
+                        "A folder with COLMAP, transforms.json or opencv_cameras.json, streamed with the model",
+                    )
+                    .clicked()
+                {
                     self.dialog(Pick::ImageSet);
                 }
-                if ui.button("Open bundled scene").on_hover_text("assets/scenes/procedural-objects: 12 rendered views with exact cameras").clicked() {
-                    self.open(crate::bundled::scene_dir());
+                if ui
+                    .button("Open bundled scene")
+                    .on_hover_text(
+                        "procedural-objects: 12 rendered views with exact cameras, shipped inside the program",
+                    )
+                    .clicked()
+                {
+                    match ttt_process::bundled::scene_dir() {
+                        Ok(dir) => self.open(dir),
+                        Err(e) => self.error = Some(format!("{e:#}")),
+                    }
                 }
                 let can_export = self.scene.is_some() && !self.dialog_open;
-                if ui.add_enabled(can_export, egui::Button::new("Export...")).on_hover_text("PLY, .glb or .splat, in the dataset's original world frame").clicked() {
+                if ui
+                    .add_enabled(can_export, egui::Button::new("Export..."))
+                    .on_hover_text("PLY, .glb or .splat, in the dataset's original world frame")
+                    .clicked()
+                {
                     self.dialog(Pick::Export);
                 }
                 ui.separator();
@@ -379,21 +418,43 @@ impl StudioApp {
         if let Some((frusta, depth)) = self.workbench.frusta() {
             let ppp = ctx.pixels_per_point();
             let (w, h) = ((response.rect.width() * ppp).round() as u32, (response.rect.height() * ppp).round() as u32);
-            ttt_ui::frusta::draw_frusta(&painter, response.rect, ppp, &self.viewport.orbit.camera(w, h), &frusta, depth);
+            ttt_ui::frusta::draw_frusta(
+                &painter,
+                response.rect,
+                ppp,
+                &self.viewport.orbit.camera(w, h),
+                &frusta,
+                depth,
+            );
         }
         let centre_text = |text: &str, color| {
-            painter.text(response.rect.center(), egui::Align2::CENTER_CENTER, text, egui::FontId::proportional(18.0), color);
+            painter.text(
+                response.rect.center(),
+                egui::Align2::CENTER_CENTER,
+                text,
+                egui::FontId::proportional(18.0),
+                color,
+            );
         };
         if let Some((fraction, name)) = &self.status.loading {
             centre_text(&format!("Loading {name}... {:.0}%", fraction * 100.0), ui.visuals().strong_text_color());
         } else if self.scene.is_none() && self.workbench.scene.is_some() {
             centre_text("Press Play (or Step) to stream the views into the model", ui.visuals().strong_text_color());
         } else if self.scene.is_none() {
-            centre_text("Open an image set or a scene (File menu), or drop a folder, .ply, .glb or .splat here", ui.visuals().weak_text_color());
+            centre_text(
+                "Open an image set or a scene (File menu), or drop a folder, .ply, .glb or .splat here",
+                ui.visuals().weak_text_color(),
+            );
         }
         if ctx.input(|i| !i.raw.hovered_files.is_empty()) {
             painter.rect_filled(response.rect, 0.0, egui::Color32::from_black_alpha(160));
-            painter.text(response.rect.center(), egui::Align2::CENTER_CENTER, "Drop to open", egui::FontId::proportional(24.0), egui::Color32::WHITE);
+            painter.text(
+                response.rect.center(),
+                egui::Align2::CENTER_CENTER,
+                "Drop to open",
+                egui::FontId::proportional(24.0),
+                egui::Color32::WHITE,
+            );
         }
     }
 
@@ -401,7 +462,10 @@ impl StudioApp {
     fn stream_line(&self) -> Option<String> {
         let summary = self.summary()?;
         Some(match self.workbench.series().points.last() {
-            Some(c) => format!("{summary}; chunk {}: {} of {} views, {} Gaussians", c.chunk, c.views, c.total_views, c.gaussians),
+            Some(c) => format!(
+                "{summary}; chunk {}: {} of {} views, {} Gaussians",
+                c.chunk, c.views, c.total_views, c.gaussians
+            ),
             None => summary.to_string(),
         })
     }
@@ -442,7 +506,12 @@ impl eframe::App for StudioApp {
                     ui.heading("View");
                     ui.add_space(4.0);
                     let degree = self.scene.as_ref().map(|s| s.set.sh_degree);
-                    ViewSettings { settings: &mut self.viewport.settings, orbit: &mut self.viewport.orbit, scene_sh_degree: degree }.ui(ui);
+                    ViewSettings {
+                        settings: &mut self.viewport.settings,
+                        orbit: &mut self.viewport.orbit,
+                        scene_sh_degree: degree,
+                    }
+                    .ui(ui);
                     ui.checkbox(&mut self.workbench.show_frusta, "Camera frusta");
                 });
             });

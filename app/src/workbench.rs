@@ -9,14 +9,15 @@ use std::sync::mpsc::Sender;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use ttt_recon::streaming::StreamSettings;
-use ttt_recon::{Camera, GaussianSet};
+use ttt_pipeline::streaming::StreamSettings;
+use ttt_scene::{Camera, GaussianSet};
 use ttt_ui::chunk_plots::RunSeries;
 use ttt_ui::comparison::CompareMode;
 use ttt_ui::stream_controls::{Decoder, StreamAction, StreamStatus};
 
-use crate::models::ModelChoice;
-use crate::stream_worker::{spawn_stream, StreamCommand, StreamOutcome, StreamScene};
+use ttt_process::models::ModelChoice;
+use ttt_process::{StreamClient, StreamCommand, StreamMsg, StreamOutcome, StreamScene};
+
 use crate::worker::WorkerMsg;
 
 /// Textures of the opened set: thumbnails (inputs, then held-out views) and the latest held-out renders.
@@ -27,8 +28,12 @@ pub(crate) struct Textures {
 
 /// What the app should do after a worker message.
 pub(crate) enum WorkbenchEvent {
+    /// Opening progress of the image set: stage and fraction.
+    Progress { input: PathBuf, stage: &'static str, fraction: f32 },
     /// The image set is prepared and ready to stream.
     Opened(PathBuf),
+    /// The image set could not be opened.
+    OpenFailed { input: PathBuf, error: String },
     /// New Gaussians to show (original world frame); `frame` when the viewport should frame them.
     Scene { scene: GaussianSet, frame: bool },
     /// An error to show.
@@ -37,13 +42,13 @@ pub(crate) enum WorkbenchEvent {
 
 /// The workbench.
 pub struct Workbench {
-    tx: Sender<WorkerMsg>,
-    worker: Option<Sender<StreamCommand>>,
+    /// The worker of the open set and the run ids that count.
+    client: StreamClient<WorkerMsg>,
+    /// The image set being opened or open.
+    opening: Option<PathBuf>,
     /// The opened set, once prepared.
     pub(crate) scene: Option<Box<StreamScene>>,
     pub(crate) textures: Option<Textures>,
-    /// Messages from other runs (before a reset or reopen) carry other ids.
-    run: u64,
     pub settings: StreamSettings,
     pub(crate) lambda: f32,
     pub(crate) decoder: Decoder,
@@ -76,11 +81,10 @@ impl Workbench {
     /// An empty workbench; replies come through `tx`.
     pub fn new(tx: Sender<WorkerMsg>) -> Self {
         Self {
-            tx,
-            worker: None,
+            client: StreamClient::new(tx),
+            opening: None,
             scene: None,
             textures: None,
-            run: 0,
             settings: StreamSettings::default(),
             lambda: 0.5,
             decoder: Decoder::Gaussian,
@@ -108,8 +112,8 @@ impl Workbench {
     pub fn open(&mut self, input: PathBuf) {
         self.close();
         self.last_input = Some(input.clone());
-        self.run += 1;
-        self.worker = Some(spawn_stream(input, self.model.clone(), self.settings, self.run, self.tx.clone()));
+        self.opening = Some(input.clone());
+        self.client.open(input, self.model.clone(), self.settings);
     }
 
     /// Closes the stream (a scene file was opened instead).
@@ -117,7 +121,8 @@ impl Workbench {
         self.last_input = None;
         self.cancel.store(true, Ordering::Relaxed);
         self.cancel = Arc::new(AtomicBool::new(false));
-        self.worker = None;
+        self.client.close();
+        self.opening = None;
         self.scene = None;
         self.textures = None;
         self.series = RunSeries::default();
@@ -135,14 +140,14 @@ impl Workbench {
     }
 
     /// The input views of the open set, in streaming order.
-    pub fn scene_views(&self) -> &[ttt_recon::prepare::PreparedView] {
+    pub fn scene_views(&self) -> &[ttt_datasets::prepare::PreparedView] {
         self.scene.as_ref().map_or(&[], |s| &s.prepared.inputs)
     }
 
     /// Where the run stands.
     pub fn status(&self) -> StreamStatus {
         StreamStatus {
-            open: self.scene.is_some() && self.worker.is_some(),
+            open: self.scene.is_some() && self.client.has_worker(),
             views_done: self.series.points.last().map_or(0, |c| c.views),
             total_views: self.scene.as_ref().map_or(0, |s| s.prepared.inputs.len()),
             busy: self.busy,
@@ -187,7 +192,6 @@ impl Workbench {
 
     /// Starts the run over with the current settings; the old run becomes the overlay.
     pub fn restart(&mut self) {
-        self.run += 1;
         self.cancel.store(true, Ordering::Relaxed);
         self.cancel = Arc::new(AtomicBool::new(false));
         let old = std::mem::take(&mut self.series);
@@ -197,7 +201,7 @@ impl Workbench {
         self.playing = false;
         self.busy = false;
         self.refining = None;
-        self.send(StreamCommand::Restart { run: self.run, settings: self.settings });
+        self.client.restart(self.settings);
     }
 
     /// Refines the Gaussians on screen for `refine_steps` steps.
@@ -238,12 +242,9 @@ impl Workbench {
     }
 
     fn send(&mut self, cmd: StreamCommand) {
-        if let Some(w) = &self.worker {
-            if w.send(cmd).is_err() {
-                self.worker = None;
-                self.busy = false;
-                self.playing = false;
-            }
+        if !self.client.send(cmd) {
+            self.busy = false;
+            self.playing = false;
         }
     }
 
@@ -263,9 +264,17 @@ impl Workbench {
     }
 
     /// Folds in a message of the stream worker; returns what the app must do.
-    pub(crate) fn handle(&mut self, msg: WorkerMsg, ctx: &egui::Context) -> Option<WorkbenchEvent> {
-        match msg {
-            WorkerMsg::StreamOpened { run, scene } if run == self.run => {
+    pub(crate) fn handle(&mut self, msg: StreamMsg, ctx: &egui::Context) -> Option<WorkbenchEvent> {
+        match self.client.accept(msg)? {
+            StreamMsg::Progress { stage, fraction, .. } => {
+                Some(WorkbenchEvent::Progress { input: self.opening.clone()?, stage, fraction })
+            }
+            StreamMsg::OpenFailed { input, error, .. } => {
+                self.opening = None;
+                Some(WorkbenchEvent::OpenFailed { input, error })
+            }
+            StreamMsg::Restarted { .. } => None,
+            StreamMsg::Opened { scene, .. } => {
                 // A model configured with the selective update starts with it on.
                 if let Some(l) = scene.model_selective {
                     self.lambda = l;
@@ -278,18 +287,17 @@ impl Workbench {
                 self.playing = std::mem::take(&mut self.play_when_open);
                 Some(WorkbenchEvent::Opened(input))
             }
-            WorkerMsg::Chunk { run, outcome } if run == self.run => Some(self.fold_outcome(*outcome, ctx)),
-            WorkerMsg::RefineProgress { run, step, total } if run == self.run => {
+            StreamMsg::Chunk { outcome, .. } => Some(self.fold_outcome(*outcome, ctx)),
+            StreamMsg::RefineProgress { step, total, .. } => {
                 self.refining = Some((step, total));
                 None
             }
-            WorkerMsg::StreamFailed { run, error } if run == self.run => {
+            StreamMsg::Failed { error, .. } => {
                 self.busy = false;
                 self.playing = false;
                 self.refining = None;
                 Some(WorkbenchEvent::Error(error))
             }
-            _ => None,
         }
     }
 
@@ -304,11 +312,23 @@ impl Workbench {
             None => {
                 self.series.points.push(o.stats);
                 self.series.refined = None;
-                self.series.label = RunSeries::describe(&self.series.points, self.settings.chunk, self.settings.streaming);
+                self.series.label =
+                    RunSeries::describe(&self.series.points, self.settings.chunk, self.settings.streaming);
             }
         }
         if let Some(t) = &mut self.textures {
-            t.renders = o.renders.iter().enumerate().map(|(i, img)| ctx.load_texture(format!("held-out-render-{i}"), color_image(img.width, img.height, img.rgb.iter().copied()), egui::TextureOptions::LINEAR)).collect();
+            t.renders = o
+                .renders
+                .iter()
+                .enumerate()
+                .map(|(i, img)| {
+                    ctx.load_texture(
+                        format!("held-out-render-{i}"),
+                        color_image(img.width, img.height, img.rgb.iter().copied()),
+                        egui::TextureOptions::LINEAR,
+                    )
+                })
+                .collect();
         }
         let frame = !self.framed;
         self.framed = true;
@@ -324,7 +344,7 @@ impl Workbench {
 
 /// An egui image from float RGB in [0, 1].
 fn color_image(width: u32, height: u32, rgb: impl Iterator<Item = [f32; 3]>) -> egui::ColorImage {
-    let bytes: Vec<u8> = rgb.flat_map(|c| c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)).collect();
+    let bytes: Vec<u8> = rgb.flat_map(|c| c.map(ttt_scene::metrics::unit_to_u8)).collect();
     egui::ColorImage::from_rgb([width as usize, height as usize], &bytes)
 }
 
@@ -338,7 +358,11 @@ fn thumbnails(ctx: &egui::Context, scene: &StreamScene) -> Vec<egui::TextureHand
         .enumerate()
         .map(|(i, v)| {
             let rgb = v.rgb.pixels().map(|p| p.0);
-            ctx.load_texture(format!("view-thumb-{i}"), color_image(v.rgb.width(), v.rgb.height(), rgb), egui::TextureOptions::LINEAR)
+            ctx.load_texture(
+                format!("view-thumb-{i}"),
+                color_image(v.rgb.width(), v.rgb.height(), rgb),
+                egui::TextureOptions::LINEAR,
+            )
         })
         .collect()
 }

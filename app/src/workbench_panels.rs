@@ -8,9 +8,9 @@ use ttt_ui::frusta::Frustum;
 use ttt_ui::stream_controls::StreamControls;
 use ttt_ui::view_strip::{role_color, Thumb, ViewRole, ViewStrip, VIRTUAL_COLOR};
 
-use crate::models::ModelChoice;
 use crate::workbench::Workbench;
 use crate::worker::Pick;
+use ttt_process::models::ModelChoice;
 
 impl Workbench {
     /// The left panel's stream, refine and model sections; returns a file dialog to open.
@@ -20,7 +20,14 @@ impl Workbench {
         if !status.open {
             ui.weak("Open an image set (File > Open scene folder..., or File > Open bundled scene) to stream it.");
         }
-        let action = StreamControls { settings: &mut self.settings, decoder: &mut self.decoder, lambda: &mut self.lambda, chunks_per_second: &mut self.chunks_per_second, status }.ui(ui);
+        let action = StreamControls {
+            settings: &mut self.settings,
+            decoder: &mut self.decoder,
+            lambda: &mut self.lambda,
+            chunks_per_second: &mut self.chunks_per_second,
+            status,
+        }
+        .ui(ui);
         if let Some(a) = action {
             self.act(a);
         }
@@ -29,7 +36,9 @@ impl Workbench {
         ui.heading("Refine");
         match self.refining {
             Some((step, total)) => {
-                ui.add(egui::ProgressBar::new(step as f32 / total.max(1) as f32).text(format!("step {step} of {total}")));
+                ui.add(
+                    egui::ProgressBar::new(step as f32 / total.max(1) as f32).text(format!("step {step} of {total}")),
+                );
                 if ui.button("Cancel").clicked() {
                     self.cancel_refine();
                 }
@@ -54,7 +63,11 @@ impl Workbench {
         let mut pick = None;
         let mut bundled = self.model == ModelChoice::Bundled;
         ui.horizontal(|ui| {
-            if ui.radio_value(&mut bundled, true, "Bundled").on_hover_text("tttlrm-small, trained by ttt-studio (assets/models/tttlrm-small)").clicked() {
+            if ui
+                .radio_value(&mut bundled, true, "Bundled")
+                .on_hover_text("tttlrm-small, trained by ttt-studio (assets/models/tttlrm-small)")
+                .clicked()
+            {
                 self.set_model(ModelChoice::Bundled);
             }
             if ui.radio_value(&mut bundled, false, "Checkpoint").clicked() && self.model == ModelChoice::Bundled {
@@ -83,7 +96,9 @@ impl Workbench {
     /// A checkpoint or config chosen in a dialog.
     pub(crate) fn picked_model_file(&mut self, pick: Pick, path: std::path::PathBuf) {
         let model = match (pick, &self.model) {
-            (Pick::Config, ModelChoice::Checkpoint { weights, .. }) => ModelChoice::Checkpoint { weights: weights.clone(), config: Some(path) },
+            (Pick::Config, ModelChoice::Checkpoint { weights, .. }) => {
+                ModelChoice::Checkpoint { weights: weights.clone(), config: Some(path) }
+            }
             (Pick::Checkpoint, _) => ModelChoice::Checkpoint { weights: path, config: None },
             _ => return,
         };
@@ -94,10 +109,16 @@ impl Workbench {
     pub(crate) fn plots_ui(&mut self, ui: &mut egui::Ui, hide_timings: bool) {
         ui.heading("Chunks");
         if self.series.points.is_empty() && self.overlay.is_none() {
-            ui.weak("Press Play or Step: each chunk adds a point (held-out PSNR and SSIM, Gaussians, latency, state size).");
+            ui.weak(
+                "Press Play or Step: each chunk adds a point (held-out PSNR and SSIM, Gaussians, latency, state size).",
+            );
         }
         ui.horizontal(|ui| {
-            if ui.add_enabled(self.overlay.is_some(), egui::Button::new("Clear overlay")).on_hover_text("Reset keeps the previous run as a dashed overlay").clicked() {
+            if ui
+                .add_enabled(self.overlay.is_some(), egui::Button::new("Clear overlay"))
+                .on_hover_text("Reset keeps the previous run as a dashed overlay")
+                .clicked()
+            {
                 self.overlay = None;
             }
         });
@@ -120,7 +141,12 @@ impl Workbench {
             ui.weak("Rendered after the first chunk.");
             return;
         };
-        let caption = format!("frame {} ({}), {}", scene.prepared.tests[t].frame, file_name(&scene.prepared.tests[t].image_path), if self.selected.is_some_and(|i| i >= n_in) { "selected" } else { "click a held-out thumbnail to choose" });
+        let caption = format!(
+            "frame {} ({}), {}",
+            scene.prepared.tests[t].frame,
+            file_name(&scene.prepared.tests[t].image_path),
+            if self.selected.is_some_and(|i| i >= n_in) { "selected" } else { "click a held-out thumbnail to choose" }
+        );
         Comparison { rendered, truth: &tex.thumbs[n_in + t], mode: &mut self.compare_mode, caption }.ui(ui);
     }
 
@@ -138,7 +164,13 @@ impl Workbench {
                 role: ViewRole::Input,
                 is_virtual: scene.prepared.virtual_of.contains(&i),
                 streamed: i < done,
-                label: format!("input {} of {}: frame {} ({})", i + 1, scene.prepared.inputs.len(), v.frame, file_name(&v.image_path)),
+                label: format!(
+                    "input {} of {}: frame {} ({})",
+                    i + 1,
+                    scene.prepared.inputs.len(),
+                    v.frame,
+                    file_name(&v.image_path)
+                ),
             })
             .chain(scene.prepared.tests.iter().enumerate().map(|(i, v)| Thumb {
                 texture: &tex.thumbs[scene.prepared.inputs.len() + i],
@@ -157,7 +189,8 @@ impl Workbench {
         let scene = self.scene.as_ref().filter(|_| self.show_frusta)?;
         let centres: Vec<glam::Vec3> = scene.prepared.inputs.iter().map(|v| v.camera.center()).collect();
         let mean = centres.iter().copied().sum::<glam::Vec3>() / centres.len().max(1) as f32;
-        let spread = (centres.iter().map(|c| (*c - mean).length_squared()).sum::<f32>() / centres.len().max(1) as f32).sqrt();
+        let spread =
+            (centres.iter().map(|c| (*c - mean).length_squared()).sum::<f32>() / centres.len().max(1) as f32).sqrt();
         let depth = (0.1 * spread).max(1e-3);
         let n_in = scene.prepared.inputs.len();
         let mut frusta: Vec<Frustum> = scene
@@ -166,9 +199,19 @@ impl Workbench {
             .iter()
             .chain(&scene.prepared.tests)
             .enumerate()
-            .map(|(i, v)| Frustum { camera: v.camera, color: role_color(if i < n_in { ViewRole::Input } else { ViewRole::HeldOut }), highlight: self.selected == Some(i), scale: 1.0 })
+            .map(|(i, v)| Frustum {
+                camera: v.camera,
+                color: role_color(if i < n_in { ViewRole::Input } else { ViewRole::HeldOut }),
+                highlight: self.selected == Some(i),
+                scale: 1.0,
+            })
             .collect();
-        frusta.extend(scene.prepared.virtual_of.iter().map(|&i| Frustum { camera: scene.prepared.inputs[i].camera, color: VIRTUAL_COLOR, highlight: false, scale: 0.7 }));
+        frusta.extend(scene.prepared.virtual_of.iter().map(|&i| Frustum {
+            camera: scene.prepared.inputs[i].camera,
+            color: VIRTUAL_COLOR,
+            highlight: false,
+            scale: 0.7,
+        }));
         Some((frusta, depth))
     }
 }

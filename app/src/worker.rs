@@ -5,9 +5,9 @@ use std::path::PathBuf;
 use std::sync::mpsc::Sender;
 use std::time::Instant;
 
-use ttt_recon::GaussianSet;
+use ttt_scene::GaussianSet;
 
-use crate::stream_worker::{StreamOutcome, StreamScene};
+use ttt_process::{spawn_worker, StreamMsg};
 
 /// What a file dialog was opened for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -32,34 +32,19 @@ pub enum WorkerMsg {
     /// Loading progress, 0..=1.
     LoadProgress { path: PathBuf, fraction: f32 },
     /// A scene finished loading.
-    Loaded {
-        path: PathBuf,
-        scene: GaussianSet,
-        seconds: f32,
-    },
+    Loaded { path: PathBuf, scene: GaussianSet, seconds: f32 },
     /// Loading failed; the message names the file and the problem.
     LoadFailed { path: PathBuf, error: String },
-    /// Reconstruction of an image set: stage and progress 0..=1.
-    ReconProgress {
-        input: PathBuf,
-        stage: &'static str,
-        fraction: f32,
-    },
-    /// An image set is open for streaming (views prepared, no chunk pushed yet).
-    StreamOpened { run: u64, scene: Box<StreamScene> },
-    /// A chunk was pushed (or a refine finished) in run `run`.
-    Chunk { run: u64, outcome: Box<StreamOutcome> },
-    /// Refine progress in run `run`.
-    RefineProgress { run: u64, step: usize, total: usize },
-    /// A command of run `run` failed; the stream stays open.
-    StreamFailed { run: u64, error: String },
-    /// Reconstruction failed; the message names the file and the problem.
-    ReconFailed { input: PathBuf, error: String },
+    /// The streaming worker of the open image set, tagged with its run.
+    Stream(StreamMsg),
     /// An export finished: the file written, or the error.
-    Exported {
-        path: PathBuf,
-        result: Result<(), String>,
-    },
+    Exported { path: PathBuf, result: Result<(), String> },
+}
+
+impl From<StreamMsg> for WorkerMsg {
+    fn from(msg: StreamMsg) -> Self {
+        WorkerMsg::Stream(msg)
+    }
 }
 
 /// Loads a scene (.ply with progress; .glb and .splat in one go) on a new thread, reporting through `tx`.
@@ -68,29 +53,20 @@ pub fn spawn_load(path: PathBuf, tx: Sender<WorkerMsg>) {
         let _span = tracing::info_span!("load_scene", path = %path.display()).entered();
         let start = Instant::now();
         let mut last = 0.0;
-        let is_ply = path
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("ply"));
+        let is_ply = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("ply"));
         let result = if is_ply {
-            ttt_recon::ply::read_ply_with_progress(&path, &mut |fraction| {
+            ttt_formats::ply::read_ply_with_progress(&path, &mut |fraction| {
                 if fraction - last >= 0.02 {
                     last = fraction;
-                    let _ = tx.send(WorkerMsg::LoadProgress {
-                        path: path.clone(),
-                        fraction,
-                    });
+                    let _ = tx.send(WorkerMsg::LoadProgress { path: path.clone(), fraction });
                 }
             })
             .map_err(|e| e.to_string())
         } else {
-            ttt_recon::scene_file::read_scene(&path).map_err(|e| e.to_string())
+            ttt_formats::scene_file::read_scene(&path).map_err(|e| e.to_string())
         };
         let msg = match result {
-            Ok(scene) => WorkerMsg::Loaded {
-                path,
-                scene,
-                seconds: start.elapsed().as_secs_f32(),
-            },
+            Ok(scene) => WorkerMsg::Loaded { path, scene, seconds: start.elapsed().as_secs_f32() },
             Err(error) => WorkerMsg::LoadFailed { path, error },
         };
         let _ = tx.send(msg);
@@ -100,7 +76,7 @@ pub fn spawn_load(path: PathBuf, tx: Sender<WorkerMsg>) {
 /// Writes `scene` to `path` (format by extension) on a new thread.
 pub fn spawn_export(path: PathBuf, scene: std::sync::Arc<GaussianSet>, tx: Sender<WorkerMsg>) {
     spawn_worker("export", move || {
-        let result = ttt_recon::scene_file::write_scene(&path, &scene).map_err(|e| e.to_string());
+        let result = ttt_formats::scene_file::write_scene(&path, &scene).map_err(|e| e.to_string());
         let _ = tx.send(WorkerMsg::Exported { path, result });
     });
 }
@@ -110,8 +86,14 @@ pub fn spawn_dialog(pick: Pick, tx: Sender<WorkerMsg>) {
     spawn_worker("file-dialog", move || {
         let d = rfd::FileDialog::new();
         let picked = match pick {
-            Pick::Scene => d.set_title("Open a Gaussian scene").add_filter("Gaussian splats (.ply, .glb, .splat)", &["ply", "glb", "splat"]).add_filter("All files", &["*"]).pick_file(),
-            Pick::ImageSet => d.set_title("Open an image set (COLMAP, transforms.json or opencv_cameras.json)").pick_folder(),
+            Pick::Scene => d
+                .set_title("Open a Gaussian scene")
+                .add_filter("Gaussian splats (.ply, .glb, .splat)", &["ply", "glb", "splat"])
+                .add_filter("All files", &["*"])
+                .pick_file(),
+            Pick::ImageSet => {
+                d.set_title("Open an image set (COLMAP, transforms.json or opencv_cameras.json)").pick_folder()
+            }
             Pick::Export => d
                 .set_title("Export the scene")
                 .add_filter("INRIA PLY", &["ply"])
@@ -119,17 +101,15 @@ pub fn spawn_dialog(pick: Pick, tx: Sender<WorkerMsg>) {
                 .add_filter("antimatter15 splat", &["splat"])
                 .set_file_name("scene.ply")
                 .save_file(),
-            Pick::Checkpoint => d.set_title("Choose a tttLRM checkpoint").add_filter("Checkpoints (.safetensors, .pt)", &["safetensors", "pt", "pth"]).pick_file(),
-            Pick::Config => d.set_title("Choose the checkpoint's config").add_filter("Configs (.json, .yaml)", &["json", "yaml", "yml"]).pick_file(),
+            Pick::Checkpoint => d
+                .set_title("Choose a tttLRM checkpoint")
+                .add_filter("Checkpoints (.safetensors, .pt)", &["safetensors", "pt", "pth"])
+                .pick_file(),
+            Pick::Config => d
+                .set_title("Choose the checkpoint's config")
+                .add_filter("Configs (.json, .yaml)", &["json", "yaml", "yml"])
+                .pick_file(),
         };
         let _ = tx.send(WorkerMsg::Picked(pick, picked));
     });
-}
-
-/// Runs `work` on a new named thread (worker threads never touch egui).
-pub(crate) fn spawn_worker(name: &str, work: impl FnOnce() + Send + 'static) {
-    std::thread::Builder::new()
-        .name(name.into())
-        .spawn(work)
-        .expect("spawning a thread");
 }

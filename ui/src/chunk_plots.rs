@@ -3,8 +3,8 @@
 //! table; a second run on the same stream can be overlaid (dashed).
 
 use egui_plot::{Line, LineStyle, Plot, PlotPoints, Points};
-use ttt_recon::model::MergePolicy;
-use ttt_recon::streaming::ChunkStats;
+use ttt_model::MergePolicy;
+use ttt_pipeline::streaming::ChunkStats;
 
 /// The chunks of one run, with a label that says how it ran.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -64,19 +64,41 @@ impl ChunkPlots<'_> {
             }
             ui.label(*name);
             // No legend over the lines: the table's column headers carry the run colours.
-            let total = self.current.points.last().or(self.overlay.and_then(|o| o.points.last())).map_or(1, |c| c.total_views);
-            let plot = Plot::new(("chunk-plot", i)).height(78.0).allow_drag(false).allow_zoom(false).allow_scroll(false).include_x(0.0).include_x(total as f64);
-            let series = |run: &RunSeries| -> Vec<[f64; 2]> { run.points.iter().filter_map(|c| metric(c).map(|v| [c.views as f64, v])).collect() };
+            let total =
+                self.current.points.last().or(self.overlay.and_then(|o| o.points.last())).map_or(1, |c| c.total_views);
+            let plot = Plot::new(("chunk-plot", i))
+                .height(78.0)
+                .allow_drag(false)
+                .allow_zoom(false)
+                .allow_scroll(false)
+                .include_x(0.0)
+                .include_x(total as f64);
+            let series = |run: &RunSeries| -> Vec<[f64; 2]> {
+                run.points.iter().filter_map(|c| metric(c).map(|v| [c.views as f64, v])).collect()
+            };
             plot.show(ui, |p| {
                 if let Some(o) = self.overlay {
-                    p.line(Line::new(o.label.clone(), PlotPoints::from(series(o))).color(OVERLAY).style(LineStyle::Dashed { length: 6.0 }));
+                    p.line(
+                        Line::new(o.label.clone(), PlotPoints::from(series(o)))
+                            .color(OVERLAY)
+                            .style(LineStyle::Dashed { length: 6.0 }),
+                    );
                 }
                 let cur = series(self.current);
                 p.line(Line::new(self.current.label.clone(), PlotPoints::from(cur.clone())).color(CURRENT).width(2.0));
-                p.points(Points::new(format!("{} chunks", self.current.label), PlotPoints::from(cur)).color(CURRENT).radius(3.0));
+                p.points(
+                    Points::new(format!("{} chunks", self.current.label), PlotPoints::from(cur))
+                        .color(CURRENT)
+                        .radius(3.0),
+                );
                 if let Some((r, _)) = &self.current.refined {
                     if let Some(v) = metric(r).filter(|_| i != 3) {
-                        p.points(Points::new("refined", PlotPoints::from(vec![[r.views as f64, v]])).color(egui::Color32::from_rgb(120, 220, 120)).radius(4.0).shape(egui_plot::MarkerShape::Diamond));
+                        p.points(
+                            Points::new("refined", PlotPoints::from(vec![[r.views as f64, v]]))
+                                .color(egui::Color32::from_rgb(120, 220, 120))
+                                .radius(4.0)
+                                .shape(egui_plot::MarkerShape::Diamond),
+                        );
                     }
                 }
             });
@@ -88,18 +110,36 @@ impl ChunkPlots<'_> {
         egui::Grid::new("chunk-table").striped(true).num_columns(3).show(ui, |ui| {
             ui.strong("");
             ui.label(egui::RichText::new(&self.current.label).strong().color(CURRENT));
-            ui.label(egui::RichText::new(self.overlay.map_or(String::new(), |o| format!("{} (dashed)", o.label))).strong().color(OVERLAY));
+            ui.label(
+                egui::RichText::new(self.overlay.map_or(String::new(), |o| format!("{} (dashed)", o.label)))
+                    .strong()
+                    .color(OVERLAY),
+            );
             ui.end_row();
             let last = |r: &RunSeries| r.points.last().copied();
             let (cur, over) = (last(self.current), self.overlay.and_then(last));
-            let timing = |c: Option<ChunkStats>| if self.hide_timings { "hidden".into() } else { fmt(c.map(|c| 1e3 * c.latency_s), 0) };
+            let timing = |c: Option<ChunkStats>| {
+                if self.hide_timings {
+                    "hidden".into()
+                } else {
+                    fmt(c.map(|c| 1e3 * c.latency_s), 0)
+                }
+            };
             let rows: [(&str, Box<dyn Fn(Option<ChunkStats>) -> String>); 6] = [
-                ("views", Box::new(|c: Option<ChunkStats>| c.map_or("-".into(), |c| format!("{} / {}", c.views, c.total_views)))),
+                (
+                    "views",
+                    Box::new(|c: Option<ChunkStats>| {
+                        c.map_or("-".into(), |c| format!("{} / {}", c.views, c.total_views))
+                    }),
+                ),
                 ("PSNR (dB)", Box::new(move |c: Option<ChunkStats>| fmt(c.and_then(|c| c.psnr), 2))),
                 ("SSIM", Box::new(move |c: Option<ChunkStats>| fmt(c.and_then(|c| c.ssim), 3))),
                 ("Gaussians", Box::new(|c: Option<ChunkStats>| c.map_or("-".into(), |c| c.gaussians.to_string()))),
                 ("latency (ms)", Box::new(timing)),
-                ("state (KiB)", Box::new(move |c: Option<ChunkStats>| fmt(c.map(|c| c.state_bytes as f64 / 1024.0), 1))),
+                (
+                    "state (KiB)",
+                    Box::new(move |c: Option<ChunkStats>| fmt(c.map(|c| c.state_bytes as f64 / 1024.0), 1)),
+                ),
             ];
             for (name, value) in rows.iter() {
                 ui.label(*name);
@@ -121,7 +161,17 @@ mod tests {
     use super::*;
 
     fn chunk(policy: MergePolicy) -> ChunkStats {
-        ChunkStats { chunk: 1, views: 4, total_views: 8, gaussians: 10, latency_s: 0.1, state_bytes: 1, policy, psnr: None, ssim: None }
+        ChunkStats {
+            chunk: 1,
+            views: 4,
+            total_views: 8,
+            gaussians: 10,
+            latency_s: 0.1,
+            state_bytes: 1,
+            policy,
+            psnr: None,
+            ssim: None,
+        }
     }
 
     #[test]

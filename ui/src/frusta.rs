@@ -2,7 +2,7 @@
 //! centre joined to the corners of its image plane at a chosen depth.
 
 use glam::Vec3;
-use ttt_recon::Camera;
+use ttt_scene::Camera;
 
 /// A frustum to draw: the camera and its colour.
 pub struct Frustum {
@@ -19,13 +19,22 @@ pub fn frustum_points(cam: &Camera, depth: f32) -> [Vec3; 5] {
     let k = cam.intrinsics;
     let (w, h) = (cam.width as f32, cam.height as f32);
     let c2w = cam.c2w();
-    let corner = |col: f32, row: f32| c2w.transform_point3(Vec3::new((col - k.cx) / k.fx * depth, (row - k.cy) / k.fy * depth, depth));
+    let corner = |col: f32, row: f32| {
+        c2w.transform_point3(Vec3::new((col - k.cx) / k.fx * depth, (row - k.cy) / k.fy * depth, depth))
+    };
     [cam.center(), corner(0.0, 0.0), corner(w, 0.0), corner(w, h), corner(0.0, h)]
 }
 
 /// Draws `frusta` of size `depth` as seen by `view` (a camera of the viewport's
 /// physical pixel size) into `rect`; segments behind the viewer are skipped.
-pub fn draw_frusta(painter: &egui::Painter, rect: egui::Rect, pixels_per_point: f32, view: &Camera, frusta: &[Frustum], depth: f32) {
+pub fn draw_frusta(
+    painter: &egui::Painter,
+    rect: egui::Rect,
+    pixels_per_point: f32,
+    view: &Camera,
+    frusta: &[Frustum],
+    depth: f32,
+) {
     let k = view.intrinsics;
     let project = |p: Vec3| {
         let c = view.to_camera(p);

@@ -11,8 +11,8 @@ pub mod help;
 pub mod orbit;
 pub mod status_bar;
 pub mod stream_controls;
-pub mod view_strip;
 pub mod view_settings;
+pub mod view_strip;
 pub mod viewport;
 
 pub use orbit::{OrbitCamera, UpAxis};

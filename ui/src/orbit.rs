@@ -1,7 +1,7 @@
 //! The viewer camera: orbit, pan, zoom and fly around a target point.
 
 use glam::Vec3;
-use ttt_recon::{Camera, GaussianSet};
+use ttt_scene::{Camera, GaussianSet};
 
 /// Which world axis points up on screen.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -67,7 +67,15 @@ impl OrbitCamera {
     /// A camera looking at `target` from `distance`, slightly from above.
     pub fn new(target: Vec3, distance: f32) -> Self {
         let (yaw, pitch) = (0.6, 0.35);
-        Self { target, distance, yaw, pitch, fov_y: DEFAULT_FOV_Y.to_radians(), up: UpAxis::NegY, home: (target, distance, yaw, pitch) }
+        Self {
+            target,
+            distance,
+            yaw,
+            pitch,
+            fov_y: DEFAULT_FOV_Y.to_radians(),
+            up: UpAxis::NegY,
+            home: (target, distance, yaw, pitch),
+        }
     }
 
     /// Frames a scene: target its centroid, back off to see most of it.
@@ -97,7 +105,11 @@ impl OrbitCamera {
         }
         let centroid = cameras.iter().map(Camera::center).sum::<Vec3>() / cameras.len() as f32;
         // Parallel axes (a forward-moving capture) leave the system singular: look ahead of the centroid.
-        let target = if a.determinant().abs() > 1e-4 { a.inverse() * b } else { centroid + first.c2w().transform_vector3(Vec3::Z).normalize() };
+        let target = if a.determinant().abs() > 1e-4 {
+            a.inverse() * b
+        } else {
+            centroid + first.c2w().transform_vector3(Vec3::Z).normalize()
+        };
         let reach = cameras.iter().map(|c| (c.center() - target).length()).fold(0.0f32, f32::max).max(1e-3);
         // Look from behind the first camera, along its axis, as its picture shows the scene.
         let mut cam = Self::new(target, 1.6 * reach);
@@ -232,7 +244,14 @@ mod tests {
         let cams: Vec<Camera> = (0..6)
             .map(|i| {
                 let a = i as f32;
-                Camera::look_at(32, 24, 0.8, target + Vec3::new(2.0 * a.cos(), -0.5, 2.0 * a.sin()), target, Vec3::NEG_Y)
+                Camera::look_at(
+                    32,
+                    24,
+                    0.8,
+                    target + Vec3::new(2.0 * a.cos(), -0.5, 2.0 * a.sin()),
+                    target,
+                    Vec3::NEG_Y,
+                )
             })
             .collect();
         let framed = OrbitCamera::framing_cameras(&cams, UpAxis::NegY).unwrap();

@@ -1,8 +1,8 @@
 //! The streaming panel: Play / Pause / Step / Reset, the speed, and the run's
 //! toggles (decoder, schedule, chunk size, merge policy, selective update).
 
-use ttt_recon::model::MergePolicy;
-use ttt_recon::streaming::StreamSettings;
+use ttt_model::MergePolicy;
+use ttt_pipeline::streaming::StreamSettings;
 
 /// Which decoder turns the fast-weight readout into a scene.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -68,13 +68,25 @@ impl StreamControls<'_> {
                 if ui.button("Pause").on_hover_text("Stop after the chunk in flight").clicked() {
                     action = Some(StreamAction::Pause);
                 }
-            } else if ui.add_enabled(can_run, egui::Button::new("Play")).on_hover_text("Push chunks one after another").clicked() {
+            } else if ui
+                .add_enabled(can_run, egui::Button::new("Play"))
+                .on_hover_text("Push chunks one after another")
+                .clicked()
+            {
                 action = Some(StreamAction::Play);
             }
-            if ui.add_enabled(can_run && !s.playing && !s.busy, egui::Button::new("Step")).on_hover_text("Push the next chunk").clicked() {
+            if ui
+                .add_enabled(can_run && !s.playing && !s.busy, egui::Button::new("Step"))
+                .on_hover_text("Push the next chunk")
+                .clicked()
+            {
                 action = Some(StreamAction::Step);
             }
-            if ui.add_enabled(s.open && s.views_done > 0, egui::Button::new("Reset")).on_hover_text("Start over from the first view").clicked() {
+            if ui
+                .add_enabled(s.open && s.views_done > 0, egui::Button::new("Reset"))
+                .on_hover_text("Start over from the first view")
+                .clicked()
+            {
                 action = Some(StreamAction::Reset);
             }
         });
@@ -82,7 +94,8 @@ impl StreamControls<'_> {
             let progress = s.views_done as f32 / s.total_views.max(1) as f32;
             ui.add(egui::ProgressBar::new(progress).text(format!("{} of {} views", s.views_done, s.total_views)));
         }
-        ui.add(egui::Slider::new(self.chunks_per_second, 0.25..=8.0).logarithmic(true).text("chunks/s")).on_hover_text("Play speed (at most; a chunk takes as long as it takes)");
+        ui.add(egui::Slider::new(self.chunks_per_second, 0.25..=8.0).logarithmic(true).text("chunks/s"))
+            .on_hover_text("Play speed (at most; a chunk takes as long as it takes)");
 
         ui.add_space(6.0);
         ui.label(egui::RichText::new("Decoder").strong());
@@ -95,8 +108,10 @@ impl StreamControls<'_> {
         ui.label(egui::RichText::new("Schedule").strong());
         let before = *self.settings;
         ui.horizontal(|ui| {
-            ui.radio_value(&mut self.settings.streaming, true, "Streaming").on_hover_text("K views per chunk; the fast weights carry the scene");
-            ui.radio_value(&mut self.settings.streaming, false, "Feed-forward").on_hover_text("All views in one chunk (the full schedule)");
+            ui.radio_value(&mut self.settings.streaming, true, "Streaming")
+                .on_hover_text("K views per chunk; the fast weights carry the scene");
+            ui.radio_value(&mut self.settings.streaming, false, "Feed-forward")
+                .on_hover_text("All views in one chunk (the full schedule)");
         });
         ui.add_enabled_ui(self.settings.streaming, |ui| {
             ui.horizontal(|ui| {
@@ -107,14 +122,20 @@ impl StreamControls<'_> {
 
         ui.label(egui::RichText::new("After each chunk").strong());
         ui.horizontal(|ui| {
-            ui.radio_value(&mut self.settings.policy, MergePolicy::Regenerate, "Regenerate").on_hover_text("Decode every virtual view from the new state (corrects old errors)");
-            ui.radio_value(&mut self.settings.policy, MergePolicy::PredictMerge, "Predict&Merge").on_hover_text("Decode only the new views and append them (cheaper)");
+            ui.radio_value(&mut self.settings.policy, MergePolicy::Regenerate, "Regenerate")
+                .on_hover_text("Decode every virtual view from the new state (corrects old errors)");
+            ui.radio_value(&mut self.settings.policy, MergePolicy::PredictMerge, "Predict&Merge")
+                .on_hover_text("Decode only the new views and append them (cheaper)");
         });
 
         let mut selective = self.settings.selective.is_some();
         ui.horizontal(|ui| {
-            ui.checkbox(&mut selective, "Selective update").on_hover_text("Fisher-weighted pull towards an EMA anchor of the fast weights (paper appendix)");
-            ui.add_enabled(selective, egui::DragValue::new(self.lambda).range(0.01..=1.0).speed(0.01).prefix("lambda "));
+            ui.checkbox(&mut selective, "Selective update")
+                .on_hover_text("Fisher-weighted pull towards an EMA anchor of the fast weights (paper appendix)");
+            ui.add_enabled(
+                selective,
+                egui::DragValue::new(self.lambda).range(0.01..=1.0).speed(0.01).prefix("lambda "),
+            );
         });
         self.settings.selective = selective.then_some(*self.lambda);
 

@@ -1,6 +1,6 @@
 //! The view settings panel: background, SH degree, up axis, reset.
 
-use ttt_render::RenderSettings;
+use ttt_raster::RenderSettings;
 
 use crate::orbit::{OrbitCamera, UpAxis};
 

@@ -57,10 +57,19 @@ impl ViewStrip<'_> {
                             .sense(egui::Sense::click());
                         let response = ui.add(image).on_hover_text(&t.label);
                         let selected = self.selected == Some(i);
-                        let stroke = egui::Stroke::new(if selected { 3.0 } else { 1.5 }, if selected { egui::Color32::WHITE } else { role_color(t.role) });
+                        let stroke = egui::Stroke::new(
+                            if selected { 3.0 } else { 1.5 },
+                            if selected { egui::Color32::WHITE } else { role_color(t.role) },
+                        );
                         ui.painter().rect_stroke(response.rect.expand(1.0), 2.0, stroke, egui::StrokeKind::Outside);
                         if t.is_virtual {
-                            ui.painter().text(response.rect.left_top() + egui::vec2(3.0, 1.0), egui::Align2::LEFT_TOP, "V", egui::FontId::proportional(13.0), VIRTUAL_COLOR);
+                            ui.painter().text(
+                                response.rect.left_top() + egui::vec2(3.0, 1.0),
+                                egui::Align2::LEFT_TOP,
+                                "V",
+                                egui::FontId::proportional(13.0),
+                                VIRTUAL_COLOR,
+                            );
                         }
                         if response.clicked() {
                             clicked = Some(i);

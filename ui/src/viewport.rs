@@ -4,9 +4,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use egui_wgpu::{CallbackResources, CallbackTrait, ScreenDescriptor};
-use ttt_recon::{Camera, GaussianSet};
-use ttt_render::gpu::SplatRenderer;
-use ttt_render::RenderSettings;
+use ttt_raster::RenderSettings;
+use ttt_render::SplatRenderer;
+use ttt_scene::{Camera, GaussianSet};
 
 use crate::orbit::OrbitCamera;
 
@@ -67,7 +67,12 @@ impl CallbackTrait for SplatCallback {
         Vec::new()
     }
 
-    fn paint(&self, _info: egui::PaintCallbackInfo, pass: &mut wgpu::RenderPass<'static>, resources: &CallbackResources) {
+    fn paint(
+        &self,
+        _info: egui::PaintCallbackInfo,
+        pass: &mut wgpu::RenderPass<'static>,
+        resources: &CallbackResources,
+    ) {
         if let Some(res) = resources.get::<ViewportResources>() {
             res.renderer.paint(pass);
         }
@@ -99,7 +104,11 @@ impl Viewport {
         });
         if let Some(rs) = usable {
             let renderer = SplatRenderer::new(&rs.device, Some(rs.target_format));
-            rs.renderer.write().callback_resources.insert(ViewportResources { renderer, scene_id: 0, error: error.clone() });
+            rs.renderer.write().callback_resources.insert(ViewportResources {
+                renderer,
+                scene_id: 0,
+                error: error.clone(),
+            });
         }
         Self {
             orbit: OrbitCamera::default(),
@@ -125,7 +134,8 @@ impl Viewport {
         let ppp = ui.ctx().pixels_per_point();
         let (w, h) = ((rect.width() * ppp).round() as u32, (rect.height() * ppp).round() as u32);
         if w > 0 && h > 0 {
-            let callback = SplatCallback { scene: scene.cloned(), camera: self.orbit.camera(w, h), settings: self.settings };
+            let callback =
+                SplatCallback { scene: scene.cloned(), camera: self.orbit.camera(w, h), settings: self.settings };
             ui.painter().add(egui_wgpu::Callback::new_paint_callback(rect, callback));
         }
         response
@@ -151,8 +161,14 @@ impl Viewport {
         // WASD fly (Q/E down/up) while the pointer is over the viewport and no text field has focus.
         if response.hovered() && !ui.ctx().egui_wants_keyboard_input() {
             let (fwd, right, up, dt) = ui.input(|i| {
-                let axis = |pos: egui::Key, neg: egui::Key| i.key_down(pos) as i32 as f32 - i.key_down(neg) as i32 as f32;
-                (axis(egui::Key::W, egui::Key::S), axis(egui::Key::D, egui::Key::A), axis(egui::Key::E, egui::Key::Q), i.stable_dt.min(0.1))
+                let axis =
+                    |pos: egui::Key, neg: egui::Key| i.key_down(pos) as i32 as f32 - i.key_down(neg) as i32 as f32;
+                (
+                    axis(egui::Key::W, egui::Key::S),
+                    axis(egui::Key::D, egui::Key::A),
+                    axis(egui::Key::E, egui::Key::Q),
+                    i.stable_dt.min(0.1),
+                )
             });
             if fwd != 0.0 || right != 0.0 || up != 0.0 {
                 self.orbit.fly(fwd, right, up, dt);

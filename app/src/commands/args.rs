@@ -1,0 +1,195 @@
+//! Argument groups and choices that several subcommands share.
+
+use std::path::PathBuf;
+
+use clap::ValueEnum;
+use ttt_datasets::prepare::Normalization;
+use ttt_model::{MergePolicy, NsPrecision, Schedule};
+use ttt_scene::Resolution;
+
+/// Which renderer draws.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Backend {
+    /// The CPU reference rasterizer (gsplat classic).
+    Cpu,
+    /// The wgpu renderer (any adapter, lavapipe included).
+    Gpu,
+}
+
+/// The fast-weight schedule.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ScheduleArg {
+    Full,
+    Ar,
+}
+
+impl From<ScheduleArg> for Schedule {
+    fn from(s: ScheduleArg) -> Self {
+        match s {
+            ScheduleArg::Full => Schedule::Full,
+            ScheduleArg::Ar => Schedule::Ar,
+        }
+    }
+}
+
+/// Newton-Schulz precision.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum NsPrecisionArg {
+    /// Float32 (matches the official numerics with the bf16 cast removed).
+    F32,
+    /// Every operation rounded to bfloat16, as the official code runs it.
+    Bf16,
+}
+
+impl From<NsPrecisionArg> for NsPrecision {
+    fn from(p: NsPrecisionArg) -> Self {
+        match p {
+            NsPrecisionArg::F32 => NsPrecision::F32,
+            NsPrecisionArg::Bf16 => NsPrecision::Bf16,
+        }
+    }
+}
+
+/// What happens after each chunk when streaming.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum MergeArg {
+    /// Decode every virtual view so far from the new state.
+    Regenerate,
+    /// Decode only the new chunk's virtual views and append them.
+    PredictMerge,
+}
+
+impl From<MergeArg> for MergePolicy {
+    fn from(m: MergeArg) -> Self {
+        match m {
+            MergeArg::Regenerate => MergePolicy::Regenerate,
+            MergeArg::PredictMerge => MergePolicy::PredictMerge,
+        }
+    }
+}
+
+/// The frame poses are normalised to before inference.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum NormalizeArg {
+    /// The official mean camera.
+    Mean,
+    /// The first input camera.
+    First,
+}
+
+impl From<NormalizeArg> for Normalization {
+    fn from(n: NormalizeArg) -> Self {
+        match n {
+            NormalizeArg::Mean => Normalization::MeanCamera,
+            NormalizeArg::First => Normalization::FirstCamera,
+        }
+    }
+}
+
+/// Refinement options.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RefineArgs {
+    /// Optimisation steps (one view each).
+    #[arg(long = "steps", default_value_t = 300)]
+    pub steps: usize,
+    /// Remove Gaussians below opacity 0.005 every this many steps (0: never).
+    #[arg(long, default_value_t = 100)]
+    pub prune_every: usize,
+    /// Multiplies every learning rate.
+    #[arg(long, default_value_t = 1.0)]
+    pub lr_scale: f64,
+}
+
+/// Dataset and model options shared by `reconstruct` and `eval`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ModelArgs {
+    /// Dataset folder (opencv_cameras.json, transforms.json or a COLMAP model).
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Model weights (.safetensors, or an official PyTorch .pt); default: the bundled tttlrm-small.
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// Model config (official .yaml or config.json); default: config.json or config.yaml beside the checkpoint.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Number of input views, chosen by k-means over the non-held-out frames (default: all).
+    #[arg(long)]
+    pub views: Option<usize>,
+    /// Number of virtual views, chosen by k-means over the inputs (default: one per input view).
+    #[arg(long)]
+    pub virtual_views: Option<usize>,
+    /// Model resolution as HxW, e.g. 256x384 (default: the config's image size).
+    #[arg(long, value_parser = parse_resolution)]
+    pub resolution: Option<Resolution>,
+    /// Fast-weight schedule (default: the config's).
+    #[arg(long, value_enum)]
+    pub schedule: Option<ScheduleArg>,
+    /// Views per fast-weight update chunk (ar schedule and streaming; default: the config's).
+    #[arg(long)]
+    pub chunk: Option<usize>,
+    /// Stream the views in chunks and, after each, regenerate or predict-and-merge.
+    #[arg(long, value_enum)]
+    pub merge: Option<MergeArg>,
+    /// Pose normalisation.
+    #[arg(long, value_enum, default_value_t = NormalizeArg::Mean)]
+    pub normalize: NormalizeArg,
+    /// Use every frame as an input (no held-out test views).
+    #[arg(long)]
+    pub no_holdout: bool,
+    /// Keep every Gaussian (skip the config's opacity pruning).
+    #[arg(long)]
+    pub no_prune: bool,
+    /// Seed of the view selection and pruning.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// After the model, refine the Gaussians for this many steps against the input views.
+    #[arg(long, default_value_t = 0)]
+    pub refine: usize,
+}
+
+/// Parses "HxW" (height first, as the model's image_size).
+pub fn parse_resolution(s: &str) -> Result<Resolution, String> {
+    let (h, w) = s.split_once(['x', 'X']).ok_or_else(|| format!("expected HxW like 256x384, got \"{s}\""))?;
+    let parse = |v: &str| v.trim().parse::<u32>().ok().filter(|&n| n > 0 && n <= 8192);
+    match (parse(h), parse(w)) {
+        (Some(h), Some(w)) => Ok(Resolution::new(w, h)),
+        _ => Err(format!("expected HxW with sizes in 1..=8192, got \"{s}\"")),
+    }
+}
+
+/// Parses "r,g,b" with components in 0..=1.
+pub fn parse_rgb(s: &str) -> Result<[f32; 3], String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != 3 {
+        return Err(format!("expected three comma-separated numbers like 1,1,1, got \"{s}\""));
+    }
+    let mut out = [0.0; 3];
+    for (o, p) in out.iter_mut().zip(&parts) {
+        let v: f32 = p.parse().map_err(|_| format!("\"{p}\" is not a number"))?;
+        if !(0.0..=1.0).contains(&v) {
+            return Err(format!("{v} is outside 0..1 (colours are given as fractions, e.g. 1,1,1 for white)"));
+        }
+        *o = v;
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rgb_parsing() {
+        assert_eq!(parse_rgb("1, 0.5,0"), Ok([1.0, 0.5, 0.0]));
+        assert!(parse_rgb("255,0,0").unwrap_err().contains("outside"));
+        assert!(parse_rgb("1,1").is_err());
+        assert!(parse_rgb("a,1,1").unwrap_err().contains("not a number"));
+    }
+
+    #[test]
+    fn resolution_parsing_is_height_first() {
+        assert_eq!(parse_resolution("32x48"), Ok(Resolution::new(48, 32)));
+        assert!(parse_resolution("32").is_err());
+        assert!(parse_resolution("0x48").is_err());
+    }
+}

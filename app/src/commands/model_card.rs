@@ -1,0 +1,157 @@
+//! `ttt-studio model-card`: scores a checkpoint folder's model on the
+//! procedural test set (and a real dataset) and appends the numbers to its
+//! MODEL_CARD.md; and the card's description and runs table, which `train`
+//! rewrites after each save.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Result;
+use ttt_model::ModelConfig;
+use ttt_train::trainer::Trainer;
+
+/// Score a checkpoint folder on the procedural test set (and a real dataset) and append it to its MODEL_CARD.md.
+#[derive(clap::Args, Debug)]
+pub struct ModelCardArgs {
+    /// Checkpoint folder (default: a copy of the bundled model's, written to the user's cache).
+    #[arg(long)]
+    pub dir: Option<PathBuf>,
+    #[arg(long, default_value_t = 8)]
+    pub scenes: usize,
+    /// Also score feed-forward + this many refine steps.
+    #[arg(long, default_value_t = 20)]
+    pub refine: usize,
+    /// A real posed dataset to score as well.
+    #[arg(long)]
+    pub real: Option<PathBuf>,
+}
+
+impl ModelCardArgs {
+    /// Scores the model and appends the metrics to the card.
+    pub fn run(self) -> Result<()> {
+        let dir = match self.dir {
+            Some(d) => d,
+            None => {
+                let d = ttt_process::bundled::checkpoint_dir()?;
+                eprintln!("model card of the bundled model, in its copy at {} (pass --dir assets/models/tttlrm-small in the source tree to update the shipped card)", d.display());
+                d
+            }
+        };
+        score_and_append(&dir, self.scenes, self.refine, self.real.as_deref())
+    }
+}
+
+/// The machine, as the runs table records it.
+pub(crate) fn hardware() -> String {
+    format!("{} CPU threads", rayon::current_num_threads())
+}
+
+/// Mean training PSNR of the 50 steps before `step`.
+pub(crate) fn recent_psnr(t: &Trainer, step: usize) -> f64 {
+    let recent: Vec<_> = t.state.history.iter().filter(|e| e.step <= step).rev().take(50).collect();
+    recent.iter().map(|e| e.psnr as f64).sum::<f64>() / recent.len().max(1) as f64
+}
+
+/// Rewrites MODEL_CARD.md: the model's description and the runs table from
+/// the training state; metrics sections already in the card are kept.
+pub(crate) fn write_card(dir: &Path, t: &Trainer) -> Result<()> {
+    let card = dir.join("MODEL_CARD.md");
+    let cfg = &t.model.config;
+    let old = std::fs::read_to_string(&card).unwrap_or_default();
+    let metrics = old.find("\n## Metrics").map(|i| old[i..].to_string()).unwrap_or_default();
+    let (h, w) = cfg.image_size.unwrap_or((0, 0));
+    let tokens = (h / cfg.patch) * (w / cfg.patch);
+    // Multiply-adds per token of the dense layers (attention and LaCT projections, MLP,
+    // fast-weight apply), times 2 for FLOPs; attention scores and the LaCT update are extra.
+    let per_token = cfg.n_layer
+        * (4 * cfg.d * cfg.d
+            + 4 * cfg.d * cfg.d
+            + 2 * cfg.mlp_inter_multi * cfg.d * cfg.d
+            + 3 * cfg.d * cfg.lact_hidden());
+    let mut text = format!(
+        "# tttLRM small (ttt-studio bundled model)\n\n\
+         - Architecture: tttLRM as the official code (`recon/model`), d {}, {} layers, attention head {}, \
+         LaCT head {} (x{} hidden), patch {}, SH degree {}, {}x{} images ({tokens} tokens per view).\n\
+         - Parameters: {} ({:.1} MB as float32).\n\
+         - Compute: about {:.1} MFLOPs per view in the dense layers ({} tokens x 2 x {} multiply-adds).\n\
+         - Data: procedural scenes (`recon/train/src/procedural.rs`: textured spheres, boxes and cylinders on a \
+         ground disc with orbiting cameras, and textured rooms with forward-moving cameras; baked Lambert light), \
+         rendered on white by the project's CPU rasterizer. Inputs are views spread along each trajectory, targets the others.\n\
+         - Loss: L2 on the target renders; runs whose recipe says \"point loss W\" add W times the point loss (`recon/train/src/lrm.rs`: the L1 error of the log distance of each input pixel's Gaussian to the surface it sees, from the generator's exact geometry; an auxiliary signal that is not in the paper). Optimiser: AdamW (peak lr {}, {} warm-up steps, cosine to {}x over {} steps, \
+         weight decay {}, global-norm clip {}). Schedules: `mixed` alternates `full` steps and `ar` steps, which cycle through 4 and 8 input views in 4-view chunks. Runs whose recipe reads plain `mixed` (every run to step 11200) used an earlier recipe in which every `ar` step took all 8 input views, so `ar` never trained with 4.\n\
+         - Continue training: `ttt-studio train --out assets/models/tttlrm-small --resume --steps N --point-loss 0.01` from the source tree (appends a row below; `--total-steps` sets a new cosine length).\n\n\
+         ## Runs\n\n| from step | to step | recipe | wall | hardware | train PSNR (last 50 steps) |\n| ---: | ---: | --- | ---: | --- | ---: |\n",
+        cfg.d, cfg.n_layer, cfg.attn_head_dim, cfg.lact_head_dim, cfg.lact_inter_multi, cfg.patch, cfg.sh_degree, w, h,
+        t.model.parameter_count(), t.model.parameter_count() as f64 * 4.0 / 1e6,
+        2.0 * tokens as f64 * per_token as f64 / 1e6, tokens, per_token,
+        t.state.options.peak_lr, t.state.options.warmup_steps, t.state.options.min_lr_ratio, t.state.options.total_steps,
+        t.state.options.weight_decay, t.state.options.clip_norm,
+    );
+    for r in &t.state.runs {
+        text.push_str(&format!(
+            "| {} | {} | {} | {:.0} s | {} | {:.2} dB |\n",
+            r.from_step,
+            r.to_step,
+            r.recipe,
+            r.wall_seconds,
+            r.hardware,
+            recent_psnr(t, r.to_step)
+        ));
+    }
+    text.push_str(&metrics);
+    ttt_scene::atomic_write::write_atomic(&card, |w| std::io::Write::write_all(w, text.as_bytes()))?;
+    Ok(())
+}
+
+/// `ttt-studio model-card`: scores a checkpoint folder's model on the
+/// procedural test set and on a real dataset and appends the numbers to its MODEL_CARD.md.
+fn score_and_append(dir: &Path, scenes: usize, refine_steps: usize, real: Option<&Path>) -> Result<()> {
+    let config = ModelConfig::from_file(&dir.join("config.json"))?;
+    let weights = ttt_model::StateDict::load(&dir.join("model.safetensors"), &candle_core::Device::Cpu)?;
+    let model = std::sync::Arc::new(ttt_model::TttLrm::from_state_dict(config, &weights, &candle_core::Device::Cpu)?);
+    let state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("train_state.json"))?)?;
+    let step = state["step"].as_u64().unwrap_or(0);
+    // Refresh the description and the runs table first (this binary's wording).
+    if let Ok(trainer) = Trainer::resume(dir) {
+        write_card(dir, &trainer)?;
+    }
+    let start = Instant::now();
+    let s = ttt_train::model_eval::procedural_test_set(&model, scenes, refine_steps)?;
+    let mut text = format!(
+        "\n## Metrics at step {step}\n\nProcedural test set: {scenes} scenes (seed {}), 8 input views and 4 held-out views each, \
+         {}, PSNR / SSIM on the held-out views (white background):\n\n| reconstruction | PSNR | SSIM |\n| --- | ---: | ---: |\n\
+         | feed-forward (full) | {:.2} dB | {:.4} |\n| streaming, 4-view chunks, regenerate | {:.2} dB | {:.4} |\n\
+         | streaming, 4-view chunks, Predict&Merge | {:.2} dB | {:.4} |\n",
+        ttt_train::model_eval::TEST_SEED,
+        model.config.resolution(),
+        s.feed_forward.0, s.feed_forward.1, s.regenerate.0, s.regenerate.1, s.predict_merge.0, s.predict_merge.1
+    );
+    if refine_steps > 0 {
+        text.push_str(&format!(
+            "| feed-forward + {refine_steps} refine steps | {:.2} dB | {:.4} |\n",
+            s.refined.0, s.refined.1
+        ));
+    }
+    if let Some(real) = real {
+        let ds = super::support::open(real)?;
+        let resolution = model.config.resolution();
+        let opts = ttt_pipeline::reconstruct::ReconstructOptions::feed_forward(&model, false);
+        let rec = ttt_pipeline::reconstruct::reconstruct(&model, &ds, &opts, &|_| {})?;
+        let scores = super::support::score(&rec.scene, &rec.prepared.tests, None)?;
+        text.push_str(&format!(
+            "\n{}: {} inputs, held-out every 8th frame ({} views) at {resolution}: feed-forward PSNR {:.2} dB, SSIM {:.4}.\n",
+            real.display(),
+            rec.prepared.inputs.len(),
+            scores.len(),
+            super::support::mean(&scores, |v| v.psnr),
+            super::support::mean(&scores, |v| v.ssim)
+        ));
+    }
+    text.push_str(&format!("\n(Scored by `ttt-studio model-card` in {:.0} s.)\n", start.elapsed().as_secs_f64()));
+    eprint!("{text}");
+    let card = dir.join("MODEL_CARD.md");
+    let mut all = std::fs::read_to_string(&card).unwrap_or_default();
+    all.push_str(&text);
+    ttt_scene::atomic_write::write_atomic(&card, |w| std::io::Write::write_all(w, all.as_bytes()))?;
+    Ok(())
+}

@@ -1,0 +1,125 @@
+//! `ttt-studio reconstruct`: a posed image folder through tttLRM to a scene file.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{bail, Result};
+use indicatif::ProgressBar;
+use ttt_datasets::prepare::PrepareOptions;
+use ttt_datasets::Dataset;
+use ttt_model::TttLrm;
+use ttt_pipeline::reconstruct::{reconstruct, Progress, ReconstructOptions, Reconstruction};
+use ttt_process::models::ModelChoice;
+use ttt_scene::Resolution;
+
+use super::args::ModelArgs;
+use super::support::{bar, open, refine, RefineSettings};
+
+/// Reconstruct a posed image folder with tttLRM and write the scene (.ply, .glb or .splat).
+#[derive(clap::Args, Debug)]
+pub struct ReconstructArgs {
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// The scene to write, in the dataset's original world frame.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+impl ReconstructArgs {
+    /// Reconstructs and writes the scene.
+    pub fn run(self) -> Result<()> {
+        ttt_formats::scene_file::SceneFormat::from_path(&self.out)?;
+        let dataset = open(&self.model.input)?;
+        let rec = run_reconstruction(&self.model, &dataset)?;
+        ttt_formats::scene_file::write_scene(&self.out, &rec.scene)?;
+        eprintln!("wrote {} ({} Gaussians, SH degree {})", self.out.display(), rec.scene.len(), rec.scene.sh_degree);
+        Ok(())
+    }
+}
+
+/// Loads the model (the bundled one without a checkpoint) with the CLI's overrides applied.
+fn load_model(args: &ModelArgs) -> Result<Arc<TttLrm>> {
+    if args.chunk == Some(0) {
+        bail!("--chunk must be at least 1");
+    }
+    let choice = match &args.checkpoint {
+        None => {
+            eprintln!("model: the bundled tttlrm-small (give --checkpoint for another)");
+            ModelChoice::Bundled
+        }
+        Some(c) => ModelChoice::Checkpoint { weights: c.clone(), config: args.config.clone() },
+    };
+    ttt_process::models::load(&choice, |c| {
+        if let Some(k) = args.chunk {
+            c.miniupdate_views = k;
+        }
+    })
+}
+
+/// The preparation the options ask for, at `resolution`.
+pub(crate) fn prepare_options(args: &ModelArgs, resolution: Resolution) -> PrepareOptions {
+    PrepareOptions {
+        resolution,
+        views: args.views,
+        virtual_views: args.virtual_views,
+        normalization: args.normalize.into(),
+        holdout: !args.no_holdout,
+        seed: args.seed,
+    }
+}
+
+/// The model resolution: `--resolution HxW` or the config's image size.
+fn model_resolution(args: &ModelArgs, model: &TttLrm) -> Result<Resolution> {
+    match (args.resolution, model.config.image_size) {
+        (Some(r), _) => Ok(r),
+        (None, Some(hw)) => Ok(Resolution::from_hw(hw)),
+        (None, None) => bail!("the model config gives no image size; choose one with --resolution HxW"),
+    }
+}
+
+/// The `--refine N` step of `reconstruct` and `eval`.
+pub(crate) fn refine_settings(args: &ModelArgs) -> RefineSettings {
+    RefineSettings { steps: args.refine, prune_every: 100, lr_scale: 1.0, seed: args.seed }
+}
+
+/// A reconstruction and its timings, for `reconstruct` and `eval`.
+pub(crate) fn run_reconstruction(args: &ModelArgs, dataset: &Dataset) -> Result<Reconstruction> {
+    let model = load_model(args)?;
+    let resolution = model_resolution(args, &model)?;
+    let schedule = args.schedule.map_or(model.config.schedule, Into::into);
+    let opts = ReconstructOptions {
+        prepare: prepare_options(args, resolution),
+        schedule,
+        merge: args.merge.map(Into::into),
+        prune: !args.no_prune,
+    };
+    let loading = bar(0, "loading");
+    let modelling = ProgressBar::hidden();
+    let rec = reconstruct(&model, dataset, &opts, &|p| match p {
+        Progress::Loading { done, total } => {
+            loading.set_length(total as u64);
+            loading.set_position(done as u64);
+        }
+        Progress::Model { done, total } => {
+            if modelling.is_hidden() && done == 0 {
+                loading.finish_and_clear();
+            }
+            modelling.set_length(total as u64);
+            modelling.set_position(done as u64);
+        }
+    });
+    loading.finish_and_clear();
+    let mut rec = rec?;
+    eprintln!(
+        "reconstructed {} Gaussians from {} input views ({} virtual) at {resolution}: prepare {:.2} s, model {:.2} s",
+        rec.scene.len(),
+        rec.prepared.inputs.len(),
+        rec.prepared.virtual_of.len(),
+        rec.timings.prepare_s,
+        rec.timings.model_s
+    );
+    if args.refine > 0 {
+        rec.scene = refine(&rec.scene, &rec.prepared.inputs, &refine_settings(args))?.scene;
+    }
+    Ok(rec)
+}

@@ -1,0 +1,125 @@
+//! `ttt-studio refine`: a scene (or a dataset's sparse points) refined by
+//! gradient descent against the input views, scored before and after.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{bail, Result};
+use ttt_datasets::prepare::{prepare, PrepareOptions};
+use ttt_formats::scene_file::{read_scene, write_scene};
+use ttt_scene::Resolution;
+use ttt_train::init::gaussians_from_points;
+
+use super::args::{parse_resolution, RefineArgs};
+use super::support::{bar, mean, name_of, open, refine, score, write_json, RefineSettings};
+
+/// Refine a scene (or the dataset's sparse points) by gradient descent against the input views.
+#[derive(clap::Args, Debug)]
+pub struct RefineCommandArgs {
+    /// Dataset folder (opencv_cameras.json, transforms.json or a COLMAP model).
+    #[arg(long)]
+    pub input: PathBuf,
+    /// The starting scene (.ply, .glb, .splat; original world frame).
+    #[arg(long, conflicts_with = "from_points", required_unless_present = "from_points")]
+    pub scene: Option<PathBuf>,
+    /// Start from the dataset's sparse points (COLMAP points3D) instead.
+    #[arg(long)]
+    pub from_points: bool,
+    /// SH degree of Gaussians made from points.
+    #[arg(long, default_value_t = 0)]
+    pub sh_degree: u32,
+    #[command(flatten)]
+    pub refine: RefineArgs,
+    /// Image size as HxW (default: the first frame scaled to 384 pixels on its long side).
+    #[arg(long, value_parser = parse_resolution)]
+    pub resolution: Option<Resolution>,
+    /// Also write held-out PSNR/SSIM before and after as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// The refined scene to write.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// The default image size: the first frame scaled to 384 pixels on its long side.
+fn default_resolution(w: u32, h: u32) -> Resolution {
+    let s = 384.0 / w.max(h) as f64;
+    if s >= 1.0 {
+        Resolution::new(w, h)
+    } else {
+        Resolution::new(((w as f64 * s).round() as u32).max(1), ((h as f64 * s).round() as u32).max(1))
+    }
+}
+
+impl RefineCommandArgs {
+    /// Start scene -> refined scene, scored on the held-out views before and after.
+    pub fn run(self) -> Result<()> {
+        ttt_formats::scene_file::SceneFormat::from_path(&self.out)?;
+        let total = Instant::now();
+        let dataset = open(&self.input)?;
+        let init = match (&self.scene, self.from_points) {
+            (Some(p), _) => read_scene(p)?,
+            (None, true) => {
+                if dataset.points.is_empty() {
+                    bail!(
+                        "{}: the dataset has no sparse points (only COLMAP models carry points3D); start from --scene",
+                        dataset.source.display()
+                    );
+                }
+                if self.sh_degree > 3 {
+                    bail!("--sh-degree must be 0..=3");
+                }
+                gaussians_from_points(&dataset.points, self.sh_degree)
+            }
+            (None, false) => bail!("refine needs --scene or --from-points"),
+        };
+        let first = &dataset.frames[0].camera;
+        let resolution = self.resolution.unwrap_or_else(|| default_resolution(first.width, first.height));
+        let pb = bar(0, "loading");
+        let opts = PrepareOptions {
+            resolution,
+            views: None,
+            virtual_views: None,
+            holdout: true,
+            seed: 0,
+            ..PrepareOptions::default()
+        };
+        let prepared = prepare(&dataset, &opts, &|done, n| {
+            pb.set_length(n as u64);
+            pb.set_position(done as u64);
+        })?;
+        pb.finish_and_clear();
+        let before = score(&init, &prepared.tests, None)?;
+        let settings = RefineSettings {
+            steps: self.refine.steps,
+            prune_every: self.refine.prune_every,
+            lr_scale: self.refine.lr_scale,
+            seed: 0,
+        };
+        let result = refine(&init, &prepared.inputs, &settings)?;
+        let after = score(&result.scene, &prepared.tests, None)?;
+        write_scene(&self.out, &result.scene)?;
+        let (p0, p1) = (mean(&before, |s| s.psnr), mean(&after, |s| s.psnr));
+        let (s0, s1) = (mean(&before, |s| s.ssim), mean(&after, |s| s.ssim));
+        eprintln!("held-out views ({}): PSNR {p0:.2} -> {p1:.2} dB, SSIM {s0:.4} -> {s1:.4}", after.len());
+        eprintln!("wrote {} ({} Gaussians)", self.out.display(), result.scene.len());
+        if let Some(json) = &self.json {
+            let report = serde_json::json!({
+                "dataset": dataset.source.display().to_string(),
+                "start": self.scene.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "sparse points".into()),
+                "resolution": {"width": resolution.width, "height": resolution.height},
+                "steps": result.steps_done,
+                "input_views": prepared.inputs.len(),
+                "gaussians": {"before": init.len(), "after": result.scene.len()},
+                "views": before.iter().zip(&after).map(|(b, a)| serde_json::json!({
+                    "image": name_of(&a.view), "psnr_before": b.score.psnr, "psnr_after": a.score.psnr, "ssim_before": b.score.ssim, "ssim_after": a.score.ssim,
+                })).collect::<Vec<_>>(),
+                "mean": {"psnr_before": p0, "psnr_after": p1, "ssim_before": s0, "ssim_after": s1},
+                "losses": result.losses,
+                "timings": {"refine_s": result.seconds, "steps_per_s": result.steps_done as f64 / result.seconds.max(1e-9), "total_s": total.elapsed().as_secs_f64()},
+            });
+            write_json(json, &report)?;
+        }
+        Ok(())
+    }
+}

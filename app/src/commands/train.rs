@@ -1,0 +1,240 @@
+//! `ttt-studio train`: trains tttLRM (from scratch or resuming a checkpoint
+//! folder) on procedural scenes or a real dataset, saves checkpoints and
+//! rewrites the folder's MODEL_CARD.md after each save.
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::ValueEnum;
+use ttt_model::random_init::random_state_dict;
+use ttt_model::ModelConfig;
+use ttt_raster::diff::CpuDiffRenderer;
+use ttt_raster::RenderSettings;
+use ttt_train::data::TrainData;
+use ttt_train::losses::LossWeights;
+use ttt_train::recipe::{ScheduleRecipe, TrainRecipe};
+use ttt_train::trainer::{RunRecord, TrainOptions, Trainer};
+
+use super::model_card::{hardware, recent_psnr, write_card};
+use super::support::bar;
+
+/// The bundled model's shape: small enough to train and run on a laptop CPU.
+pub fn small_config() -> ModelConfig {
+    let mut c = ModelConfig::new(64, 4, 32, 64, 2);
+    c.image_size = Some((64, 96));
+    c.miniupdate_views = 4;
+    c
+}
+
+/// The training schedule.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum TrainScheduleArg {
+    /// Every step feed-forward with all input views.
+    Full,
+    /// Every step streamed in chunks, cycling through 1, 2, ... chunks of input views.
+    Ar,
+    /// Alternating: full on even steps, ar on odd ones.
+    Mixed,
+}
+
+impl From<TrainScheduleArg> for ScheduleRecipe {
+    fn from(s: TrainScheduleArg) -> Self {
+        match s {
+            TrainScheduleArg::Full => ScheduleRecipe::Full,
+            TrainScheduleArg::Ar => ScheduleRecipe::Ar,
+            TrainScheduleArg::Mixed => ScheduleRecipe::Mixed,
+        }
+    }
+}
+
+/// Train tttLRM (procedural scenes by default) into a checkpoint folder; --resume continues it.
+#[derive(clap::Args, Debug)]
+pub struct TrainArgs {
+    /// Checkpoint folder (model.safetensors, config.json, optimizer.safetensors, train_state.json, MODEL_CARD.md).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue the run in --out.
+    #[arg(long)]
+    pub resume: bool,
+    /// Steps to train in this run.
+    #[arg(long, default_value_t = 500)]
+    pub steps: usize,
+    /// Model config for a new run (default: the bundled small model's shape).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Train on this posed dataset instead of procedural scenes.
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    #[arg(long, default_value_t = 8)]
+    pub input_views: usize,
+    #[arg(long, default_value_t = 4)]
+    pub target_views: usize,
+    #[arg(long, value_enum, default_value_t = TrainScheduleArg::Mixed)]
+    pub schedule: TrainScheduleArg,
+    /// Save a checkpoint every this many steps.
+    #[arg(long, default_value_t = 100)]
+    pub save_every: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Peak learning rate of a new run.
+    #[arg(long, default_value_t = 4e-4)]
+    pub lr: f64,
+    /// Length of the cosine schedule (default: --steps for a new run; kept on --resume unless given).
+    #[arg(long)]
+    pub total_steps: Option<usize>,
+    /// Weight of the point loss on procedural scenes (each input pixel's Gaussian
+    /// against the surface point it sees; not in the paper); 0 turns it off.
+    #[arg(long, default_value_t = 0.0)]
+    pub point_loss: f32,
+}
+
+impl TrainArgs {
+    /// Trains for `--steps` steps, saving every `--save-every`.
+    pub fn run(self) -> Result<()> {
+        let c = &self;
+        let mut trainer = if c.resume {
+            Trainer::resume(&c.out).with_context(|| format!("{}: cannot resume", c.out.display()))?
+        } else {
+            if c.out.join("model.safetensors").exists() {
+                bail!(
+                    "{}: already holds a model; pass --resume to continue it, or choose another --out",
+                    c.out.display()
+                );
+            }
+            let config = match &c.config {
+                Some(p) => ModelConfig::from_file(p)?,
+                None => small_config(),
+            };
+            if config.image_size.is_none() {
+                bail!("the config must give an image size (image_size, image_size_x)");
+            }
+            let weights = random_state_dict(&config, c.seed, &candle_core::Device::Cpu)?;
+            let options = TrainOptions {
+                total_steps: c.total_steps.unwrap_or(c.steps).max(1),
+                peak_lr: c.lr,
+                seed: c.seed,
+                ..TrainOptions::default()
+            };
+            Trainer::new(config, &weights, options)?
+        };
+        if let (true, Some(total)) = (c.resume, c.total_steps) {
+            trainer.state.options.total_steps = total.max(1);
+        }
+        let resolution =
+            ttt_scene::Resolution::from_hw(trainer.model.config.image_size.context("the config gives no image size")?);
+        let data = match &c.data {
+            None => TrainData::Procedural { seed: trainer.state.options.seed },
+            Some(dir) => {
+                let ds = super::support::open(dir)?;
+                let opts = ttt_datasets::prepare::PrepareOptions { resolution, holdout: false, ..Default::default() };
+                TrainData::Views(ttt_datasets::prepare::prepare(&ds, &opts, &|_, _| {})?.inputs)
+            }
+        };
+        let recipe = TrainRecipe {
+            schedule: c.schedule.into(),
+            input_views: c.input_views,
+            chunk: trainer.model.config.miniupdate_views.max(1),
+        };
+        let start_step = trainer.state.step;
+        if trainer.state.runs.is_empty() && start_step > 0 {
+            // A checkpoint from before runs were recorded: one row from its history.
+            let wall = trainer.state.history.iter().map(|e| e.seconds).sum();
+            trainer.state.runs.push(RunRecord {
+                from_step: 0,
+                to_step: start_step,
+                recipe: "earlier run (mixed, 8 in, 4 targets, procedural)".into(),
+                wall_seconds: wall,
+                hardware: hardware(),
+            });
+        }
+        let data_name = c.data.as_ref().map(|d| d.display().to_string()).unwrap_or_else(|| "procedural".into());
+        trainer.state.runs.push(RunRecord {
+            from_step: start_step,
+            to_step: start_step,
+            recipe: format!(
+                "{}, {} in, {} targets, {data_name}{}",
+                recipe_label(&recipe),
+                c.input_views,
+                c.target_views,
+                if c.point_loss > 0.0 && c.data.is_none() {
+                    format!(", point loss {}", c.point_loss)
+                } else {
+                    String::new()
+                }
+            ),
+            wall_seconds: 0.0,
+            hardware: hardware(),
+        });
+        eprintln!(
+            "training {} parameters ({resolution}, {} views in, {} targets) from step {start_step} for {} steps",
+            trainer.model.parameter_count(),
+            c.input_views,
+            c.target_views,
+            c.steps
+        );
+        let renderer = CpuDiffRenderer { settings: RenderSettings::WHITE };
+        let loss = LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0, points: c.point_loss };
+        let pb = bar(c.steps as u64, "training");
+        let cancel = AtomicBool::new(false);
+        let started = Instant::now();
+        let patch = trainer.model.config.patch;
+        let mut done = 0;
+        while done < c.steps {
+            let n = c.save_every.max(1).min(c.steps - done);
+            trainer.train(
+                n,
+                &mut |step| recipe.schedule_at(step),
+                &mut |step| data.sample(step, recipe.input_views_at(step), c.target_views, resolution, patch),
+                &renderer,
+                &loss,
+                &mut |e| {
+                    pb.inc(1);
+                    pb.set_message(format!("loss {:.4} psnr {:.2}", e.loss, e.psnr));
+                    if e.step % 25 == 0 {
+                        tracing::info!(
+                            step = e.step,
+                            loss = e.loss,
+                            psnr = e.psnr,
+                            lr = e.lr,
+                            grad_norm = e.grad_norm,
+                            "train"
+                        );
+                    }
+                },
+                &cancel,
+            )?;
+            done += n;
+            let step = trainer.state.step;
+            if let Some(run) = trainer.state.runs.last_mut() {
+                run.to_step = step;
+                run.wall_seconds = started.elapsed().as_secs_f64();
+            }
+            trainer.save(&c.out)?;
+            write_card(&c.out, &trainer)?;
+        }
+        pb.finish_and_clear();
+        let wall = started.elapsed().as_secs_f64();
+        eprintln!(
+            "trained {} steps in {wall:.0} s; last 50 steps mean training PSNR {:.2} dB; saved {}",
+            c.steps,
+            recent_psnr(&trainer, trainer.state.step),
+            c.out.display()
+        );
+        Ok(())
+    }
+}
+
+/// The schedule as the runs table records it; `ar` view counts are spelled
+/// out so that runs of the old `mixed` recipe (every `ar` step 8 views) stand apart.
+fn recipe_label(r: &TrainRecipe) -> String {
+    match r.schedule {
+        ScheduleRecipe::Full => "full".into(),
+        s => {
+            let counts: Vec<String> =
+                (1..=(r.input_views / r.chunk).max(1)).map(|k| (k * r.chunk).min(r.input_views).to_string()).collect();
+            format!("{} (ar steps {} views)", s.name(), counts.join("/"))
+        }
+    }
+}

@@ -1,0 +1,122 @@
+//! tttLRM forward time, peak memory, tokens per second and share of the
+//! machine's measured f32 GEMM rate, with random weights (official init).
+//!
+//!     cargo bench -p ttt-recon --bench forward -- [--runs N] [--out FILE] [--only small|official]
+//!
+//! Configurations (issue 3):
+//! - small: d=256, attention head dim 64, one LaCT head, inter_multi 2, 6 layers,
+//!   patch 8, 8 input + 8 virtual views at 128x128, full schedule;
+//! - official: d=768, 24 layers (attention head dim 64, one LaCT head of 768,
+//!   inter_multi 4 as in the release's configs/dl3dv.yaml, MLP x4), 4 + 4 views
+//!   at 64x112, full schedule.
+
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+use ttt_model::random_init::random_state_dict;
+use ttt_model::{ModelConfig, SceneViews, Schedule, TttLrm, ViewCamera};
+
+mod support;
+
+use support::{arg, camera, median};
+
+/// Peak resident memory of this process so far, in MiB (Linux).
+fn peak_rss_mib() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    Some(line.split_whitespace().nth(1)?.parse::<f64>().ok()? / 1024.0)
+}
+
+/// Resets the peak-RSS counter (Linux: write 5 to clear_refs).
+fn reset_peak() {
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
+fn config(d: usize, layers: usize, lact_head: usize, inter_multi: usize) -> ModelConfig {
+    ModelConfig::new(d, layers, 64, lact_head, inter_multi)
+}
+
+/// Multiply-adds x2 of one forward pass (matmuls only; norms and activations are small).
+fn flops(c: &ModelConfig, views: usize, virt: usize, n: usize) -> f64 {
+    let (d, t, ti) = (c.d as f64, ((views + virt) * n) as f64, (views * n) as f64);
+    let (hd, dh) = (c.lact_head_dim as f64, c.lact_hidden() as f64);
+    let heads = c.lact_heads() as f64;
+    let per_block = t * (2.0 * d * 3.0 * d + 2.0 * d * d) // attention projections
+        + t * 4.0 * n as f64 * d // scores and weighted sum inside each view
+        + t * (2.0 * d * 3.0 * d + 2.0 * d * 3.0 * heads + 2.0 * d * d) // LaCT projections
+        + heads * ti * 12.0 * hd * dh // update: forward of the fast net and the three gradients
+        + heads * t * 6.0 * hd * dh // apply
+        + heads * 3.0 * c.muon_steps as f64 * 6.0 * hd.min(dh).powi(2) * hd.max(dh) // Newton-Schulz
+        + t * 2.0 * 2.0 * d * c.mlp_inter_multi as f64 * d; // MLP
+    let p2 = (c.patch * c.patch) as f64;
+    c.n_layer as f64 * per_block
+        + t * 2.0 * 12.0 * p2 * d
+        + (virt * n) as f64 * 2.0 * d * c.gaussian_channels() as f64 * p2
+}
+
+fn gemm_gflops(dev: &Device) -> f64 {
+    let a = Tensor::randn(0f32, 1.0, (1024, 1024), dev).unwrap();
+    let b = Tensor::randn(0f32, 1.0, (1024, 1024), dev).unwrap();
+    let _ = a.matmul(&b).unwrap();
+    let times: Vec<f64> = (0..7)
+        .map(|_| {
+            let t = Instant::now();
+            std::hint::black_box(a.matmul(&b).unwrap());
+            t.elapsed().as_secs_f64()
+        })
+        .collect();
+    2.0 * 1024f64.powi(3) / median(times) / 1e9
+}
+
+fn main() {
+    let runs: usize = arg("--runs").and_then(|s| s.parse().ok()).unwrap_or(5);
+    let only = arg("--only");
+    let dev = Device::Cpu;
+    let gemm = gemm_gflops(&dev);
+    println!("f32 GEMM 1024^3: {gemm:.1} GFLOP/s; {runs} runs each, medians");
+    let mut rows = Vec::new();
+    for (name, cfg, views, virt, h, w) in
+        [("small", config(256, 6, 256, 2), 8, 8, 128, 128), ("official", config(768, 24, 768, 4), 4, 4, 64, 112)]
+    {
+        if only.as_deref().is_some_and(|o| o != name) {
+            continue;
+        }
+        let sd = random_state_dict(&cfg, 1, &dev).unwrap();
+        let model = TttLrm::from_state_dict(cfg.clone(), &sd, &dev).unwrap();
+        let images = Tensor::rand(0f32, 1.0, (views, 3, h, w), &dev).unwrap();
+        let cams: Vec<ViewCamera> = (0..views).map(|i| camera(i, views, h, w)).collect();
+        let idx: Vec<usize> = (0..virt).map(|i| i % views).collect();
+        let vcams: Vec<ViewCamera> = idx.iter().map(|&i| cams[i]).collect();
+        let scene = SceneViews { images: &images, cameras: &cams, virtual_cameras: &vcams, virtual_indices: &idx };
+        let _ = model.forward(&scene, Schedule::Full, &mut None).unwrap(); // warm-up
+        reset_peak();
+        let times: Vec<f64> = (0..runs)
+            .map(|_| {
+                let t = Instant::now();
+                std::hint::black_box(model.forward(&scene, Schedule::Full, &mut None).unwrap());
+                t.elapsed().as_secs_f64()
+            })
+            .collect();
+        let secs = median(times);
+        let n = (h / 8) * (w / 8);
+        let tokens = (views + virt) * n;
+        let f = flops(&cfg, views, virt, n);
+        let peak = peak_rss_mib();
+        println!(
+            "{name:>8}: {:8.1} ms  {:9.0} tokens/s  {:6.1} GFLOP/s ({:4.1}% of GEMM)  peak RSS {} MiB  ({} tokens, {:.2} GFLOP)",
+            secs * 1e3,
+            tokens as f64 / secs,
+            f / secs / 1e9,
+            100.0 * f / secs / 1e9 / gemm,
+            peak.map_or("?".into(), |p| format!("{p:.0}")),
+            tokens,
+            f / 1e9
+        );
+        rows.push(serde_json::json!({"config": name, "ms_median": secs * 1e3, "tokens": tokens, "tokens_per_s": tokens as f64 / secs, "gflop": f / 1e9, "gflops": f / secs / 1e9, "share_of_gemm": f / secs / 1e9 / gemm, "peak_rss_mib": peak}));
+    }
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let out = root.join(arg("--out").unwrap_or_else(|| "target/bench-forward.json".into()));
+    let doc = serde_json::json!({"gemm_gflops": gemm, "runs": runs, "threads": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1), "results": rows});
+    std::fs::write(&out, serde_json::to_string_pretty(&doc).unwrap()).unwrap();
+    println!("wrote {}", out.display());
+}

@@ -1,0 +1,42 @@
+//! Window self-attention: each view's tokens attend only to themselves,
+//! with q/k RMSNorm per head (learned weight, eps = float32 epsilon).
+
+use candle_core::{Result, Tensor};
+
+use super::layers::{linear, rms_norm};
+
+/// Weights of one self-attention sub-layer.
+pub struct SelfAttention {
+    pub to_qkv: Tensor,
+    pub c_proj: Tensor,
+    pub q_norm: Tensor,
+    pub k_norm: Tensor,
+    pub head_dim: usize,
+}
+
+/// torch's RMSNorm default eps (None): the float32 machine epsilon.
+const QK_NORM_EPS: f64 = f32::EPSILON as f64;
+
+impl SelfAttention {
+    /// `x`: `[views, N, d]` (already layer-normed) -> `[views, N, d]`.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (v, n, d) = x.dims3()?;
+        let h = d / self.head_dim;
+        // [v, N, 3d] laid out (q|k|v, head, head_dim) -> [3, v, h, N, hd]
+        let qkv = linear(x, &self.to_qkv)?.reshape((v, n, 3, h, self.head_dim))?.permute((2, 0, 3, 1, 4))?;
+        let q = rms_norm(&qkv.get(0)?.contiguous()?, &self.q_norm, QK_NORM_EPS)?;
+        let k = rms_norm(&qkv.get(1)?.contiguous()?, &self.k_norm, QK_NORM_EPS)?;
+        let val = qkv.get(2)?.contiguous()?;
+        let scale = 1.0 / (self.head_dim as f64).sqrt();
+        let scores = (q.matmul(&k.t()?)? * scale)?;
+        // The fused softmax has no backward: use it only when no gradient is tracked.
+        let attn = if scores.track_op() {
+            candle_nn::ops::softmax(&scores, candle_core::D::Minus1)?
+        } else {
+            candle_nn::ops::softmax_last_dim(&scores)?
+        };
+        // [v, h, N, hd] -> [v, N, h*hd]
+        let out = attn.matmul(&val)?.transpose(1, 2)?.reshape((v, n, d))?;
+        linear(&out, &self.c_proj)
+    }
+}

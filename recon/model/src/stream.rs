@@ -1,0 +1,252 @@
+//! Streaming reconstruction: views arrive in chunks; the fast weights of every
+//! layer carry the scene; Gaussians can be decoded at any time.
+//!
+//! Two ways to feed a chunk through the layers:
+//! - `StreamMode::Causal` (bounded): each chunk passes once through all blocks;
+//!   in each block its tokens update that block's fast weights and are then
+//!   read out with the new weights. The state is the fast weights only, of a
+//!   fixed size however many views were pushed. With one chunk of all views
+//!   this is exactly the `full` schedule.
+//! - `StreamMode::Replay` (exact `ar`): the official `ar` schedule applies
+//!   every input token with the *final* weights of each block, so block i+1's
+//!   updates depend on block i's state after the last chunk; no fixed-size
+//!   state can reproduce that for more than one block. Replay keeps the
+//!   embedded input tokens (d floats per token, reported separately) and runs
+//!   the `ar` schedule over them at decode time.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use candle_core::{Result, Tensor};
+
+use super::gaussian_head::GaussianTensors;
+use super::lact::LactState;
+use super::rays::ViewCamera;
+use super::tttlrm::{TttLrm, TttOp};
+
+/// What the Gaussian set becomes after each chunk.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MergePolicy {
+    /// Decode all virtual views so far from the new state (corrects old errors).
+    Regenerate,
+    /// Decode only the new chunk's virtual views and append them (cheaper, worse).
+    PredictMerge,
+}
+
+/// How chunks drive the fast weights; see the module docs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StreamMode {
+    Causal,
+    Replay,
+}
+
+/// What one `push` did.
+#[derive(Clone, Debug)]
+pub struct ChunkReport {
+    pub chunk: usize,
+    pub views_pushed: usize,
+    pub gaussians: usize,
+    /// Bytes of the fast-weight state of all layers.
+    pub state_bytes: usize,
+    /// Bytes of cached input tokens (Replay mode only).
+    pub token_cache_bytes: usize,
+    pub seconds: f64,
+}
+
+/// A streaming reconstruction session over one model.
+pub struct StreamSession {
+    model: Arc<TttLrm>,
+    height: usize,
+    width: usize,
+    policy: MergePolicy,
+    mode: StreamMode,
+    states: Vec<LactState>,
+    /// Replay: embedded input tokens per chunk.
+    input_tokens: Vec<Tensor>,
+    /// Embedded virtual-view tokens per chunk, with their cameras.
+    virtual_tokens: Vec<(Tensor, Vec<ViewCamera>)>,
+    views_pushed: usize,
+    chunks: usize,
+    gaussians: Option<GaussianTensors>,
+}
+
+impl StreamSession {
+    /// A session for images of `height` x `width`.
+    pub fn new(model: Arc<TttLrm>, height: usize, width: usize, policy: MergePolicy, mode: StreamMode) -> Result<Self> {
+        let p = model.config.patch;
+        if height % p != 0 || width % p != 0 || height == 0 || width == 0 {
+            candle_core::bail!("image size {height}x{width} is not a positive multiple of the patch size {p}");
+        }
+        let states = model.initial_states()?;
+        Ok(Self {
+            model,
+            height,
+            width,
+            policy,
+            mode,
+            states,
+            input_tokens: Vec::new(),
+            virtual_tokens: Vec::new(),
+            views_pushed: 0,
+            chunks: 0,
+            gaussians: None,
+        })
+    }
+
+    fn tokens_per_view(&self) -> usize {
+        let p = self.model.config.patch;
+        (self.height / p) * (self.width / p)
+    }
+
+    /// Changes the merge policy from the next chunk on: Regenerate then decodes
+    /// every virtual view so far; Predict&Merge appends to the current set.
+    pub fn set_policy(&mut self, policy: MergePolicy) {
+        self.policy = policy;
+    }
+
+    /// The merge policy of the next chunk.
+    pub fn policy(&self) -> MergePolicy {
+        self.policy
+    }
+
+    /// Turns the selective update on, off, or changes its constants, for every
+    /// block from the next chunk on (Causal mode; Replay rebuilds its states from
+    /// the model's config at decode time).
+    pub fn set_selective(&mut self, elastic: Option<super::config::Elastic>) -> Result<()> {
+        self.states.iter_mut().try_for_each(|s| s.set_elastic(elastic))
+    }
+
+    /// Bytes of the fast-weight state (fixed for a model).
+    pub fn state_bytes(&self) -> usize {
+        self.states.iter().map(LactState::bytes).sum()
+    }
+
+    /// Bytes of cached input tokens (grows with the views in Replay mode; 0 in Causal mode).
+    pub fn token_cache_bytes(&self) -> usize {
+        self.input_tokens.iter().map(|t| 4 * t.elem_count()).sum()
+    }
+
+    /// The Gaussians after the last chunk, by the merge policy.
+    pub fn gaussians(&self) -> Option<&GaussianTensors> {
+        self.gaussians.as_ref()
+    }
+
+    /// The fast weights of block `layer` (Causal mode: after the last chunk).
+    pub fn fast_weights(&self, layer: usize) -> Option<&super::lact::FastWeights> {
+        self.states.get(layer).map(|s| &s.weights)
+    }
+
+    /// Views pushed so far.
+    pub fn views_pushed(&self) -> usize {
+        self.views_pushed
+    }
+
+    /// Pushes a chunk: images `[c, 3, H, W]` with their cameras, and the chunk's
+    /// virtual views (camera, index of the chunk image it carries).
+    pub fn push(
+        &mut self,
+        images: &Tensor,
+        cameras: &[ViewCamera],
+        virtual_views: &[(ViewCamera, usize)],
+    ) -> Result<ChunkReport> {
+        let start = Instant::now();
+        let _span = tracing::info_span!("stream_push", views = cameras.len()).entered();
+        let c = cameras.len();
+        if c == 0 || images.dims4()?.0 != c {
+            candle_core::bail!("a chunk needs at least one view and one image per camera");
+        }
+        let m = &self.model;
+        let idx: Vec<usize> = (0..c).collect();
+        let x = m.embed(&m.posed(images, cameras, &idx)?, &mut None)?;
+        match self.mode {
+            StreamMode::Causal => {
+                let n = x.dims2()?.0;
+                let ops = [TttOp { start: 0, end: n, update: true, apply: true }];
+                m.run_blocks(x, c, &mut self.states, &ops, &mut None)?;
+            }
+            StreamMode::Replay => self.input_tokens.push(x),
+        }
+        self.views_pushed += c;
+        self.chunks += 1;
+        if !virtual_views.is_empty() {
+            let vcams: Vec<ViewCamera> = virtual_views.iter().map(|v| v.0).collect();
+            let vidx: Vec<usize> = virtual_views.iter().map(|v| v.1).collect();
+            if let Some(bad) = vidx.iter().find(|&&i| i >= c) {
+                candle_core::bail!("virtual view refers to image {bad} of a chunk of {c}");
+            }
+            let vt = m.embed(&m.posed(images, &vcams, &vidx)?, &mut None)?;
+            self.virtual_tokens.push((vt, vcams));
+        }
+        self.gaussians = match (self.policy, &self.gaussians) {
+            (MergePolicy::PredictMerge, Some(prev)) => {
+                match self.virtual_tokens.last().filter(|_| !virtual_views.is_empty()) {
+                    Some((vt, cams)) => Some(prev.concat(&self.decode_tokens(vt, cams)?)?),
+                    None => Some(prev.clone()),
+                }
+            }
+            (MergePolicy::PredictMerge, None) => match self.virtual_tokens.last() {
+                Some((vt, cams)) => Some(self.decode_tokens(vt, cams)?),
+                None => None,
+            },
+            (MergePolicy::Regenerate, _) => self.decode_all()?,
+        };
+        Ok(ChunkReport {
+            chunk: self.chunks,
+            views_pushed: self.views_pushed,
+            gaussians: self.gaussians.as_ref().map_or(0, GaussianTensors::len),
+            state_bytes: self.state_bytes(),
+            token_cache_bytes: self.token_cache_bytes(),
+            seconds: start.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// Decodes every virtual view registered so far from the current state.
+    pub fn decode_all(&self) -> Result<Option<GaussianTensors>> {
+        if self.virtual_tokens.is_empty() {
+            return Ok(None);
+        }
+        let tokens: Vec<&Tensor> = self.virtual_tokens.iter().map(|v| &v.0).collect();
+        let cams: Vec<ViewCamera> = self.virtual_tokens.iter().flat_map(|v| v.1.iter().copied()).collect();
+        Ok(Some(self.decode_tokens(&Tensor::cat(&tokens, 0)?, &cams)?))
+    }
+
+    /// Decodes Gaussians for any virtual views (images `[n, 3, H, W]`, camera, image index).
+    pub fn decode_views(&self, images: &Tensor, virtual_views: &[(ViewCamera, usize)]) -> Result<GaussianTensors> {
+        let m = &self.model;
+        let cams: Vec<ViewCamera> = virtual_views.iter().map(|v| v.0).collect();
+        let idx: Vec<usize> = virtual_views.iter().map(|v| v.1).collect();
+        let vt = m.embed(&m.posed(images, &cams, &idx)?, &mut None)?;
+        self.decode_tokens(&vt, &cams)
+    }
+
+    fn decode_tokens(&self, vt: &Tensor, cams: &[ViewCamera]) -> Result<GaussianTensors> {
+        let m = &self.model;
+        let u = cams.len();
+        let n = self.tokens_per_view();
+        let query = match self.mode {
+            StreamMode::Causal => {
+                let ops = [TttOp { start: 0, end: u * n, update: false, apply: true }];
+                let mut states = self.states.clone();
+                m.run_blocks(vt.clone(), u, &mut states, &ops, &mut None)?
+            }
+            StreamMode::Replay => {
+                // The ar schedule over the cached chunks, then one apply over everything.
+                let mut ops = Vec::new();
+                let mut start = 0;
+                for t in &self.input_tokens {
+                    let len = t.dims2()?.0;
+                    ops.push(TttOp { start, end: start + len, update: true, apply: false });
+                    start += len;
+                }
+                let total = start + u * n;
+                ops.push(TttOp { start: 0, end: total, update: false, apply: true });
+                let mut all: Vec<&Tensor> = self.input_tokens.iter().collect();
+                all.push(vt);
+                let mut states = m.initial_states()?;
+                let x = m.run_blocks(Tensor::cat(&all, 0)?, total / n, &mut states, &ops, &mut None)?;
+                x.narrow(0, start, u * n)?
+            }
+        };
+        m.decode(&query, cams, self.height, self.width, &mut None)
+    }
+}

@@ -1,0 +1,293 @@
+//! The streaming worker: one thread per opened image set owns the model and
+//! the `StreamRun`, takes `StreamCommand`s over a channel and answers with
+//! `StreamMsg`s, each tagged with the run it belongs to. It never touches a
+//! UI, so the window keeps drawing while a chunk updates the fast weights,
+//! and tests drive a whole stream over the same channels.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::Arc;
+
+use anyhow::Result;
+use ttt_datasets::prepare::{PrepareError, PreparedScene, PreparedView};
+use ttt_model::stream::StreamMode;
+use ttt_model::TttLrm;
+use ttt_pipeline::reconstruct::ReconstructOptions;
+use ttt_pipeline::streaming::{ChunkStats, StreamRun, StreamSettings};
+use ttt_raster::Image;
+use ttt_scene::{Camera, GaussianSet};
+use ttt_train::held_out::{refine_on_inputs, render_and_score};
+
+use crate::models::ModelChoice;
+
+/// What the UI asks of a streaming worker.
+#[derive(Debug)]
+pub enum StreamCommand {
+    /// Push the next chunk.
+    Step,
+    /// Start over from the first view; the worker answers `Restarted` and later messages carry `run`.
+    Restart { run: u64, settings: StreamSettings },
+    /// New settings from the next chunk on (chunk size, merge policy, selective update).
+    Apply(StreamSettings),
+    /// Refine the current Gaussians on the views streamed so far.
+    Refine { steps: usize, cancel: Arc<AtomicBool> },
+}
+
+/// The opened image set, for the thumbnail strip, frusta and comparisons.
+#[derive(Debug)]
+pub struct StreamScene {
+    pub input: PathBuf,
+    /// Inputs in streaming order, held-out views and virtual views (shared with the worker).
+    pub prepared: Arc<PreparedScene>,
+    /// The model config's selective-update lambda, if it has one.
+    pub model_selective: Option<f32>,
+    /// One line: model, views, format, held-out views and the dataset's warnings.
+    pub summary: String,
+    /// What the dataset reader warned about (skipped frames, approximations).
+    pub warnings: Vec<String>,
+}
+
+/// What a chunk (or a refine) produced.
+#[derive(Debug)]
+pub struct StreamOutcome {
+    pub stats: ChunkStats,
+    /// The Gaussians in the dataset's original world frame.
+    pub scene: GaussianSet,
+    /// Renders of the held-out views (white background, model resolution).
+    pub renders: Vec<Image>,
+    /// Set when this outcome is a refine: steps done and whether it was cancelled.
+    pub refined: Option<(usize, bool)>,
+}
+
+/// Everything a streaming worker tells its client; every message carries its run id.
+#[derive(Debug)]
+pub enum StreamMsg {
+    /// Opening progress: stage and fraction 0..=1.
+    Progress { run: u64, stage: &'static str, fraction: f32 },
+    /// The set is open (views prepared, no chunk pushed yet).
+    Opened { run: u64, scene: Box<StreamScene> },
+    /// The set could not be opened; the worker has ended.
+    OpenFailed { run: u64, input: PathBuf, error: String },
+    /// A `Restart` was done: the stream is back at its first view.
+    Restarted { run: u64 },
+    /// A chunk was pushed, or a refine finished.
+    Chunk { run: u64, outcome: Box<StreamOutcome> },
+    /// Refine progress.
+    RefineProgress { run: u64, step: usize, total: usize },
+    /// A command failed; the stream stays open.
+    Failed { run: u64, error: String },
+}
+
+impl StreamMsg {
+    /// The run this message belongs to.
+    pub fn run(&self) -> u64 {
+        match self {
+            StreamMsg::Progress { run, .. }
+            | StreamMsg::Opened { run, .. }
+            | StreamMsg::OpenFailed { run, .. }
+            | StreamMsg::Restarted { run }
+            | StreamMsg::Chunk { run, .. }
+            | StreamMsg::RefineProgress { run, .. }
+            | StreamMsg::Failed { run, .. } => *run,
+        }
+    }
+
+    /// True for the messages about opening the set (they belong to the worker, not to one run).
+    pub fn is_about_opening(&self) -> bool {
+        matches!(self, StreamMsg::Progress { .. } | StreamMsg::Opened { .. } | StreamMsg::OpenFailed { .. })
+    }
+}
+
+/// A running worker: its command channel. Dropping it cancels a preparation
+/// still in progress and ends the thread after its current command.
+#[derive(Debug)]
+pub struct StreamWorker {
+    commands: Sender<StreamCommand>,
+    cancel_open: Arc<AtomicBool>,
+}
+
+impl StreamWorker {
+    /// Sends a command; false once the worker has ended.
+    pub fn send(&self, cmd: StreamCommand) -> bool {
+        self.commands.send(cmd).is_ok()
+    }
+}
+
+impl Drop for StreamWorker {
+    fn drop(&mut self) {
+        self.cancel_open.store(true, Ordering::Relaxed);
+    }
+}
+
+/// Opens `input` with `model` on a new thread, answering into `tx` (any
+/// message type a `StreamMsg` converts into: the app wraps it in its own).
+pub fn spawn_stream<M: From<StreamMsg> + Send + 'static>(
+    input: PathBuf,
+    model: ModelChoice,
+    settings: StreamSettings,
+    run: u64,
+    tx: Sender<M>,
+) -> StreamWorker {
+    let (cmd_tx, cmd_rx) = channel();
+    let cancel_open = Arc::new(AtomicBool::new(false));
+    let cancel = cancel_open.clone();
+    crate::spawn_worker("stream", move || {
+        let _span = tracing::info_span!("stream_worker", input = %input.display()).entered();
+        let send = |msg: StreamMsg| {
+            let _ = tx.send(M::from(msg));
+        };
+        let progress = |stage, fraction| send(StreamMsg::Progress { run, stage, fraction });
+        match open(&input, &model, &progress, &cancel) {
+            Ok((model, prepared, scene)) => {
+                send(StreamMsg::Opened { run, scene: Box::new(scene) });
+                serve(model, prepared, settings, run, &cmd_rx, &send);
+            }
+            Err(e) if cancel.load(Ordering::Relaxed) => tracing::info!("superseded while opening: {e:#}"),
+            Err(e) => send(StreamMsg::OpenFailed { run, input, error: format!("{e:#}") }),
+        }
+    });
+    StreamWorker { commands: cmd_tx, cancel_open }
+}
+
+type Opened = (Arc<TttLrm>, Arc<PreparedScene>, StreamScene);
+
+/// Reads the dataset, loads the model and prepares the views at the model's resolution.
+fn open(
+    input: &Path,
+    choice: &ModelChoice,
+    progress: &(dyn Fn(&'static str, f32) + Sync),
+    cancel: &AtomicBool,
+) -> Result<Opened> {
+    progress("reading the dataset", 0.0);
+    let dataset = ttt_datasets::open_dataset(input)?;
+    progress("loading the model", 0.05);
+    let model = crate::models::load(choice, |_| {})?;
+    let opts = ReconstructOptions::feed_forward(&model, true);
+    let loading = |done, total: usize| progress("loading images", 0.1 + 0.9 * done as f32 / total.max(1) as f32);
+    let prepared = match ttt_datasets::prepare::prepare_until(&dataset, &opts.prepare, &loading, cancel) {
+        Err(PrepareError::Cancelled) => anyhow::bail!("{}: opening was cancelled", input.display()),
+        other => other?,
+    };
+    let warnings = dataset.warnings();
+    let mut summary = format!(
+        "{}: {} input views of {} frames ({}), {} held out",
+        choice.label(),
+        prepared.inputs.len(),
+        dataset.frames.len(),
+        dataset.format,
+        prepared.tests.len()
+    );
+    for w in &warnings {
+        summary.push_str(&format!("; warning: {w}"));
+    }
+    let prepared = Arc::new(prepared);
+    let scene = StreamScene {
+        input: input.to_path_buf(),
+        prepared: prepared.clone(),
+        model_selective: model.config.elastic.map(|e| e.lambda),
+        summary,
+        warnings,
+    };
+    Ok((model, prepared, scene))
+}
+
+/// The command loop: runs until the client drops its sender.
+fn serve(
+    model: Arc<TttLrm>,
+    prepared: Arc<PreparedScene>,
+    settings: StreamSettings,
+    mut run: u64,
+    rx: &Receiver<StreamCommand>,
+    send: &dyn Fn(StreamMsg),
+) {
+    let seed = ReconstructOptions::feed_forward(&model, true).prepare.seed;
+    let new_run = |settings| StreamRun::new(model.clone(), prepared.clone(), settings, StreamMode::Causal, Some(seed));
+    let mut stream = new_run(settings);
+    // The Gaussians on screen, in the normalised frame (refine starts from them).
+    let mut current: Option<(GaussianSet, ChunkStats)> = None;
+    let fail = |run, e: &dyn std::fmt::Display| send(StreamMsg::Failed { run, error: e.to_string() });
+    while let Ok(cmd) = rx.recv() {
+        match cmd {
+            StreamCommand::Restart { run: id, settings } => {
+                run = id;
+                current = None;
+                stream = new_run(settings);
+                match &stream {
+                    Ok(_) => send(StreamMsg::Restarted { run }),
+                    Err(e) => fail(run, e),
+                }
+            }
+            StreamCommand::Apply(settings) => {
+                if let Ok(s) = &mut stream {
+                    if let Err(e) = s.apply(settings) {
+                        fail(run, &e);
+                    }
+                }
+            }
+            StreamCommand::Step => {
+                // Every Step gets an answer, or the client would wait for it forever.
+                let s = match &mut stream {
+                    Ok(s) => s,
+                    Err(e) => {
+                        fail(run, e);
+                        continue;
+                    }
+                };
+                match s.step() {
+                    Ok(Some(step)) => {
+                        let outcome = outcome(&prepared, &step.gaussians, step.stats, None);
+                        current = Some((step.gaussians, step.stats));
+                        send(StreamMsg::Chunk { run, outcome: Box::new(outcome) });
+                    }
+                    Ok(None) => fail(run, &"every view is in already: Reset to stream again"),
+                    Err(e) => fail(run, &e),
+                }
+            }
+            StreamCommand::Refine { steps, cancel } => {
+                let Some((set, stats)) = &current else {
+                    fail(run, &"nothing to refine yet: push a chunk first");
+                    continue;
+                };
+                let progress = &mut |p: ttt_train::RefineProgress| {
+                    send(StreamMsg::RefineProgress { run, step: p.step, total: p.total })
+                };
+                match refine_on_inputs(
+                    set,
+                    &prepared.inputs[..stats.views],
+                    &prepared.transform,
+                    steps,
+                    progress,
+                    &cancel,
+                ) {
+                    Ok(r) => {
+                        let out = outcome(
+                            &prepared,
+                            &r.scene,
+                            ChunkStats { gaussians: r.scene.len(), ..*stats },
+                            Some((r.steps_done, r.cancelled)),
+                        );
+                        current = Some((r.scene, out.stats));
+                        send(StreamMsg::Chunk { run, outcome: Box::new(out) });
+                    }
+                    Err(e) => fail(run, &format!("refine failed: {e:#}")),
+                }
+            }
+        }
+    }
+}
+
+/// Scores `set` (normalised frame) on the held-out views and maps it to the original frame.
+fn outcome(
+    prepared: &PreparedScene,
+    set: &GaussianSet,
+    mut stats: ChunkStats,
+    refined: Option<(usize, bool)>,
+) -> StreamOutcome {
+    let targets: Vec<(Camera, &PreparedView)> =
+        prepared.tests.iter().map(|v| (prepared.transform.camera_to_normalized(&v.camera), v)).collect();
+    let scores = render_and_score(set, &targets);
+    stats.psnr = scores.psnr;
+    stats.ssim = scores.ssim;
+    StreamOutcome { stats, scene: prepared.transform.gaussians_to_original(set), renders: scores.renders, refined }
+}

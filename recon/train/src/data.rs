@@ -1,0 +1,178 @@
+//! Training samples for `ttt-studio train`: procedural scenes rendered by the
+//! CPU rasterizer, or random view subsets of a real posed dataset; cameras
+//! normalised to the mean input camera as at inference.
+
+use crate::lrm::{SurfaceTargets, TrainSample};
+use crate::procedural::{generate, SceneKind};
+use candle_core::{Device, Result, Tensor};
+use image::Rgb32FImage;
+use ttt_datasets::prepare::{Normalization, PreparedView, SceneTransform};
+use ttt_model::ViewCamera;
+use ttt_pipeline::images_tensor;
+use ttt_raster::RenderSettings;
+use ttt_scene::camera::Camera;
+use ttt_scene::demo::SplitMix64;
+use ttt_scene::Resolution;
+
+/// Where samples come from.
+pub enum TrainData {
+    /// Procedural scenes; seed of scene `i` is `seed * 1_000_003 + i`.
+    Procedural { seed: u64 },
+    /// Views of a real dataset, prepared once at the model resolution.
+    Views(Vec<PreparedView>),
+}
+
+/// A procedural view with the geometry it sees: per pixel (row-major) the
+/// expected depth along the camera axis, and the alpha the scene covers it with.
+pub struct ViewGeometry {
+    pub depth: Vec<f32>,
+    pub alpha: Vec<f32>,
+}
+
+/// The procedural scene `index` with `views` views: which kind, the views
+/// rendered, in trajectory order.
+pub fn procedural_views(seed: u64, index: u64, views: usize, resolution: Resolution) -> Vec<PreparedView> {
+    procedural_views_with_geometry(seed, index, views, resolution).into_iter().map(|(v, _)| v).collect()
+}
+
+/// `procedural_views` with each view's geometry (for the point loss).
+pub fn procedural_views_with_geometry(
+    seed: u64,
+    index: u64,
+    views: usize,
+    resolution: Resolution,
+) -> Vec<(PreparedView, ViewGeometry)> {
+    let kind = if index % 3 == 2 { SceneKind::Room } else { SceneKind::Objects };
+    let scene =
+        generate(seed.wrapping_mul(1_000_003).wrapping_add(index), kind, views, resolution.width, resolution.height);
+    scene
+        .cameras
+        .iter()
+        .enumerate()
+        .map(|(i, cam)| {
+            let img = ttt_raster::cpu::render(&scene.gaussians, cam, &RenderSettings::WHITE);
+            let rgb = Rgb32FImage::from_raw(cam.width, cam.height, img.rgb.into_iter().flatten().collect())
+                .expect("image size");
+            (
+                PreparedView { frame: i, image_path: format!("procedural-{index}-{i}").into(), camera: *cam, rgb },
+                ViewGeometry { depth: img.depth, alpha: img.alpha },
+            )
+        })
+        .collect()
+}
+
+/// The surface each input pixel sees, in the decoder's patch-major order and
+/// the normalised frame; see `crate::lrm::point_loss`. Pixels mostly
+/// background (alpha <= 0.5) are unknown.
+fn surface_targets(
+    views: &[(&PreparedView, &ViewGeometry)],
+    t: &SceneTransform,
+    patch: usize,
+) -> Result<SurfaceTargets> {
+    let (mut origins, mut distances, mut known) = (Vec::new(), Vec::new(), Vec::new());
+    for (view, geo) in views {
+        let cam = view.camera;
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        let centre = t.point_to_normalized(cam.center().as_dvec3());
+        let c2w = cam.c2w();
+        for pr in 0..h / patch {
+            for pc in 0..w / patch {
+                for i in 0..patch {
+                    for j in 0..patch {
+                        let (row, col) = (pr * patch + i, pc * patch + j);
+                        let px = row * w + col;
+                        let (z, a) = (geo.depth[px], geo.alpha[px]);
+                        let dir = ttt_scene::camera::pixel_direction(cam.intrinsics, row as f32, col as f32);
+                        let p = t.point_to_normalized(c2w.transform_point3(dir * z).as_dvec3());
+                        let dist = (p - centre).length();
+                        let ok = a > 0.5 && z > 0.0 && dist > 1e-6;
+                        origins.extend_from_slice(&centre.as_vec3().to_array());
+                        distances.push(if ok { dist as f32 } else { 1.0 });
+                        known.push(if ok { 1.0f32 } else { 0.0 });
+                    }
+                }
+            }
+        }
+    }
+    let g = known.len();
+    let dev = Device::Cpu;
+    Ok(SurfaceTargets {
+        origins: Tensor::from_vec(origins, (g, 3), &dev)?,
+        distances: Tensor::from_vec(distances, (g, 1), &dev)?,
+        known: Tensor::from_vec(known, (g, 1), &dev)?,
+    })
+}
+
+/// A sample from `views`: `inputs` (normalised frame) and `targets`; with the
+/// views' geometry (`patch` the model's), the surface the input pixels see.
+pub fn sample_from(
+    views: &[PreparedView],
+    inputs: &[usize],
+    targets: &[usize],
+    geometry: Option<(&[ViewGeometry], usize)>,
+) -> Result<TrainSample> {
+    let input_views: Vec<PreparedView> = inputs.iter().map(|&i| views[i].clone()).collect();
+    let cams: Vec<Camera> = input_views.iter().map(|v| v.camera).collect();
+    let t = SceneTransform::fit(&cams, Normalization::MeanCamera);
+    let cameras: Vec<ViewCamera> = cams.iter().map(|c| ViewCamera::from_camera(&t.camera_to_normalized(c))).collect();
+    let targets = targets
+        .iter()
+        .map(|&i| {
+            Ok((t.camera_to_normalized(&views[i].camera), ttt_pipeline::hwc_tensor(&views[i].rgb, &Device::Cpu)?))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let points = match geometry {
+        Some((geo, patch)) => {
+            Some(surface_targets(&inputs.iter().map(|&i| (&views[i], &geo[i])).collect::<Vec<_>>(), &t, patch)?)
+        }
+        None => None,
+    };
+    Ok(TrainSample { images: images_tensor(&input_views, &Device::Cpu)?, cameras, targets, points })
+}
+
+/// Evenly spread `k` of `0..n`, and the rest.
+pub fn split_even(n: usize, k: usize) -> (Vec<usize>, Vec<usize>) {
+    let inputs: Vec<usize> = (0..k).map(|i| (i * n) / k).collect();
+    let rest = (0..n).filter(|i| !inputs.contains(i)).collect();
+    (inputs, rest)
+}
+
+impl TrainData {
+    /// The sample of `step`: `inputs` input views, `targets` other views (plus
+    /// inputs when none are left); procedural samples carry their surface
+    /// points for a model of patch size `patch`.
+    pub fn sample(
+        &self,
+        step: usize,
+        inputs: usize,
+        targets: usize,
+        resolution: Resolution,
+        patch: usize,
+    ) -> Result<TrainSample> {
+        match self {
+            Self::Procedural { seed } => {
+                let (views, geometry): (Vec<PreparedView>, Vec<ViewGeometry>) =
+                    procedural_views_with_geometry(*seed, step as u64, inputs + targets, resolution)
+                        .into_iter()
+                        .unzip();
+                let (inp, rest) = split_even(views.len(), inputs);
+                sample_from(&views, &inp, &rest, Some((&geometry, patch)))
+            }
+            Self::Views(all) => {
+                let mut rng = SplitMix64::new(step as u64 ^ 0xA5A5);
+                let mut idx: Vec<usize> = (0..all.len()).collect();
+                for i in (1..idx.len()).rev() {
+                    idx.swap(i, (rng.next_u64() % (i as u64 + 1)) as usize);
+                }
+                let k = inputs.min(all.len().saturating_sub(1)).max(1);
+                let mut inp: Vec<usize> = idx[..k].to_vec();
+                inp.sort_unstable();
+                let mut tgt: Vec<usize> = idx[k..(k + targets).min(idx.len())].to_vec();
+                if tgt.is_empty() {
+                    tgt = inp.clone();
+                }
+                sample_from(all, &inp, &tgt, None)
+            }
+        }
+    }
+}

@@ -1,0 +1,136 @@
+//! Training tttLRM end to end: every weight a `Var`, the forward pass
+//! (attention, LaCT updates with their inner loop inside the graph, decoder)
+//! and the rasterizer differentiated by candle's autograd.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{Result, Tensor, Var};
+
+use super::losses::{weighted, LossWeights};
+use super::refine::DifferentiableRenderer;
+use ttt_model::{GaussianTensors, ModelConfig, NsPrecision, SceneViews, Schedule, StateDict, TttLrm, ViewCamera};
+use ttt_scene::camera::Camera;
+
+/// The model's weights as optimisable variables, by official key name.
+pub struct TrainableModel {
+    pub config: ModelConfig,
+    pub vars: BTreeMap<String, Var>,
+}
+
+impl TrainableModel {
+    /// Variables initialised from a state dict (random or loaded).
+    pub fn from_state_dict(mut config: ModelConfig, sd: &StateDict) -> Result<Self> {
+        // Training runs in float32: the bf16 emulation rounds values, which has no gradient.
+        config.ns_precision = NsPrecision::F32;
+        let vars = sd.tensors().iter().map(|(k, t)| Ok((k.clone(), Var::from_tensor(t)?))).collect::<Result<_>>()?;
+        Ok(Self { config, vars })
+    }
+
+    /// The current weights as a state dict (sharing the variables' storage).
+    pub fn state_dict(&self) -> StateDict {
+        let tensors = self.vars.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
+        StateDict::from_tensors(PathBuf::from("<training>"), tensors)
+    }
+
+    /// The model over the variables; its forward is differentiable.
+    pub fn model(&self) -> Result<TttLrm> {
+        TttLrm::from_state_dict(self.config.clone(), &self.state_dict(), &candle_core::Device::Cpu)
+            .map_err(|e| candle_core::Error::Msg(e.to_string()))
+    }
+
+    /// Number of scalar weights.
+    pub fn parameter_count(&self) -> usize {
+        self.vars.values().map(|v| v.elem_count()).sum()
+    }
+
+    /// Writes the weights as `.safetensors` with the official key names.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let tensors: std::collections::HashMap<String, Tensor> =
+            self.vars.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
+        let tmp = path.with_extension("safetensors.tmp");
+        candle_core::safetensors::save(&tensors, &tmp)?;
+        std::fs::rename(&tmp, path)?;
+        Ok(())
+    }
+}
+
+/// The Gaussians as packed `[N, 11 + 3K]` parameters for the rasterizer op (tracked).
+pub fn packed_gaussians(g: &GaussianTensors) -> Result<Tensor> {
+    let n = g.xyz.dim(0)?;
+    let features = g.features.reshape((n, ()))?;
+    Tensor::cat(&[&g.xyz, &g.scaling, &g.rotation, &g.opacity, &features], 1)
+}
+
+/// One training example: input views (normalised frame) and target views to render.
+pub struct TrainSample {
+    /// `[v, 3, H, W]` in [0, 1].
+    pub images: Tensor,
+    pub cameras: Vec<ViewCamera>,
+    /// Cameras and `[H, W, 3]` images the loss compares against.
+    pub targets: Vec<(Camera, Tensor)>,
+    /// Where the scene is known (procedural scenes): the surface each input pixel sees.
+    pub points: Option<SurfaceTargets>,
+}
+
+/// For every input pixel, in the decoder's patch-major order (normalised frame):
+/// its ray origin `[G, 3]`, the distance along the ray to the surface it sees
+/// `[G, 1]`, and 1 where it sees one (0 for background) `[G, 1]`.
+#[derive(Clone, Debug)]
+pub struct SurfaceTargets {
+    pub origins: Tensor,
+    pub distances: Tensor,
+    pub known: Tensor,
+}
+
+/// The point loss: the mean over pixels with known geometry of the L1 error of
+/// the log distance from the camera of the pixel's Gaussian to that of the
+/// surface it sees. The decoder's distance is `sigmoid(x) * max_dist`, so the
+/// log error is about linear in the raw output and bounded where the relative
+/// error is not. An auxiliary signal for the small model (not in the paper):
+/// procedural scenes know their geometry, and the photometric loss alone lets
+/// the model park unneeded Gaussians far away instead of on the surface.
+pub fn point_loss(xyz: &Tensor, t: &SurfaceTargets) -> Result<Tensor> {
+    let count = t.known.sum_all()?.to_scalar::<f32>()?.max(1.0);
+    let dist = (xyz - &t.origins)?.sqr()?.sum_keepdim(1)?.sqrt()?;
+    let err = ((dist + 1e-6)?.log()? - t.distances.log()?)?.abs()?;
+    (err * &t.known)?.sum_all()? / count as f64
+}
+
+/// The loss of one sample: the model's Gaussians rendered at every target,
+/// averaged; virtual views are the input views (the official training setup).
+pub fn sample_loss(
+    model: &TttLrm,
+    sample: &TrainSample,
+    schedule: Schedule,
+    renderer: &dyn DifferentiableRenderer,
+    weights: &LossWeights,
+) -> Result<(Tensor, Vec<Tensor>)> {
+    let v = sample.cameras.len();
+    let virtual_indices: Vec<usize> = (0..v).collect();
+    let scene = SceneViews {
+        images: &sample.images,
+        cameras: &sample.cameras,
+        virtual_cameras: &sample.cameras,
+        virtual_indices: &virtual_indices,
+    };
+    let gaussians = model.forward(&scene, schedule, &mut None)?;
+    let packed = packed_gaussians(&gaussians)?;
+    let mut total: Option<Tensor> = None;
+    let mut renders = Vec::with_capacity(sample.targets.len());
+    for (cam, target) in &sample.targets {
+        let img = renderer.render(&packed, cam, model.config.sh_degree)?;
+        let l = weighted(&img, target, weights)?;
+        total = Some(match total {
+            None => l,
+            Some(t) => (t + l)?,
+        });
+        renders.push(img);
+    }
+    let total = total.ok_or_else(|| candle_core::Error::Msg("a training sample needs target views".into()))?;
+    let mut total = (total / sample.targets.len() as f64)?;
+    if let (Some(targets), true) = (&sample.points, weights.points > 0.0) {
+        total = (total + (point_loss(&gaussians.xyz, targets)? * weights.points as f64)?)?;
+    }
+    Ok((total, renders))
+}

@@ -1,0 +1,293 @@
+//! The backward pass of the CPU rasterizer: gradients of a loss with respect
+//! to every Gaussian parameter, given the loss gradient of each output pixel.
+//!
+//! Two stages, the reverse of the forward:
+//! 1. compositing (per pixel, back to front): gradients of each splat's 2D
+//!    mean, conic, opacity and colour;
+//! 2. projection (per Gaussian): through the conic inverse, the EWA Jacobian
+//!    (with the frustum clamp), the covariance `R S S^T R^T`, the quaternion
+//!    normalisation, the sigmoid, and the SH evaluation including its view
+//!    direction. These are the exact derivatives of the forward code; where
+//!    the forward clamps (alpha at 0.999, colour at 0, the Jacobian's frustum
+//!    limits) the gradient through the clamped value is zero.
+
+use glam::{Mat3, Vec3};
+use rayon::prelude::*;
+use ttt_scene::sh::{eval_sh, sh_basis, sh_basis_grad, sh_coeff_count};
+use ttt_scene::{Camera, GaussianSet};
+
+use super::project::{camera_jacobian, covariance_parts, ProjectedSplat};
+use super::raster::{walk_tile, TileBins};
+use crate::consts::{ALPHA_MAX, EPS_2D, TILE};
+use crate::{Image, RenderSettings};
+
+/// Gradient of the loss with respect to one projected splat.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SplatGrad {
+    pub mean: [f32; 2],
+    pub conic: [f32; 3],
+    pub opacity: f32,
+    pub color: [f32; 3],
+}
+
+/// Renders like `cpu::render` and, given dL/d(rgb) per pixel (row-major, like
+/// `Image::rgb`), returns the image and dL/d(parameters) laid out as a
+/// `GaussianSet` (means, log-scales, raw quaternions, opacity logits, SH).
+pub fn render_backward(
+    set: &GaussianSet,
+    camera: &Camera,
+    settings: &RenderSettings,
+    d_rgb: &[[f32; 3]],
+) -> (Image, GaussianSet) {
+    let splats = super::project_gaussians(set, camera, settings.sh_degree_cap);
+    let image = super::rasterize(&splats, camera.width, camera.height, settings.background);
+    (image, gradients_of(set, &splats, camera, settings, d_rgb))
+}
+
+/// dL/d(parameters) only (the backward of a forward already done).
+pub fn gradients(set: &GaussianSet, camera: &Camera, settings: &RenderSettings, d_rgb: &[[f32; 3]]) -> GaussianSet {
+    let splats = super::project_gaussians(set, camera, settings.sh_degree_cap);
+    gradients_of(set, &splats, camera, settings, d_rgb)
+}
+
+fn gradients_of(
+    set: &GaussianSet,
+    splats: &[Option<ProjectedSplat>],
+    camera: &Camera,
+    settings: &RenderSettings,
+    d_rgb: &[[f32; 3]],
+) -> GaussianSet {
+    let _span =
+        tracing::debug_span!("render_backward", gaussians = set.len(), w = camera.width, h = camera.height).entered();
+    let splat_grads = rasterize_backward(splats, camera.width, camera.height, settings.background, d_rgb);
+    project_backward(set, camera, settings.sh_degree_cap, splats, &splat_grads)
+}
+
+/// Stage 1: per-splat gradients from per-pixel RGB gradients.
+pub fn rasterize_backward(
+    splats: &[Option<ProjectedSplat>],
+    width: u32,
+    height: u32,
+    background: [f32; 3],
+    d_rgb: &[[f32; 3]],
+) -> Vec<SplatGrad> {
+    assert_eq!(d_rgb.len(), (width * height) as usize, "one gradient per pixel");
+    let bins = TileBins::new(splats, width, height);
+    let per_tile: Vec<Vec<(usize, SplatGrad)>> = (0..bins.n_tiles())
+        .into_par_iter()
+        .map(|t| {
+            let idx: Vec<usize> = bins.list(t).filter(|&i| splats[i].is_some()).collect();
+            let list: Vec<ProjectedSplat> = idx.iter().filter_map(|&i| splats[i]).collect();
+            let (ox, oy) = bins.origin(t);
+            let tile = TILE as usize;
+            let mut contribs: Vec<Vec<(u32, f32, f32)>> = vec![Vec::new(); tile * tile];
+            let t_final =
+                walk_tile(&list, ox, oy, width, height, |l, s, alpha, tr| contribs[l].push((s as u32, alpha, tr)));
+            let mut g = vec![SplatGrad::default(); list.len()];
+            for (l, pixel) in contribs.iter().enumerate() {
+                if pixel.is_empty() {
+                    continue;
+                }
+                let (lx, ly) = ((l % tile) as u32, (l / tile) as u32);
+                let (px, py) = (ox + lx, oy + ly);
+                let dpix = d_rgb[(py * width + px) as usize];
+                // S_i = sum_{j > i} c_j a_j T_j + T_N bg, built back to front.
+                let mut suffix = background.map(|b| b * t_final[l]);
+                for &(si, alpha, tr) in pixel.iter().rev() {
+                    let s = &list[si as usize];
+                    let gs = &mut g[si as usize];
+                    let mut d_alpha = 0.0;
+                    for ch in 0..3 {
+                        gs.color[ch] += alpha * tr * dpix[ch];
+                        d_alpha += dpix[ch] * (s.color[ch] * tr - suffix[ch] / (1.0 - alpha));
+                        suffix[ch] += s.color[ch] * alpha * tr;
+                    }
+                    let dx = s.mean[0] - (px as f32 + 0.5);
+                    let dy = s.mean[1] - (py as f32 + 0.5);
+                    let sigma = 0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy) + s.conic[1] * dx * dy;
+                    let vis = (-sigma).exp();
+                    if s.opacity * vis > ALPHA_MAX {
+                        continue; // alpha clamped at 0.999: no gradient through it
+                    }
+                    gs.opacity += d_alpha * vis;
+                    let d_sigma = -d_alpha * s.opacity * vis;
+                    gs.conic[0] += d_sigma * 0.5 * dx * dx;
+                    gs.conic[1] += d_sigma * dx * dy;
+                    gs.conic[2] += d_sigma * 0.5 * dy * dy;
+                    gs.mean[0] += d_sigma * (s.conic[0] * dx + s.conic[1] * dy);
+                    gs.mean[1] += d_sigma * (s.conic[2] * dy + s.conic[1] * dx);
+                }
+            }
+            idx.into_iter().zip(g).collect()
+        })
+        .collect();
+    let mut out = vec![SplatGrad::default(); splats.len()];
+    for (i, g) in per_tile.into_iter().flatten() {
+        let o = &mut out[i];
+        o.mean = [o.mean[0] + g.mean[0], o.mean[1] + g.mean[1]];
+        o.conic = [0, 1, 2].map(|k| o.conic[k] + g.conic[k]);
+        o.opacity += g.opacity;
+        o.color = [0, 1, 2].map(|k| o.color[k] + g.color[k]);
+    }
+    out
+}
+
+fn outer(a: Vec3, b: Vec3) -> Mat3 {
+    Mat3::from_cols(a * b.x, a * b.y, a * b.z)
+}
+
+/// Stage 2: per-Gaussian parameter gradients from per-splat gradients.
+pub fn project_backward(
+    set: &GaussianSet,
+    camera: &Camera,
+    sh_degree_cap: u32,
+    splats: &[Option<ProjectedSplat>],
+    g: &[SplatGrad],
+) -> GaussianSet {
+    let k = set.coeffs_per_channel();
+    let degree = set.sh_degree.min(sh_degree_cap);
+    let w = camera.rotation();
+    let center = camera.center();
+    let per: Vec<([f32; 3], [f32; 3], [f32; 4], f32, Vec<[f32; 3]>)> = (0..set.len())
+        .into_par_iter()
+        .map(|i| match splats[i] {
+            None => ([0.0; 3], [0.0; 3], [0.0; 4], 0.0, vec![[0.0; 3]; k]),
+            Some(_) => gaussian_backward(set, i, camera, w, center, degree, &g[i]),
+        })
+        .collect();
+    let mut out = GaussianSet::empty(set.sh_degree);
+    for (m, s, q, o, sh) in per {
+        out.push(m, s, q, o, &sh);
+    }
+    out
+}
+
+#[allow(clippy::type_complexity)]
+fn gaussian_backward(
+    set: &GaussianSet,
+    i: usize,
+    camera: &Camera,
+    w: Mat3,
+    center: Vec3,
+    degree: u32,
+    g: &SplatGrad,
+) -> ([f32; 3], [f32; 3], [f32; 4], f32, Vec<[f32; 3]>) {
+    let kf = camera.intrinsics;
+    let mean = Vec3::from(set.means[i]);
+    let p = camera.to_camera(mean);
+    let (rot, scale, cov3) = covariance_parts(set.rotation(i), set.scale(i));
+    let cov_cam = w * cov3 * w.transpose();
+    let jac = camera_jacobian(p, camera);
+    let (j0, j1) = (jac.rows[0], jac.rows[1]);
+    let (s0, s1) = (cov_cam * j0, cov_cam * j1);
+    let a = j0.dot(s0) + EPS_2D;
+    let b = j0.dot(s1);
+    let c = j1.dot(s1) + EPS_2D;
+    let det = a * c - b * b;
+    let det2 = det * det;
+
+    // Conic (A, B, C) = (c, -b, a) / det  ->  2D covariance (a, b, c).
+    let [g_a, g_b, g_c] = g.conic;
+    let d_a = g_a * (-c * c / det2) + g_b * (b * c / det2) + g_c * (-b * b / det2);
+    let d_b = g_a * (2.0 * b * c / det2) + g_b * (-1.0 / det - 2.0 * b * b / det2) + g_c * (2.0 * a * b / det2);
+    let d_c = g_a * (-b * b / det2) + g_b * (a * b / det2) + g_c * (-a * a / det2);
+
+    // cov2 = J Sigma_c J^T.
+    let g_cov_cam = outer(j0, j0) * d_a + outer(j0, j1) * d_b + outer(j1, j1) * d_c;
+    let d_j0 = s0 * (2.0 * d_a) + s1 * d_b;
+    let d_j1 = s0 * d_b + s1 * (2.0 * d_c);
+
+    // J(p) and the 2D mean -> camera-space point.
+    let z = p.z;
+    let (fx, fy) = (kf.fx, kf.fy);
+    let (tx, ty) = (jac.t[0], jac.t[1]);
+    let mut dp = Vec3::ZERO;
+    dp.z += d_j0.x * (-fx / (z * z)) + d_j0.z * (2.0 * fx * tx / (z * z * z));
+    dp.z += d_j1.y * (-fy / (z * z)) + d_j1.z * (2.0 * fy * ty / (z * z * z));
+    let d_tx = d_j0.z * (-fx / (z * z));
+    let d_ty = d_j1.z * (-fy / (z * z));
+    if jac.clamped[0] {
+        dp.z += d_tx * tx / z;
+    } else {
+        dp.x += d_tx;
+    }
+    if jac.clamped[1] {
+        dp.z += d_ty * ty / z;
+    } else {
+        dp.y += d_ty;
+    }
+    dp.x += g.mean[0] * fx / z;
+    dp.z += g.mean[0] * (-fx * p.x / (z * z));
+    dp.y += g.mean[1] * fy / z;
+    dp.z += g.mean[1] * (-fy * p.y / (z * z));
+    let mut d_mean = w.transpose() * dp;
+
+    // Sigma_c = W Sigma W^T; Sigma = M M^T with M = R S.
+    let g_sigma = w.transpose() * g_cov_cam * w;
+    let m = rot * Mat3::from_diagonal(scale);
+    let d_m = (g_sigma + g_sigma.transpose()) * m;
+    let mut d_log_scale = [0.0f32; 3];
+    let mut d_r = [[0.0f32; 3]; 3];
+    for col in 0..3 {
+        let (rc, dmc) = (rot.col(col), d_m.col(col));
+        d_log_scale[col] = rc.dot(dmc) * scale[col];
+        for row in 0..3 {
+            d_r[row][col] = dmc[row] * scale[col];
+        }
+    }
+    let d_quat = quaternion_backward(set.rotations[i], &d_r);
+
+    // Opacity through the sigmoid.
+    let o = set.opacity(i);
+    let d_logit = g.opacity * o * (1.0 - o);
+
+    // Colour: SH + 0.5 clamped at 0, in the direction from the camera centre.
+    let v = mean - center;
+    let len = v.length();
+    let mut d_sh = vec![[0.0f32; 3]; set.coeffs_per_channel()];
+    if len > 0.0 {
+        let dir = v / len;
+        let raw = eval_sh(set.sh_of(i), degree, dir.to_array());
+        let d_col: [f32; 3] = [0, 1, 2].map(|ch| if raw[ch] + 0.5 > 0.0 { g.color[ch] } else { 0.0 });
+        let basis = sh_basis(degree, dir.to_array());
+        let basis_grad = sh_basis_grad(degree, dir.to_array());
+        let coeffs = set.sh_of(i);
+        let mut d_dir = Vec3::ZERO;
+        for kk in 0..sh_coeff_count(degree).min(coeffs.len()) {
+            let mut weight = 0.0;
+            for ch in 0..3 {
+                d_sh[kk][ch] = basis[kk] * d_col[ch];
+                weight += coeffs[kk][ch] * d_col[ch];
+            }
+            d_dir += Vec3::from(basis_grad[kk]) * weight;
+        }
+        d_mean += (d_dir - dir * dir.dot(d_dir)) / len;
+    }
+    (d_mean.to_array(), d_log_scale, d_quat, d_logit, d_sh)
+}
+
+/// dL/dq for the raw (w, x, y, z) quaternion from dL/dR, R = R(q / |q|).
+fn quaternion_backward(raw: [f32; 4], d_r: &[[f32; 3]; 3]) -> [f32; 4] {
+    let n = raw.iter().map(|v| v * v).sum::<f32>().sqrt();
+    if !(n > 0.0 && n.is_finite()) {
+        return [0.0; 4];
+    }
+    let [w, x, y, z] = raw.map(|v| v / n);
+    // dR/dw, dR/dx, dR/dy, dR/dz of quat_to_matrix (row-major).
+    let dw = [[0.0, -2.0 * z, 2.0 * y], [2.0 * z, 0.0, -2.0 * x], [-2.0 * y, 2.0 * x, 0.0]];
+    let dx = [[0.0, 2.0 * y, 2.0 * z], [2.0 * y, -4.0 * x, -2.0 * w], [2.0 * z, 2.0 * w, -4.0 * x]];
+    let dy = [[-4.0 * y, 2.0 * x, 2.0 * w], [2.0 * x, 0.0, 2.0 * z], [-2.0 * w, 2.0 * z, -4.0 * y]];
+    let dz = [[-4.0 * z, -2.0 * w, 2.0 * x], [2.0 * w, -4.0 * z, 2.0 * y], [2.0 * x, 2.0 * y, 0.0]];
+    let dot = |m: [[f32; 3]; 3]| {
+        (0..3).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| m[r][c] * d_r[r][c]).sum::<f32>()
+    };
+    let gq = [dot(dw), dot(dx), dot(dy), dot(dz)];
+    let q = [w, x, y, z];
+    let proj: f32 = q.iter().zip(&gq).map(|(a, b)| a * b).sum();
+    // Through the normalisation q / |q|.
+    [0, 1, 2, 3].map(|k| (gq[k] - q[k] * proj) / n)
+}
+
+#[cfg(test)]
+#[path = "backward_tests.rs"]
+mod tests;

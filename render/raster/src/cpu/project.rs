@@ -1,0 +1,134 @@
+//! Projection of 3D Gaussians to screen-space splats (gsplat `fully_fused_projection`).
+
+use glam::{Mat3, Vec3};
+use rayon::prelude::*;
+use ttt_scene::gaussians::quat_to_matrix;
+use ttt_scene::sh::eval_sh;
+use ttt_scene::{Camera, GaussianSet};
+
+use crate::consts::{CLAMP_MARGIN, EPS_2D, FAR_PLANE, NEAR_PLANE};
+
+/// A Gaussian projected to the image.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ProjectedSplat {
+    /// Centre in pixels (x right, y down).
+    pub mean: [f32; 2],
+    /// Inverse 2D covariance, upper triangle (a, b, c) of [[a, b], [b, c]].
+    pub conic: [f32; 3],
+    /// Screen radius in pixels, 3 sigma of the larger axis, rounded up.
+    pub radius: f32,
+    /// View-space depth z.
+    pub depth: f32,
+    /// Activated opacity.
+    pub opacity: f32,
+    /// Colour: SH in the view direction + 0.5, clamped at 0.
+    pub color: [f32; 3],
+    /// Half-size in pixels of the box outside which alpha < 1/255 (so every
+    /// pixel there is skipped): a cheap test before the exponential.
+    pub extent: [f32; 2],
+}
+
+/// Projects every Gaussian; `None` for those culled (behind, degenerate, off-screen).
+pub fn project_gaussians(set: &GaussianSet, camera: &Camera, sh_degree_cap: u32) -> Vec<Option<ProjectedSplat>> {
+    let rot = camera.rotation();
+    let center = camera.center();
+    let degree = set.sh_degree.min(sh_degree_cap);
+    (0..set.len()).into_par_iter().map(|i| project_one(set, i, camera, rot, center, degree)).collect()
+}
+
+/// Rotation matrix, scales and the 3D covariance `R S S^T R^T` from a unit
+/// (w,x,y,z) quaternion and scales.
+pub(crate) fn covariance_parts(quat: [f32; 4], scale: [f32; 3]) -> (Mat3, Vec3, Mat3) {
+    let r = quat_to_matrix(quat);
+    let r = Mat3::from_cols(
+        Vec3::new(r[0][0], r[1][0], r[2][0]),
+        Vec3::new(r[0][1], r[1][1], r[2][1]),
+        Vec3::new(r[0][2], r[1][2], r[2][2]),
+    );
+    let scale = Vec3::from(scale);
+    let m = r * Mat3::from_diagonal(scale);
+    (r, scale, m * m.transpose())
+}
+
+/// The projection's 2x3 Jacobian at camera-space point `p`, with gsplat's
+/// frustum clamp: x/z and y/z limited to the image plus a margin.
+pub(crate) struct Jacobian {
+    /// Rows `(fx/z, 0, -fx tx/z^2)` and `(0, fy/z, -fy ty/z^2)`.
+    pub rows: [Vec3; 2],
+    /// The clamped (tx, ty).
+    pub t: [f32; 2],
+    /// Whether x/z, y/z hit the limits (no gradient flows to x, y then).
+    pub clamped: [bool; 2],
+}
+
+pub(crate) fn camera_jacobian(p: Vec3, camera: &Camera) -> Jacobian {
+    let k = camera.intrinsics;
+    let (w, h) = (camera.width as f32, camera.height as f32);
+    let tan_x = 0.5 * w / k.fx;
+    let tan_y = 0.5 * h / k.fy;
+    let lim_x_pos = (w - k.cx) / k.fx + CLAMP_MARGIN * tan_x;
+    let lim_x_neg = k.cx / k.fx + CLAMP_MARGIN * tan_x;
+    let lim_y_pos = (h - k.cy) / k.fy + CLAMP_MARGIN * tan_y;
+    let lim_y_neg = k.cy / k.fy + CLAMP_MARGIN * tan_y;
+    let z = p.z;
+    let (rx, ry) = (p.x / z, p.y / z);
+    let tx = z * rx.clamp(-lim_x_neg, lim_x_pos);
+    let ty = z * ry.clamp(-lim_y_neg, lim_y_pos);
+    Jacobian {
+        rows: [Vec3::new(k.fx / z, 0.0, -k.fx * tx / (z * z)), Vec3::new(0.0, k.fy / z, -k.fy * ty / (z * z))],
+        t: [tx, ty],
+        clamped: [rx < -lim_x_neg || rx > lim_x_pos, ry < -lim_y_neg || ry > lim_y_pos],
+    }
+}
+
+/// EWA: `J W Sigma W^T J^T` with the clamped Jacobian; returns (a, b, c).
+fn covariance_2d(cov_cam: Mat3, p: Vec3, camera: &Camera) -> [f32; 3] {
+    let [j0, j1] = camera_jacobian(p, camera).rows;
+    let s0 = cov_cam * j0;
+    let s1 = cov_cam * j1;
+    [j0.dot(s0), j0.dot(s1), j1.dot(s1)]
+}
+
+fn project_one(
+    set: &GaussianSet,
+    i: usize,
+    camera: &Camera,
+    rot: Mat3,
+    center: Vec3,
+    degree: u32,
+) -> Option<ProjectedSplat> {
+    let mean = Vec3::from(set.means[i]);
+    let p = camera.to_camera(mean);
+    if !(p.z > NEAR_PLANE && p.z < FAR_PLANE) {
+        return None;
+    }
+    let cov_cam = rot * covariance_parts(set.rotation(i), set.scale(i)).2 * rot.transpose();
+    let [a, b, c] = covariance_2d(cov_cam, p, camera);
+    let (a, c) = (a + EPS_2D, c + EPS_2D);
+    let det = a * c - b * b;
+    if !(det > 0.0) {
+        return None;
+    }
+    let conic = [c / det, -b / det, a / det];
+    let mid = 0.5 * (a + c);
+    let lambda_max = mid + (mid * mid - det).max(0.01).sqrt();
+    let radius = (3.0 * lambda_max.sqrt()).ceil();
+    if !(radius > 0.0) {
+        return None;
+    }
+    let k = camera.intrinsics;
+    let m2 = [k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy];
+    let (w, h) = (camera.width as f32, camera.height as f32);
+    if m2[0] + radius <= 0.0 || m2[0] - radius >= w || m2[1] + radius <= 0.0 || m2[1] - radius >= h {
+        return None;
+    }
+    let opacity = set.opacity(i);
+    let level = (255.0 * opacity).ln();
+    if !(level > 0.0) {
+        return None; // alpha < 1/255 everywhere: never drawn
+    }
+    let extent = [(2.0 * level * a).sqrt(), (2.0 * level * c).sqrt()];
+    let dir = (mean - center).normalize_or_zero();
+    let sh = eval_sh(set.sh_of(i), degree, dir.to_array());
+    Some(ProjectedSplat { mean: m2, conic, radius, depth: p.z, opacity, color: sh.map(|v| (v + 0.5).max(0.0)), extent })
+}

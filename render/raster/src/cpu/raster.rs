@@ -1,0 +1,199 @@
+//! Tile binning and front-to-back compositing (gsplat `rasterize_to_pixels`, classic mode).
+
+use rayon::prelude::*;
+
+use crate::consts::{ALPHA_MAX, ALPHA_MIN, TILE, T_MIN};
+use crate::cpu::ProjectedSplat;
+use crate::Image;
+
+/// The tile rectangle `[x0, x1) x [y0, y1)` a splat touches (gsplat `isect_tiles`).
+pub(crate) fn tile_rect(s: &ProjectedSplat, tiles_x: u32, tiles_y: u32) -> (u32, u32, u32, u32) {
+    let t = TILE as f32;
+    let r = s.radius / t;
+    let (x, y) = (s.mean[0] / t, s.mean[1] / t);
+    let lo = |v: f32, n: u32| ((v - r).floor().max(0.0) as u32).min(n);
+    let hi = |v: f32, n: u32| ((v + r).ceil().max(0.0) as u32).min(n);
+    (lo(x, tiles_x), hi(x, tiles_x), lo(y, tiles_y), hi(y, tiles_y))
+}
+
+/// The splat-tile intersections sorted by (tile, depth) and where each tile's run starts.
+pub(crate) struct TileBins {
+    pub tiles_x: u32,
+    pub tiles_y: u32,
+    /// (tile << 32 | depth bits, splat index), sorted.
+    pub isect: Vec<(u64, u32)>,
+    /// `isect[starts[t]..starts[t + 1]]` is tile t's front-to-back list.
+    pub starts: Vec<usize>,
+}
+
+impl TileBins {
+    /// Bins splats into 16x16 tiles; the splat index breaks depth ties so the order is deterministic.
+    pub fn new(splats: &[Option<ProjectedSplat>], width: u32, height: u32) -> Self {
+        let tiles_x = width.div_ceil(TILE);
+        let tiles_y = height.div_ceil(TILE);
+        let n_tiles = (tiles_x * tiles_y) as usize;
+        let mut isect: Vec<(u64, u32)> = splats
+            .par_iter()
+            .enumerate()
+            .flat_map_iter(|(i, s)| {
+                let s = s.as_ref();
+                let (x0, x1, y0, y1) = s.map(|s| tile_rect(s, tiles_x, tiles_y)).unwrap_or((0, 0, 0, 0));
+                let depth_bits = s.map(|s| s.depth.to_bits()).unwrap_or(0) as u64;
+                (y0..y1).flat_map(move |ty| {
+                    (x0..x1).map(move |tx| (((ty * tiles_x + tx) as u64) << 32 | depth_bits, i as u32))
+                })
+            })
+            .collect();
+        isect.par_sort_unstable();
+        let mut starts = vec![0usize; n_tiles + 1];
+        for &(key, _) in &isect {
+            starts[(key >> 32) as usize + 1] += 1;
+        }
+        for t in 0..n_tiles {
+            starts[t + 1] += starts[t];
+        }
+        Self { tiles_x, tiles_y, isect, starts }
+    }
+
+    pub fn n_tiles(&self) -> usize {
+        (self.tiles_x * self.tiles_y) as usize
+    }
+
+    /// Pixel origin of tile `t`.
+    pub fn origin(&self, t: usize) -> (u32, u32) {
+        ((t as u32 % self.tiles_x) * TILE, (t as u32 / self.tiles_x) * TILE)
+    }
+
+    /// Splat indices of tile `t`, front to back.
+    pub fn list(&self, t: usize) -> impl Iterator<Item = usize> + '_ {
+        self.isect[self.starts[t]..self.starts[t + 1]].iter().map(|&(_, i)| i as usize)
+    }
+}
+
+/// Composites projected splats into an image of `width` x `height` over `background`.
+pub fn rasterize(splats: &[Option<ProjectedSplat>], width: u32, height: u32, background: [f32; 3]) -> Image {
+    let bins = TileBins::new(splats, width, height);
+    let tiles: Vec<TileOut> = (0..bins.n_tiles())
+        .into_par_iter()
+        .map(|t| {
+            let list: Vec<ProjectedSplat> = bins.list(t).filter_map(|i| splats[i]).collect();
+            let (ox, oy) = bins.origin(t);
+            composite_tile(&list, ox, oy, width, height)
+        })
+        .collect();
+
+    let n = (width * height) as usize;
+    let mut img = Image { width, height, rgb: vec![[0.0; 3]; n], alpha: vec![0.0; n], depth: vec![0.0; n] };
+    for (t, tile) in tiles.iter().enumerate() {
+        let (ox, oy) = bins.origin(t);
+        for ly in 0..TILE {
+            for lx in 0..TILE {
+                let (x, y) = (ox + lx, oy + ly);
+                if x >= width || y >= height {
+                    continue;
+                }
+                let l = (ly * TILE + lx) as usize;
+                let p = (y * width + x) as usize;
+                let tr = tile.transmittance[l];
+                img.rgb[p] = [0, 1, 2].map(|c| tile.color[l][c] + tr * background[c]);
+                img.alpha[p] = 1.0 - tr;
+                img.depth[p] = if tr < 1.0 { tile.depth[l] / (1.0 - tr) } else { 0.0 };
+            }
+        }
+    }
+    img
+}
+
+struct TileOut {
+    color: Vec<[f32; 3]>,
+    transmittance: Vec<f32>,
+    depth: Vec<f32>,
+}
+
+/// Front-to-back compositing of one tile's depth-sorted splats.
+fn composite_tile(list: &[ProjectedSplat], ox: u32, oy: u32, width: u32, height: u32) -> TileOut {
+    let m = (TILE * TILE) as usize;
+    let mut color = vec![[0.0f32; 3]; m];
+    let mut depth = vec![0.0f32; m];
+    let transmittance = walk_tile(list, ox, oy, width, height, |l, s, alpha, tr| {
+        let vis = alpha * tr;
+        for ch in 0..3 {
+            color[l][ch] += list[s].color[ch] * vis;
+        }
+        depth[l] += list[s].depth * vis;
+    });
+    TileOut { color, transmittance, depth }
+}
+
+/// Walks one tile's depth-sorted splats front to back, calling
+/// `visit(pixel, splat, alpha, transmittance before)` for every contribution
+/// gsplat's classic loop makes, and returns each pixel's final transmittance.
+///
+/// Splat-major: each splat visits only the pixels of the tile inside its
+/// alpha >= 1/255 box (plus a pixel of margin), so large splats cost what
+/// they cover, not the whole tile. Every pixel still sees the splats in depth
+/// order with the same tests as gsplat's per-pixel loop, so the result is the same.
+pub(crate) fn walk_tile(
+    list: &[ProjectedSplat],
+    ox: u32,
+    oy: u32,
+    width: u32,
+    height: u32,
+    mut visit: impl FnMut(usize, usize, f32, f32),
+) -> Vec<f32> {
+    let t = TILE as usize;
+    let m = t * t;
+    let mut transmittance = vec![1.0f32; m];
+    let mut done = vec![false; m];
+    // Pixels outside the image count as done.
+    let (w_in, h_in) = ((width - ox).min(TILE) as usize, (height - oy).min(TILE) as usize);
+    for ly in 0..t {
+        for lx in 0..t {
+            done[ly * t + lx] = lx >= w_in || ly >= h_in;
+        }
+    }
+    let mut remaining = w_in * h_in;
+    let (fx0, fy0) = (ox as f32, oy as f32);
+    for (si, s) in list.iter().enumerate() {
+        if remaining == 0 {
+            break;
+        }
+        // Local pixel range whose centres can lie inside the extent box.
+        let lo = |c: f32, e: f32, o: f32| ((c - e - 0.5 - o).floor().max(0.0) as usize).min(t);
+        let hi = |c: f32, e: f32, o: f32, n: usize| (((c + e - 0.5 - o).ceil() + 1.0).max(0.0) as usize).min(n);
+        let (x0, x1) = (lo(s.mean[0], s.extent[0], fx0), hi(s.mean[0], s.extent[0], fx0, w_in));
+        let (y0, y1) = (lo(s.mean[1], s.extent[1], fy0), hi(s.mean[1], s.extent[1], fy0, h_in));
+        for ly in y0..y1 {
+            let py = fy0 + ly as f32 + 0.5;
+            let dy = s.mean[1] - py;
+            if dy.abs() > s.extent[1] {
+                continue;
+            }
+            for lx in x0..x1 {
+                let l = ly * t + lx;
+                if done[l] {
+                    continue;
+                }
+                let dx = s.mean[0] - (fx0 + lx as f32 + 0.5);
+                if dx.abs() > s.extent[0] {
+                    continue;
+                }
+                let sigma = 0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy) + s.conic[1] * dx * dy;
+                let alpha = ALPHA_MAX.min(s.opacity * (-sigma).exp());
+                if sigma < 0.0 || alpha < ALPHA_MIN {
+                    continue;
+                }
+                let tr = transmittance[l];
+                let next_t = tr * (1.0 - alpha);
+                if next_t <= T_MIN {
+                    done[l] = true;
+                    remaining -= 1;
+                    continue;
+                }
+                visit(l, si, alpha, tr);
+                transmittance[l] = next_t;
+            }
+        }
+    }
+    transmittance
+}

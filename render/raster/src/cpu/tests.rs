@@ -1,0 +1,55 @@
+use glam::Vec3;
+use ttt_scene::demo::random_scene;
+use ttt_scene::{Camera, GaussianSet};
+
+use super::*;
+
+fn camera() -> Camera {
+    Camera::look_at(70, 45, 1.0, Vec3::new(0.5, -1.0, -7.0), Vec3::ZERO, Vec3::NEG_Y)
+}
+
+const BG: RenderSettings = RenderSettings { background: [0.2, 0.4, 0.9], sh_degree_cap: 3 };
+
+#[test]
+fn no_gaussians_gives_the_background() {
+    let img = render(&GaussianSet::empty(0), &camera(), &BG);
+    assert!(img.rgb.iter().all(|c| *c == BG.background));
+    assert!(img.alpha.iter().all(|a| *a == 0.0));
+}
+
+#[test]
+fn culled_gaussians_change_nothing() {
+    let set = random_scene(300, 2, 1);
+    let base = render(&set, &camera(), &BG);
+    assert!(base.alpha.iter().any(|a| *a > 0.5), "the test scene must cover pixels");
+    let mut more = set.clone();
+    let cam = camera();
+    let behind = cam.center() - (Vec3::ZERO - cam.center()).normalize() * 2.0;
+    let sh = vec![[1.0f32; 3]; more.coeffs_per_channel()];
+    for (i, p) in [behind, behind + Vec3::X, Vec3::new(200.0, 0.0, 0.0), Vec3::new(0.0, -150.0, 1.0)].iter().enumerate()
+    {
+        more.push(p.to_array(), [0.3f32.ln(); 3], [1.0, 0.1 * i as f32, 0.0, 0.0], 5.0, &sh);
+    }
+    assert_eq!(render(&more, &cam, &BG), base);
+}
+
+#[test]
+fn output_is_deterministic() {
+    let set = random_scene(2000, 3, 2);
+    assert_eq!(render(&set, &camera(), &BG), render(&set, &camera(), &BG));
+}
+
+#[test]
+fn opaque_splat_hides_what_is_behind() {
+    let mut set = GaussianSet::empty(0);
+    let red = [ttt_scene::sh::rgb_to_sh_dc(1.0), ttt_scene::sh::rgb_to_sh_dc(0.0), ttt_scene::sh::rgb_to_sh_dc(0.0)];
+    let green = [red[1], red[0], red[1]];
+    // Far green first in the list, near red second: depth order must win.
+    set.push([0.0, 0.0, 2.0], [1.0f32.ln(); 3], [1.0, 0.0, 0.0, 0.0], 10.0, &[green]);
+    set.push([0.0, 0.0, 0.0], [1.0f32.ln(); 3], [1.0, 0.0, 0.0, 0.0], 10.0, &[red]);
+    let img = render(&set, &camera(), &BG);
+    let centre = img.rgb[(22 * 70 + 35) as usize];
+    assert!(centre[0] > 0.99 && centre[1] < 0.01, "{centre:?}");
+    let d = img.depth[(22 * 70 + 35) as usize];
+    assert!((d - 7.0).abs() < 0.2, "expected depth {d}");
+}

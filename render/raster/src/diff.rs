@@ -1,0 +1,111 @@
+//! The CPU rasterizer as a candle operation with a backward pass, so renders
+//! compose with autograd: `render_packed(params, camera, settings, degree)`
+//! takes the `[N, 11 + 3K]` packed Gaussians of `crate::packed`
+//! and returns the `[H, W, 3]` image over the background.
+
+use crate::packed::{pack_floats, packed_width, unpack_floats};
+use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
+use ttt_scene::Camera;
+
+use crate::RenderSettings;
+
+/// The rasterizer of one camera as a candle op.
+pub struct RasterizeOp {
+    pub camera: Camera,
+    pub settings: RenderSettings,
+    pub sh_degree: u32,
+}
+
+impl RasterizeOp {
+    fn scene(&self, data: &[f32]) -> ttt_scene::GaussianSet {
+        unpack_floats(data, self.sh_degree)
+    }
+}
+
+fn floats(t: &Tensor) -> Result<Vec<f32>> {
+    t.flatten_all()?.to_vec1::<f32>()
+}
+
+impl CustomOp1 for RasterizeOp {
+    fn name(&self) -> &'static str {
+        "gaussian-rasterize"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let width = packed_width(self.sh_degree);
+        let dims = layout.shape().dims();
+        if dims.len() != 2 || dims[1] != width {
+            candle_core::bail!("rasterize expects [N, {width}] packed Gaussians, got {dims:?}");
+        }
+        let data = match storage {
+            CpuStorage::F32(v) => v,
+            _ => candle_core::bail!("rasterize expects float32 parameters"),
+        };
+        let data = match layout.contiguous_offsets() {
+            Some((a, b)) => &data[a..b],
+            None => candle_core::bail!("rasterize expects contiguous parameters"),
+        };
+        let img = crate::cpu::render(&self.scene(data), &self.camera, &self.settings);
+        let out: Vec<f32> = img.rgb.into_iter().flatten().collect();
+        Ok((CpuStorage::F32(out), Shape::from((self.camera.height as usize, self.camera.width as usize, 3))))
+    }
+
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        let set = self.scene(&floats(arg)?);
+        let d_rgb: Vec<[f32; 3]> = floats(grad_res)?.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+        let grads = crate::cpu::backward::gradients(&set, &self.camera, &self.settings, &d_rgb);
+        Ok(Some(Tensor::from_vec(pack_floats(&grads), arg.dims(), arg.device())?))
+    }
+}
+
+/// A rasterizer that renders packed parameters (`train::packed` layout) to a
+/// `[H, W, 3]` image and propagates gradients back to them.
+pub trait DifferentiableRenderer: Sync {
+    fn render(&self, packed: &Tensor, camera: &Camera, sh_degree: u32) -> Result<Tensor>;
+}
+
+/// Renders packed Gaussians `[N, 11 + 3K]` to `[H, W, 3]`, differentiably.
+pub fn render_packed(params: &Tensor, camera: &Camera, settings: &RenderSettings, sh_degree: u32) -> Result<Tensor> {
+    params.contiguous()?.apply_op1(RasterizeOp { camera: *camera, settings: *settings, sh_degree })
+}
+
+/// The CPU rasterizer for `ttt_train::refine`.
+pub struct CpuDiffRenderer {
+    pub settings: RenderSettings,
+}
+
+impl DifferentiableRenderer for CpuDiffRenderer {
+    fn render(&self, packed: &Tensor, camera: &Camera, sh_degree: u32) -> Result<Tensor> {
+        render_packed(packed, camera, &self.settings, sh_degree)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    #[test]
+    fn op_matches_the_rasterizer_and_autograd_reaches_every_group() {
+        let set = ttt_scene::demo::demo_scene(200);
+        let cam = Camera::look_at(40, 30, 0.9, glam::Vec3::new(0.0, -0.5, -3.5), glam::Vec3::ZERO, glam::Vec3::NEG_Y);
+        let settings = RenderSettings::WHITE;
+        let packed = crate::packed::pack(&set, &Device::Cpu).unwrap();
+        // Split into groups and concatenate, as refinement does: gradients must reach each part.
+        let parts: Vec<Var> = [(0, 3), (3, 6), (6, 10), (10, 11), (11, packed.dim(1).unwrap())]
+            .iter()
+            .map(|&(a, b)| Var::from_tensor(&packed.narrow(1, a, b - a).unwrap().contiguous().unwrap()).unwrap())
+            .collect();
+        let cat = Tensor::cat(&parts.iter().map(|v| v.as_tensor()).collect::<Vec<_>>(), 1).unwrap();
+        let img = render_packed(&cat, &cam, &settings, set.sh_degree).unwrap();
+        let direct = crate::cpu::render(&set, &cam, &settings);
+        let ours: Vec<f32> = img.flatten_all().unwrap().to_vec1().unwrap();
+        assert_eq!(ours, direct.rgb.iter().flatten().copied().collect::<Vec<_>>());
+        let grads = img.sqr().unwrap().mean_all().unwrap().backward().unwrap();
+        for (i, v) in parts.iter().enumerate() {
+            let g = grads.get(v).unwrap_or_else(|| panic!("group {i} got no gradient"));
+            let max = g.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+            assert!(max > 0.0, "group {i} has an all-zero gradient");
+        }
+    }
+}

@@ -1,0 +1,61 @@
+//! Gaussian parameters as one `[N, 11 + 3K]` float tensor, the layout the
+//! differentiable rasterizer takes: mean (3) | log-scale (3) | quaternion
+//! w x y z (4) | opacity logit (1) | SH `[coeff][rgb]` (3K).
+
+use candle_core::{Device, Result, Tensor};
+
+use ttt_scene::gaussians::GaussianSet;
+use ttt_scene::sh::sh_coeff_count;
+
+/// Columns per Gaussian for an SH degree.
+pub fn packed_width(sh_degree: u32) -> usize {
+    11 + 3 * sh_coeff_count(sh_degree)
+}
+
+/// Row-major packed floats of a set.
+pub fn pack_floats(set: &GaussianSet) -> Vec<f32> {
+    let k = set.coeffs_per_channel();
+    let mut out = Vec::with_capacity(set.len() * packed_width(set.sh_degree));
+    for i in 0..set.len() {
+        out.extend(set.means[i]);
+        out.extend(set.log_scales[i]);
+        out.extend(set.rotations[i]);
+        out.push(set.opacity_logits[i]);
+        out.extend(set.sh[i * k..(i + 1) * k].iter().flatten());
+    }
+    out
+}
+
+/// The set as a `[N, 11 + 3K]` tensor.
+pub fn pack(set: &GaussianSet, device: &Device) -> Result<Tensor> {
+    Tensor::from_vec(pack_floats(set), (set.len(), packed_width(set.sh_degree)), device)
+}
+
+/// A set from packed row-major floats.
+pub fn unpack_floats(data: &[f32], sh_degree: u32) -> GaussianSet {
+    let width = packed_width(sh_degree);
+    let mut set = GaussianSet::empty(sh_degree);
+    for r in data.chunks_exact(width) {
+        let sh: Vec<[f32; 3]> = r[11..].chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+        set.push([r[0], r[1], r[2]], [r[3], r[4], r[5]], [r[6], r[7], r[8], r[9]], r[10], &sh);
+    }
+    set
+}
+
+/// A set from a `[N, 11 + 3K]` tensor.
+pub fn unpack(t: &Tensor, sh_degree: u32) -> Result<GaussianSet> {
+    Ok(unpack_floats(&t.flatten_all()?.to_vec1::<f32>()?, sh_degree))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pack_unpack_is_lossless() {
+        let set = ttt_scene::demo::demo_scene(20);
+        let t = pack(&set, &Device::Cpu).unwrap();
+        assert_eq!(t.dims(), &[20, packed_width(set.sh_degree)]);
+        assert_eq!(unpack(&t, set.sh_degree).unwrap(), set);
+    }
+}
