@@ -48,7 +48,7 @@ fn the_distorted_model_is_read_with_its_parameters_and_flagged() {
     assert_eq!(ds.frames.len(), 23);
     for f in &ds.frames {
         let d = f.distortion.as_ref().expect("SIMPLE_RADIAL has a distortion parameter");
-        assert_eq!(d.model, "SIMPLE_RADIAL");
+        assert_eq!(d.model.name(), "SIMPLE_RADIAL");
         assert_eq!(d.params.len(), 1);
         assert!((-0.23..=0.14).contains(&d.params[0]), "{}", d.params[0]);
         assert_eq!((f.camera.width, f.camera.height), (3031, 2006));

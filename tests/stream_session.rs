@@ -107,17 +107,7 @@ fn merge_policies() {
         assert_eq!(second.gaussians, 2 * hw);
         assert_eq!((first.chunk, second.chunk, second.views_pushed), (1, 2, 3));
         let head = s.gaussians().unwrap().xyz.narrow(0, 0, hw).unwrap();
-        let moved = (head - after_first)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
-        moved
+        (head - after_first).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
     };
     assert_eq!(run(MergePolicy::PredictMerge), 0.0, "Predict&Merge keeps the earlier Gaussians");
     assert!(run(MergePolicy::Regenerate) > 1e-4, "regenerate re-decodes the earlier views from the new state");

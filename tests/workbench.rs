@@ -147,12 +147,9 @@ fn refine_reports_progress_and_cancels_and_snapping_looks_through_a_view() {
     wait_idle(&mut h);
     let (refined, steps) = h.state().workbench().series().refined.expect("refine reports its scores");
     assert_eq!(steps, 8);
-    assert!(refined.psnr.is_some());
-    eprintln!(
-        "held-out PSNR {:.2} -> {:.2} dB after {steps} refine steps",
-        before.psnr.unwrap(),
-        refined.psnr.unwrap()
-    );
+    let (p0, p1) = (before.psnr.unwrap(), refined.psnr.expect("refine scores the held-out views"));
+    eprintln!("held-out PSNR {p0:.2} -> {p1:.2} dB after {steps} refine steps");
+    assert!(p1 > p0, "refine must raise the held-out PSNR: {p0:.2} -> {p1:.2} dB");
     assert_eq!(h.state().scene().map(|s| s.len()), Some(refined.gaussians));
 
     // A long refine stops at Cancel and keeps the steps done.

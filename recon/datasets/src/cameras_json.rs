@@ -56,11 +56,17 @@ pub fn read_cameras_json(path: &Path) -> Result<Vec<CameraFrame>, CamerasError> 
 
 /// Parses `opencv_cameras.json` text; `path` is used in error messages.
 pub fn parse_cameras_json(text: &str, path: &Path) -> Result<Vec<CameraFrame>, CamerasError> {
-    let raw: RawFile = serde_json::from_str(text).map_err(|error| CamerasError::Json { path: path.into(), error })?;
-    if raw.frames.is_empty() {
+    // Either `{"frames": [...]}` or the bare list of frames that LaCT's GSO renders ship.
+    let frames = if text.trim_start().starts_with('[') {
+        serde_json::from_str::<Vec<RawFrame>>(text)
+    } else {
+        serde_json::from_str::<RawFile>(text).map(|raw| raw.frames)
+    }
+    .map_err(|error| CamerasError::Json { path: path.into(), error })?;
+    if frames.is_empty() {
         return Err(CamerasError::NoFrames { path: path.into() });
     }
-    raw.frames
+    frames
         .into_iter()
         .enumerate()
         .map(|(i, f)| {
@@ -134,6 +140,18 @@ mod tests {
         assert!(e.contains("frame 0") && e.contains("determinant"), "{e}");
         let zero_f = ONE.replace("\"fx\":50", "\"fx\":0");
         assert!(parse_cameras_json(&zero_f, p).unwrap_err().to_string().contains("intrinsics"));
+    }
+
+    #[test]
+    fn a_bare_list_of_frames_reads_like_the_frames_object() {
+        let p = Path::new("c.json");
+        let list = ONE.trim_start_matches(r#"{"frames":"#).trim_end_matches('}');
+        assert!(list.starts_with('[') && list.ends_with(']'), "{list}");
+        assert_eq!(parse_cameras_json(list, p).unwrap(), parse_cameras_json(ONE, p).unwrap());
+        let e = parse_cameras_json("[]", p).unwrap_err().to_string();
+        assert!(e.contains("no frames"), "{e}");
+        let e = parse_cameras_json("[{\"w\": 3}]", p).unwrap_err().to_string();
+        assert!(e.contains("line 1"), "{e}");
     }
 
     #[test]

@@ -56,6 +56,11 @@ pub fn composite_on_white(img: &DynamicImage) -> Rgb32FImage {
     out
 }
 
+/// An image in [0, 1] as 8-bit RGB (clamped and rounded), to write as PNG.
+pub fn to_rgb8(img: &Rgb32FImage) -> RgbImage {
+    RgbImage::from_fn(img.width(), img.height(), |x, y| image::Rgb(img.get_pixel(x, y).0.map(unit_to_u8)))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -126,9 +131,4 @@ mod tests {
         assert!(e.contains("broken.jpg"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
-}
-
-/// An image in [0, 1] as 8-bit RGB (clamped and rounded), to write as PNG.
-pub fn to_rgb8(img: &Rgb32FImage) -> RgbImage {
-    RgbImage::from_fn(img.width(), img.height(), |x, y| image::Rgb(img.get_pixel(x, y).0.map(unit_to_u8)))
 }

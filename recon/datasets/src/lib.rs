@@ -8,6 +8,7 @@
 
 pub mod cameras_json;
 pub mod colmap;
+pub mod distortion;
 pub mod image_file;
 pub mod opencv;
 pub mod prepare;
@@ -17,14 +18,7 @@ use std::path::{Path, PathBuf};
 
 use ttt_scene::camera::Camera;
 
-/// Lens distortion a camera model carries but the pinhole pipeline ignores.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Distortion {
-    /// The model's name in its source format (e.g. COLMAP's `SIMPLE_RADIAL`).
-    pub model: String,
-    /// The distortion parameters only (focal and principal point are in the camera).
-    pub params: Vec<f64>,
-}
+pub use distortion::{Distortion, LensModel};
 
 /// Which split a dataset file put a frame in, when it says.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -40,7 +34,7 @@ pub struct DatasetFrame {
     pub image_path: PathBuf,
     /// Pinhole camera; `width` x `height` is the image size the camera was calibrated at.
     pub camera: Camera,
-    /// Set when the source camera model has distortion (it is ignored, not undone).
+    /// Set when the source camera model has distortion: the image is undistorted to the pinhole `camera` on load.
     pub distortion: Option<Distortion>,
     /// Declared split (transforms_train/test.json), if any.
     pub split: Option<Split>,
@@ -82,31 +76,34 @@ pub struct Dataset {
     pub frames: Vec<DatasetFrame>,
     /// Sparse points, where the format has them (COLMAP).
     pub points: Vec<ScenePoint>,
+    /// What the reader did that the user should know (frames skipped, a split chosen).
+    pub notes: Vec<String>,
 }
 
 impl Dataset {
-    /// One line per distorted camera model found, for the user.
+    /// The reader's notes, then one line per distorted camera model found, for the user.
     pub fn warnings(&self) -> Vec<String> {
+        let mut out = self.notes.clone();
         let distorted: Vec<&DatasetFrame> = self.frames.iter().filter(|f| f.distortion.is_some()).collect();
-        match distorted.first() {
-            None => Vec::new(),
-            Some(first) => {
-                let d = first.distortion.as_ref().map(|d| d.model.as_str()).unwrap_or_default();
-                vec![format!(
-                    "{}: {} of {} cameras have lens distortion (model {d}); the pipeline treats them as pinhole, so expect \
-                     misalignment. Undistort the images first (e.g. colmap image_undistorter) for exact results.",
-                    self.source.display(),
-                    distorted.len(),
-                    self.frames.len()
-                )]
-            }
+        if let Some(first) = distorted.first() {
+            let d = first.distortion.as_ref().map(|d| d.model.name()).unwrap_or_default();
+            out.push(format!(
+                "{}: {} of {} cameras have lens distortion (model {d}); their images are undistorted to pinhole \
+                 (same focal length and principal point) as they load",
+                self.source.display(),
+                distorted.len(),
+                self.frames.len()
+            ));
         }
+        out
     }
 }
 
 /// Why a dataset could not be read: always names the file and what is wrong.
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
+    #[error("{}: no such file or folder", path.display())]
+    NotFound { path: PathBuf },
     #[error("{}: {error}", path.display())]
     Io { path: PathBuf, error: std::io::Error },
     /// The file exists but its content is not what the format says.
@@ -131,6 +128,9 @@ impl DatasetError {
 
 /// Detects the format of `dir` (or a camera file given directly).
 pub fn detect_format(dir: &Path) -> Result<(DatasetFormat, PathBuf), DatasetError> {
+    if !dir.exists() {
+        return Err(DatasetError::NotFound { path: dir.into() });
+    }
     if dir.is_file() {
         let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or_default();
         return match name {

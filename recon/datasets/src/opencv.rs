@@ -21,7 +21,13 @@ pub fn read(path: &Path) -> Result<Dataset, DatasetError> {
             Ok(DatasetFrame { image_path: dir.join(rel), camera: f.camera, distortion: None, split: None })
         })
         .collect::<Result<Vec<_>, DatasetError>>()?;
-    Ok(Dataset { format: DatasetFormat::OpencvCameras, source: path.into(), frames, points: Vec::new() })
+    Ok(Dataset {
+        format: DatasetFormat::OpencvCameras,
+        source: path.into(),
+        frames,
+        points: Vec::new(),
+        notes: Vec::new(),
+    })
 }
 
 /// `CamerasError` messages start with the path; `DatasetError` adds it again.

@@ -144,3 +144,86 @@ fn colmap_text_errors_give_the_line() {
     assert!(e.contains("cameras.bin") && (e.contains("truncated") || e.contains("too short")), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A transforms.json frame at `z` with its own size and focal.
+fn posed(p: &str, z: f64) -> String {
+    format!(
+        r#"{{"file_path": "{p}", "fl_x": 7, "fl_y": 7, "w": 8, "h": 6,
+        "transform_matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,{z}],[0,0,0,1]]}}"#
+    )
+}
+
+#[test]
+fn transforms_frames_without_images_are_skipped_with_a_note() {
+    let dir = scratch("absent");
+    png(&dir.join("images/0.png"), 8, 6);
+    png(&dir.join("images/2.png"), 8, 6);
+    let frames: Vec<String> = (0..4).map(|i| posed(&format!("images/{i}.png"), 2.0 + i as f64)).collect();
+    std::fs::write(dir.join("transforms.json"), format!(r#"{{"frames": [{}]}}"#, frames.join(","))).unwrap();
+    let ds = open_dataset(&dir).unwrap();
+    assert_eq!(ds.frames.len(), 2);
+    assert!(ds.frames[1].image_path.ends_with("images/2.png"));
+    let w = ds.warnings();
+    assert_eq!(w.len(), 1, "{w:?}");
+    assert!(w[0].contains("skipped 2 of 4 frames") && w[0].contains("1.png"), "{}", w[0]);
+    // With no image at all, the first missing one is named.
+    std::fs::remove_dir_all(dir.join("images")).unwrap();
+    let e = err(&dir);
+    assert!(e.contains("0.png") && e.contains("missing"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_declared_split_beside_transforms_json_is_used() {
+    let dir = scratch("declared");
+    for n in ["a", "b", "c"] {
+        png(&dir.join(format!("{n}.png")), 8, 6);
+    }
+    let all = [posed("a.png", 2.0), posed("b.png", 3.0), posed("c.png", 4.0)].join(",");
+    std::fs::write(dir.join("transforms.json"), format!(r#"{{"frames": [{all}]}}"#)).unwrap();
+    std::fs::write(
+        dir.join("transforms_train.json"),
+        format!(r#"{{"frames": [{}, {}]}}"#, posed("a.png", 2.0), posed("c.png", 4.0)),
+    )
+    .unwrap();
+    std::fs::write(dir.join("transforms_test.json"), format!(r#"{{"frames": [{}]}}"#, posed("b.png", 3.0))).unwrap();
+    for given in [dir.clone(), dir.join("transforms.json")] {
+        let ds = open_dataset(&given).unwrap();
+        let splits: Vec<_> =
+            ds.frames.iter().map(|f| (f.image_path.file_name().unwrap().to_owned(), f.split)).collect();
+        assert_eq!(
+            splits,
+            [
+                ("a.png".into(), Some(Split::Train)),
+                ("c.png".into(), Some(Split::Train)),
+                ("b.png".into(), Some(Split::Test))
+            ]
+        );
+        assert!(ds.warnings().iter().any(|w| w.contains("declared")), "{:?}", ds.warnings());
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_path_that_does_not_exist_is_reported_as_missing() {
+    let e = err(Path::new("/no/such/dataset/here"));
+    assert!(e.contains("/no/such/dataset/here") && e.contains("no such file or folder"), "{e}");
+}
+
+#[test]
+fn colmap_distorted_cameras_are_undistorted_as_they_load() {
+    let dir = scratch("colmap-distorted");
+    std::fs::create_dir_all(dir.join("sparse/0")).unwrap();
+    png(&dir.join("images/a.png"), 16, 12);
+    std::fs::write(dir.join("sparse/0/cameras.txt"), "1 OPENCV 16 12 20 21 8 6 0.1 0.01 0.001 0.002\n").unwrap();
+    std::fs::write(dir.join("sparse/0/images.txt"), "1 1 0 0 0 0 0 3 1 a.png\n\n").unwrap();
+    std::fs::write(dir.join("sparse/0/points3D.txt"), "").unwrap();
+    let ds = open_dataset(&dir).unwrap();
+    let d = ds.frames[0].distortion.as_ref().expect("OPENCV carries distortion");
+    assert_eq!((d.model, d.params.as_slice()), (LensModel::Opencv, [0.1, 0.01, 0.001, 0.002].as_slice()));
+    assert!(ds.warnings()[0].contains("undistorted"), "{:?}", ds.warnings());
+    let view = prepare::load_view(&ds.frames[0], 0, ttt_scene::Resolution::new(16, 12)).unwrap();
+    // A uniform photo stays uniform where it covers the pinhole image; the centre pixel is covered.
+    assert_eq!(view.rgb.get_pixel(8, 6).0.map(|v| (v * 255.0).round() as u8), [10, 20, 30]);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -9,24 +9,60 @@ use std::path::{Path, PathBuf};
 use glam::DMat4;
 use serde_json::{Map, Value};
 
-use super::{camera_from_c2w, image_file, Dataset, DatasetError, DatasetFormat, DatasetFrame, Distortion, Split};
+use super::{
+    camera_from_c2w, image_file, Dataset, DatasetError, DatasetFormat, DatasetFrame, Distortion, LensModel, Split,
+};
 
 /// Reads a transforms file; for `transforms_train.json`, its test (and val) siblings too.
+/// A `transforms.json` with a `transforms_train.json` beside it gives way to
+/// the declared split. Frames whose image is absent are skipped with a note
+/// (instant-ngp's own fox sample lists 67 frames and ships 50 images).
 pub fn read(path: &Path) -> Result<Dataset, DatasetError> {
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+    let mut notes = Vec::new();
+    let train = path.with_file_name("transforms_train.json");
+    let (path, name) = if name == "transforms.json" && train.is_file() {
+        notes.push(format!(
+            "{}: using the split declared by transforms_train.json and transforms_test.json beside it",
+            path.display()
+        ));
+        (train.as_path(), "transforms_train.json")
+    } else {
+        (path, name)
+    };
     let mut frames = Vec::new();
+    let mut skipped = Vec::new();
+    let mut listed = 0;
+    let mut add = |p: &Path, split| -> Result<(), DatasetError> {
+        let (f, s, n) = read_file(p, split)?;
+        frames.extend(f);
+        skipped.extend(s);
+        listed += n;
+        Ok(())
+    };
     if name == "transforms_train.json" {
-        frames.extend(read_file(path, Some(Split::Train))?);
+        add(path, Some(Split::Train))?;
         for (sibling, split) in [("transforms_val.json", Split::Train), ("transforms_test.json", Split::Test)] {
             let p = path.with_file_name(sibling);
             if p.is_file() {
-                frames.extend(read_file(&p, Some(split))?);
+                add(&p, Some(split))?;
             }
         }
     } else {
-        frames.extend(read_file(path, None)?);
+        add(path, None)?;
     }
-    Ok(Dataset { format: DatasetFormat::Transforms, source: path.into(), frames, points: Vec::new() })
+    if let Some(first) = skipped.first() {
+        if frames.is_empty() {
+            return Err(DatasetError::MissingImage { image: first.clone(), listed_in: path.into() });
+        }
+        notes.push(format!(
+            "{}: skipped {} of {listed} frames whose images are missing (the first: {})",
+            path.display(),
+            skipped.len(),
+            first.display()
+        ));
+    }
+    Ok(Dataset { format: DatasetFormat::Transforms, source: path.into(), frames, points: Vec::new(), notes })
 }
 
 /// Keys whose per-frame value overrides the file's global one.
@@ -41,7 +77,8 @@ fn number(frame: &Map<String, Value>, global: &Map<String, Value>, key: &str) ->
     }
 }
 
-fn read_file(path: &Path, split: Option<Split>) -> Result<Vec<DatasetFrame>, DatasetError> {
+/// The frames of one file whose images exist, the images that do not, and how many frames it lists.
+fn read_file(path: &Path, split: Option<Split>) -> Result<(Vec<DatasetFrame>, Vec<PathBuf>, usize), DatasetError> {
     let text = std::fs::read_to_string(path).map_err(|error| DatasetError::Io { path: path.into(), error })?;
     let root: Value =
         serde_json::from_str(&text).map_err(|e| DatasetError::malformed(path, format!("not valid JSON ({e})")))?;
@@ -54,23 +91,25 @@ fn read_file(path: &Path, split: Option<Split>) -> Result<Vec<DatasetFrame>, Dat
         return Err(DatasetError::malformed(path, "the file has no frames"));
     }
     let dir = path.parent().unwrap_or(Path::new("."));
-    frames
-        .iter()
-        .enumerate()
-        .map(|(i, f)| {
-            let f =
-                f.as_object().ok_or_else(|| DatasetError::malformed(path, format!("frame {i}: expected an object")))?;
-            read_frame(f, global, dir, path)
-                .map_err(|m| match m {
-                    FrameProblem::Message(m) => DatasetError::malformed(path, format!("frame {i}: {m}")),
-                    FrameProblem::Dataset(e) => e,
-                })
-                .map(|mut fr| {
-                    fr.split = split;
-                    fr
-                })
-        })
-        .collect()
+    let mut present = Vec::with_capacity(frames.len());
+    let mut missing = Vec::new();
+    for (i, f) in frames.iter().enumerate() {
+        let f = f.as_object().ok_or_else(|| DatasetError::malformed(path, format!("frame {i}: expected an object")))?;
+        if let Some(rel) = f.get("file_path").and_then(Value::as_str) {
+            let image = resolve_image(dir, rel);
+            if !image.is_file() {
+                missing.push(image);
+                continue;
+            }
+        }
+        let mut frame = read_frame(f, global, dir, path).map_err(|m| match m {
+            FrameProblem::Message(m) => DatasetError::malformed(path, format!("frame {i}: {m}")),
+            FrameProblem::Dataset(e) => e,
+        })?;
+        frame.split = split;
+        present.push(frame);
+    }
+    Ok((present, missing, frames.len()))
 }
 
 enum FrameProblem {
@@ -167,6 +206,14 @@ fn distortion(f: &Map<String, Value>, global: &Map<String, Value>) -> Result<Opt
     if params.iter().all(|v| *v == 0.0) {
         return Ok(None);
     }
-    let model = lookup(f, global, "camera_model").and_then(Value::as_str).unwrap_or("OPENCV").to_string();
-    Ok(Some(Distortion { model: format!("{model} (k1 k2 k3 k4 p1 p2)"), params }))
+    match lookup(f, global, "camera_model").and_then(Value::as_str).unwrap_or("OPENCV") {
+        "OPENCV" | "PERSPECTIVE" => Ok(Some(Distortion { model: LensModel::NerfstudioOpencv, params })),
+        // nerfstudio's fisheye keeps k1..k4 on the angle; p1, p2 are unused.
+        "OPENCV_FISHEYE" | "FISHEYE" => {
+            Ok(Some(Distortion { model: LensModel::OpencvFisheye, params: params[..4].to_vec() }))
+        }
+        other => {
+            Err(format!("camera_model \"{other}\" with distortion keys is not supported (OPENCV or OPENCV_FISHEYE)"))
+        }
+    }
 }

@@ -133,7 +133,7 @@ pub fn encode_glb(set: &GaussianSet) -> Result<Vec<u8>, GlbProblem> {
     );
     let primitive = json::mesh::Primitive {
         attributes: Default::default(),
-        extensions: Some(json::extensions::mesh::Primitive { others: ext, ..Default::default() }),
+        extensions: Some(json::extensions::mesh::Primitive { others: ext }),
         extras: Default::default(),
         indices: None,
         material: None,

@@ -35,6 +35,8 @@ pub enum SceneFileError {
     Io { path: PathBuf, error: std::io::Error },
     #[error("{}: {message}", path.display())]
     Format { path: PathBuf, message: String },
+    #[error("{}: no such file", path.display())]
+    NotFound { path: PathBuf },
     #[error("{}: unknown scene format (use .ply, .glb or .splat)", path.display())]
     UnknownExtension { path: PathBuf },
 }
@@ -47,6 +49,9 @@ impl SceneFileError {
 
 /// Reads a scene in any supported format.
 pub fn read_scene(path: &Path) -> Result<GaussianSet, SceneFileError> {
+    if !path.exists() {
+        return Err(SceneFileError::NotFound { path: path.into() });
+    }
     let format = SceneFormat::from_path(path)?;
     let _span = tracing::info_span!("read_scene", path = %path.display()).entered();
     if format == SceneFormat::Ply {

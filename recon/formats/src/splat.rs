@@ -37,7 +37,7 @@ pub fn parse_splat(bytes: &[u8]) -> Result<GaussianSet, String> {
     if bytes.is_empty() {
         return Err("the file is empty".into());
     }
-    if bytes.len() % RECORD != 0 {
+    if !bytes.len().is_multiple_of(RECORD) {
         return Err(format!("{} bytes is not a whole number of {RECORD}-byte splats", bytes.len()));
     }
     let mut set = GaussianSet::empty(0);

@@ -257,10 +257,10 @@ impl ModelConfig {
         pos(self.lact_head_dim, "LaCT head_dim")?;
         pos(self.lact_inter_multi, "LaCT inter_multi")?;
         pos(self.miniupdate_views, "miniupdate_views")?;
-        if self.d % self.attn_head_dim != 0 {
+        if !self.d.is_multiple_of(self.attn_head_dim) {
             return Err(format!("d = {} is not a multiple of the attention head_dim {}", self.d, self.attn_head_dim));
         }
-        if self.d % self.lact_head_dim != 0 {
+        if !self.d.is_multiple_of(self.lact_head_dim) {
             return Err(format!("d = {} is not a multiple of the LaCT head_dim {}", self.d, self.lact_head_dim));
         }
         if self.sh_degree > 3 {

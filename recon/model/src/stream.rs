@@ -74,7 +74,7 @@ impl StreamSession {
     /// A session for images of `height` x `width`.
     pub fn new(model: Arc<TttLrm>, height: usize, width: usize, policy: MergePolicy, mode: StreamMode) -> Result<Self> {
         let p = model.config.patch;
-        if height % p != 0 || width % p != 0 || height == 0 || width == 0 {
+        if !height.is_multiple_of(p) || !width.is_multiple_of(p) || height == 0 || width == 0 {
             candle_core::bail!("image size {height}x{width} is not a positive multiple of the patch size {p}");
         }
         let states = model.initial_states()?;

@@ -68,11 +68,9 @@ fn surfel(set: &mut GaussianSet, p: Vec3, normal: Vec3, tangent: f32, rgb: Vec3,
     if sh.len() >= 4 {
         // Band 1 brightens the side facing the normal: view-dependent colour.
         // Basis index 1 is -y, 2 is z, 3 is -x; a viewer along -n sees dir = -n.
-        for c in 0..3 {
-            sh[1][c] = sheen * normal.y;
-            sh[2][c] = -sheen * normal.z;
-            sh[3][c] = sheen * normal.x;
-        }
+        sh[1] = [sheen * normal.y; 3];
+        sh[2] = [-sheen * normal.z; 3];
+        sh[3] = [sheen * normal.x; 3];
     }
     set.push(p.to_array(), [tangent.ln(), tangent.ln(), (0.25 * tangent).ln()], quat_z_to(normal), logit(0.92), &sh);
 }

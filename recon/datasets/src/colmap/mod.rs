@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use glam::{DMat3, DMat4, DQuat, DVec3};
 
-use super::{camera_from_c2w, Dataset, DatasetError, DatasetFormat, DatasetFrame, Distortion, ScenePoint};
+use super::{camera_from_c2w, Dataset, DatasetError, DatasetFormat, DatasetFrame, Distortion, LensModel, ScenePoint};
 
 /// A camera of `cameras.bin` / `cameras.txt`.
 #[derive(Clone, Debug, PartialEq)]
@@ -88,6 +88,22 @@ impl CameraModel {
         )
     }
 
+    /// The lens model of a model with distortion; `None` for the pinhole ones.
+    pub fn lens(self) -> Option<LensModel> {
+        Some(match self {
+            Self::SimplePinhole | Self::Pinhole => return None,
+            Self::SimpleRadial => LensModel::SimpleRadial,
+            Self::Radial => LensModel::Radial,
+            Self::Opencv => LensModel::Opencv,
+            Self::OpencvFisheye => LensModel::OpencvFisheye,
+            Self::FullOpencv => LensModel::FullOpencv,
+            Self::Fov => LensModel::Fov,
+            Self::SimpleRadialFisheye => LensModel::SimpleRadialFisheye,
+            Self::RadialFisheye => LensModel::RadialFisheye,
+            Self::ThinPrismFisheye => LensModel::ThinPrismFisheye,
+        })
+    }
+
     /// (fx, fy, cx, cy) and the remaining distortion parameters.
     pub fn split_params(self, p: &[f64]) -> ([f64; 4], &[f64]) {
         if self.single_focal() {
@@ -156,7 +172,7 @@ pub fn read(model: &Path, images_dir: &Path) -> Result<Dataset, DatasetError> {
         .collect::<Result<Vec<_>, _>>()?;
     frames.sort_by(|a, b| a.image_path.cmp(&b.image_path));
     let format = if binary { DatasetFormat::ColmapBinary } else { DatasetFormat::ColmapText };
-    Ok(Dataset { format, source: model.into(), frames, points })
+    Ok(Dataset { format, source: model.into(), frames, points, notes: Vec::new() })
 }
 
 fn frame(im: &ColmapImage, cameras: &[ColmapCamera], images_dir: &Path) -> Result<DatasetFrame, String> {
@@ -183,8 +199,7 @@ fn frame(im: &ColmapImage, cameras: &[ColmapCamera], images_dir: &Path) -> Resul
     let width = u32::try_from(cam.width).map_err(|_| format!("camera width {} is too large", cam.width))?;
     let height = u32::try_from(cam.height).map_err(|_| format!("camera height {} is too large", cam.height))?;
     let camera = camera_from_c2w(width, height, k, w2c.inverse())?;
-    let distortion =
-        (!rest.is_empty()).then(|| Distortion { model: cam.model.name().to_string(), params: rest.to_vec() });
+    let distortion = cam.model.lens().map(|model| Distortion { model, params: rest.to_vec() });
     Ok(DatasetFrame { image_path: images_dir.join(&im.name), camera, distortion, split: None })
 }
 

@@ -86,7 +86,10 @@ pub enum PrepareError {
 
 /// Loads one frame at the target size (cover, centre crop).
 pub fn load_view(frame: &DatasetFrame, index: usize, target: Resolution) -> Result<PreparedView, DatasetError> {
-    let img = image_file::load_rgb(&frame.image_path)?;
+    let mut img = image_file::load_rgb(&frame.image_path)?;
+    if let Some(d) = &frame.distortion {
+        img = crate::distortion::undistort_image(&img, &frame.camera.intrinsics, d);
+    }
     let plan = CropPlan::cover(img.dimensions(), (target.width, target.height));
     Ok(PreparedView {
         frame: index,

@@ -160,6 +160,7 @@ fn reads_tttlrm_uchar_normals_and_padded_rest() {
 }
 
 #[test]
+#[allow(clippy::same_item_push)] // one face record after another, each a count then indices
 fn skips_elements_before_the_vertices() {
     let set = random_scene(4, 0, 6);
     let mut body = Vec::new();
