@@ -12,6 +12,7 @@ pub mod metrics;
 pub mod resolution;
 pub mod sh;
 pub mod sh_rotation;
+pub mod similarity;
 
 pub use camera::{Camera, Intrinsics};
 pub use gaussians::GaussianSet;

@@ -7,6 +7,7 @@ use glam::{DMat3, DMat4, DQuat, DVec3};
 
 use ttt_scene::camera::Camera;
 use ttt_scene::gaussians::GaussianSet;
+use ttt_scene::similarity::Similarity;
 
 /// Which frame the scene is normalised to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -75,22 +76,12 @@ impl SceneTransform {
     /// scales multiplied by `scale`, rotations and SH rotated by the frame.
     pub fn gaussians_to_original(&self, set: &GaussianSet) -> GaussianSet {
         let rot = DMat3::from_mat4(self.frame);
-        let q = DQuat::from_mat3(&rot).normalize();
-        let ln_s = self.scale.ln() as f32;
-        let mut out = set.clone();
-        for m in &mut out.means {
-            *m = self.point_to_original(DVec3::new(m[0] as f64, m[1] as f64, m[2] as f64)).as_vec3().to_array();
-        }
-        for s in &mut out.log_scales {
-            *s = s.map(|v| v + ln_s);
-        }
-        for r in &mut out.rotations {
-            // Stored (w, x, y, z), raw: rotate without normalising (keeps the norm).
-            let g = q * DQuat::from_xyzw(r[1] as f64, r[2] as f64, r[3] as f64, r[0] as f64);
-            *r = [g.w as f32, g.x as f32, g.y as f32, g.z as f32];
-        }
-        ttt_scene::sh_rotation::rotate_sh(&mut out.sh, out.sh_degree, rot.as_mat3());
-        out
+        let similarity = Similarity {
+            rotation: DQuat::from_mat3(&rot).normalize(),
+            scale: self.scale,
+            translation: self.frame.w_axis.truncate(),
+        };
+        similarity.apply(set)
     }
 }
 
