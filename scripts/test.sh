@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
 # The test suite: installs the system packages the GPU and snapshot tests
-# need (lavapipe), then runs every test of the workspace.
+# need (lavapipe), checks formatting and lints (warnings denied), then runs
+# every test of the workspace.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup-system.sh
 # Vulkan/EGL loaders complain without a runtime dir on headless machines.
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp/xdg-runtime-$(id -u)}"
 mkdir -p -m 0700 "$XDG_RUNTIME_DIR"
+cargo fmt --all --check
+cargo clippy --workspace --all-targets --locked -- -D warnings
 cargo test --workspace --locked
