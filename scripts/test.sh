@@ -8,6 +8,9 @@ bash scripts/setup-system.sh
 # Vulkan/EGL loaders complain without a runtime dir on headless machines.
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp/xdg-runtime-$(id -u)}"
 mkdir -p -m 0700 "$XDG_RUNTIME_DIR"
+if [[ ! -d ../shared/data ]]; then
+  echo "test.sh: ../shared/data is not beside the checkout: the tests on the real capture pass without running (each says why with -- --nocapture)" >&2
+fi
 cargo fmt --all --check
 cargo clippy --workspace --all-targets --locked -- -D warnings
 cargo test --workspace --locked

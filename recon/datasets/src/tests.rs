@@ -227,3 +227,28 @@ fn colmap_distorted_cameras_are_undistorted_as_they_load() {
     assert_eq!(view.rgb.get_pixel(8, 6).0.map(|v| (v * 255.0).round() as u8), [10, 20, 30]);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_cancelled_preparation_stops_with_cancelled() {
+    let dir = scratch("cancel");
+    let frames: Vec<String> = (0..3)
+        .map(|i| {
+            png(&dir.join(format!("{i}.png")), 8, 6);
+            posed(&format!("{i}.png"), 2.0 + i as f64)
+        })
+        .collect();
+    std::fs::write(dir.join("transforms.json"), format!(r#"{{"frames": [{}]}}"#, frames.join(","))).unwrap();
+    let ds = open_dataset(&dir).unwrap();
+    let opts =
+        prepare::PrepareOptions { resolution: ttt_scene::Resolution::new(8, 6), holdout: false, ..Default::default() };
+    let cancel = std::sync::atomic::AtomicBool::new(true);
+    let loaded = std::sync::atomic::AtomicUsize::new(0);
+    let progress = |_: usize, _: usize| {
+        loaded.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    };
+    assert!(matches!(prepare::prepare_until(&ds, &opts, &progress, &cancel), Err(prepare::PrepareError::Cancelled)));
+    assert_eq!(loaded.load(std::sync::atomic::Ordering::Relaxed), 0, "no image is loaded once cancelled");
+    cancel.store(false, std::sync::atomic::Ordering::Relaxed);
+    assert_eq!(prepare::prepare_until(&ds, &opts, &progress, &cancel).unwrap().inputs.len(), 3);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
