@@ -11,7 +11,9 @@ use egui_kittest::kittest::{NodeT, Queryable};
 use egui_kittest::Harness;
 use snapshot_support::{harness_sized, options, wait_for_load, wait_until};
 use ttt_model::MergePolicy;
+use ttt_process::models::ModelChoice;
 use ttt_studio::{StudioApp, StudioOptions};
+use ttt_ui::stream_controls::StreamAction;
 
 /// Large enough for the side panel, the plots panel and the thumbnail strip.
 const SIZE: [f32; 2] = [1400.0, 900.0];
@@ -49,6 +51,52 @@ fn wait_idle(h: &mut Harness<'static, StudioApp>) {
 
 fn views_done(h: &Harness<'static, StudioApp>) -> usize {
     h.state().workbench().status().views_done
+}
+
+/// Switching to Feed-forward while the set is still being prepared restarts
+/// the run before the open is answered; the window must still finish
+/// loading (it used to wait on "Loading..." forever) and stream feed-forward.
+#[test]
+fn toggling_feed_forward_while_the_set_is_prepared_still_opens_it() {
+    let scene = PathBuf::from("../assets/scenes/procedural-objects");
+    let mut h = harness_sized(StudioOptions { open: Some(scene), hide_frame_time: true, ..Default::default() }, SIZE);
+    assert!(h.state().is_loading());
+    h.state_mut().workbench_mut().settings.streaming = false;
+    h.state_mut().workbench_mut().act(StreamAction::Restart);
+    wait_for_load(&mut h);
+    assert!(h.state().error().is_none(), "{:?}", h.state().error());
+    click(&mut h, "Step");
+    wait_idle(&mut h);
+    assert_eq!(views_done(&h), INPUTS, "the restart's feed-forward setting applies: every view in one chunk");
+}
+
+/// The same set opened with a checkpoint that fails to load, then reopened
+/// with the bundled model before that failure is folded in: the failure of
+/// the superseded worker must not show (it used to, and stayed up after the
+/// new worker opened the set). The channel-level test in stream_process.rs
+/// pins the ordering; this one checks what the window ends with.
+#[test]
+fn a_superseded_failure_leaves_no_error_once_the_set_opens() {
+    let dir = std::env::temp_dir().join(format!("ttt-workbench-badckpt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let weights = dir.join("model.safetensors");
+    std::fs::write(&weights, b"not a checkpoint").unwrap();
+    std::fs::write(dir.join("config.json"), b"{}").unwrap();
+    let scene = PathBuf::from("../assets/scenes/procedural-objects");
+    let mut h = harness_sized(StudioOptions { hide_frame_time: true, ..Default::default() }, SIZE);
+    h.state_mut().workbench_mut().set_model(ModelChoice::Checkpoint { weights, config: None });
+    h.state_mut().open(scene.clone());
+    h.state_mut().workbench_mut().set_model(ModelChoice::Bundled);
+    h.state_mut().open(scene);
+    wait_for_load(&mut h);
+    // Let every reply of the first worker arrive and be folded in.
+    for _ in 0..30 {
+        h.step();
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    assert!(h.state().error().is_none(), "stale error: {:?}", h.state().error());
+    assert!(h.state().workbench().status().open);
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]

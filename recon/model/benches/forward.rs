@@ -114,7 +114,7 @@ fn main() {
         );
         rows.push(serde_json::json!({"config": name, "ms_median": secs * 1e3, "tokens": tokens, "tokens_per_s": tokens as f64 / secs, "gflop": f / 1e9, "gflops": f / secs / 1e9, "share_of_gemm": f / secs / 1e9 / gemm, "peak_rss_mib": peak}));
     }
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let out = root.join(arg("--out").unwrap_or_else(|| "target/bench-forward.json".into()));
     let doc = serde_json::json!({"gemm_gflops": gemm, "runs": runs, "threads": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1), "results": rows});
     std::fs::write(&out, serde_json::to_string_pretty(&doc).unwrap()).unwrap();

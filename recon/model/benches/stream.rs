@@ -70,7 +70,7 @@ fn main() -> candle_core::Result<()> {
     report.insert("setup".into(), serde_json::json!({ "views": views, "chunk": chunk, "runs": runs, "width": w, "height": h, "model": "d64, 4 layers, random init" }));
     if let Some(out) = arg("--out") {
         // Relative to the workspace root, like the other benches (cargo runs benches in the package folder).
-        let out = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(out);
+        let out = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(out);
         std::fs::write(&out, serde_json::to_string_pretty(&serde_json::Value::Object(report)).unwrap_or_default())
             .map_err(candle_core::Error::wrap)?;
         println!("wrote {}", out.display());

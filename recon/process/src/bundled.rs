@@ -6,9 +6,9 @@
 //! The model loads straight from the embedded bytes. Where a folder on disk
 //! is needed (the workbench opens image sets by path; `model-card` appends to
 //! a checkpoint folder), the embedded files are written once into the user's
-//! cache (`$XDG_CACHE_HOME`, else `~/.cache`, else the temp folder), under a
-//! name that carries a hash of the contents, so a newer binary never reuses
-//! an older copy. The copy is written beside its final name and renamed into
+//! cache (`$XDG_CACHE_HOME`, else `~/.cache`, else the temp folder), inside a
+//! folder whose name carries a hash of the contents, so a newer binary never
+//! reuses an older copy. The copy is written beside its final name and renamed into
 //! place, so a crash never leaves half a folder to be reused.
 
 use std::collections::HashMap;
@@ -100,9 +100,10 @@ fn content_hash(files: &[(&str, &[u8])]) -> u64 {
     h
 }
 
-/// Writes `files` (paths under `prefix`) into a cache folder named `name-<hash>` unless it is there.
+/// Writes `files` (paths under `prefix`) into the cache folder `name-<hash>/name` unless it is there.
 fn materialize(name: &str, files: &[(&str, &[u8])], prefix: &str) -> Result<PathBuf> {
-    let dir = cache_root().join(format!("{name}-{:016x}", content_hash(files)));
+    // <cache>/<hash>/<name>: the folder keeps its own name (the window shows it).
+    let dir = cache_root().join(format!("{name}-{:016x}", content_hash(files))).join(name);
     if dir.is_dir() {
         return Ok(dir);
     }
@@ -138,7 +139,8 @@ mod tests {
     #[test]
     fn the_scene_copy_is_a_complete_dataset_named_by_its_contents() {
         let dir = scene_dir().unwrap();
-        assert!(dir.file_name().unwrap().to_string_lossy().starts_with("procedural-objects-"));
+        assert_eq!(dir.file_name().unwrap(), "procedural-objects");
+        assert!(dir.parent().unwrap().file_name().unwrap().to_string_lossy().starts_with("procedural-objects-"));
         for (path, bytes) in SCENE {
             let on_disk = std::fs::read(dir.join(path.strip_prefix("scenes/procedural-objects/").unwrap())).unwrap();
             assert_eq!(&on_disk, bytes, "{path}");

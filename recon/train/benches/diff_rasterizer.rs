@@ -43,7 +43,7 @@ fn scene(n: usize) -> GaussianSet {
 }
 
 fn main() {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let out = root.join(arg("--out").unwrap_or_else(|| "target/bench-diff-rasterizer.json".into()));
     let runs: usize = arg("--runs").and_then(|s| s.parse().ok()).unwrap_or(5);
     let sizes: Vec<usize> = arg("--sizes")

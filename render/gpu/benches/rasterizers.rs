@@ -33,7 +33,7 @@ fn camera(frame: usize) -> Camera {
 
 fn main() {
     // Cargo runs benches in the package folder; paths are taken from the workspace root.
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let out = root.join(arg("--out").unwrap_or_else(|| "target/bench-rasterizers.json".into()));
     let runs: usize = arg("--runs").and_then(|s| s.parse().ok()).unwrap_or(7);
     let sizes: Vec<usize> = arg("--sizes")
