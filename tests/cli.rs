@@ -52,6 +52,28 @@ fn render_writes_a_png_of_the_frame_size_on_both_backends() {
     assert!(images[0].pixels().filter(|p| p.0 != [255, 255, 255]).count() > 1000);
     let max = images[0].as_raw().iter().zip(images[1].as_raw()).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
     assert!(max <= 2, "cpu and gpu PNGs differ by {max}/255");
+    // Every scene format renders: the same scene as .glb and as .splat (8-bit colour).
+    for ext in ["glb", "splat"] {
+        let scene = dir.join(format!("demo.{ext}"));
+        assert!(studio(&["convert", demo().to_str().unwrap(), scene.to_str().unwrap()]).status.success());
+        let out = dir.join(format!("{ext}.png"));
+        let o = studio(&[
+            "render",
+            "--scene",
+            scene.to_str().unwrap(),
+            "--cameras",
+            cams.to_str().unwrap(),
+            "--background",
+            "1,1,1",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{ext}: {}", stderr(&o));
+        let img = image::open(&out).unwrap().to_rgb8();
+        let max = images[0].as_raw().iter().zip(img.as_raw()).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
+        let bound = if ext == "glb" { 2 } else { 40 };
+        assert!(max <= bound, "the {ext} render differs from the PLY's by {max}/255");
+    }
     // --width alone keeps the aspect ratio.
     let out = dir.join("wide.png");
     let o = studio(&[

@@ -1,6 +1,6 @@
 //! Running the `ttt-studio` binary as a user would, for the CLI tests.
 //! (Each CLI test binary includes this file and uses part of it.)
-#![allow(dead_code)]
+#![allow(dead_code, unused_imports)]
 
 use std::path::PathBuf;
 use std::process::{Command, Output};
@@ -10,24 +10,9 @@ pub fn studio(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_ttt-studio")).args(args).output().expect("running ttt-studio")
 }
 
-/// A reference fixture committed in `tests/fixtures`.
-pub fn fixture(rel: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures").join(rel)
-}
-
-/// A real capture under `../shared/data`, or `None` (saying the test is skipped and why) when it is not there.
-pub fn shared_data(rel: &str) -> Option<PathBuf> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data").join(rel);
-    if path.exists() {
-        Some(path)
-    } else {
-        eprintln!(
-            "skipped: {} is not there (the real capture lives beside the checkout in ../shared/data; CI has it)",
-            path.display()
-        );
-        None
-    }
-}
+#[path = "paths.rs"]
+mod paths;
+pub use paths::{fixture, shared_data};
 
 /// A fresh scratch folder.
 pub fn scratch(name: &str) -> PathBuf {
