@@ -83,6 +83,8 @@ impl StudioApp {
     /// camera file) in the streaming workbench, in the background.
     pub fn open(&mut self, path: PathBuf) {
         tracing::info!(path = %path.display(), "opening");
+        // Checked here, not left to the readers (which say the same): a path that cannot
+        // open must not close the scene or stream on screen first.
         if !path.exists() {
             self.error = Some(format!("{}: no such file or folder", path.display()));
             return;

@@ -44,8 +44,6 @@ pub(crate) enum WorkbenchEvent {
 pub struct Workbench {
     /// The worker of the open set and the run ids that count.
     client: StreamClient<WorkerMsg>,
-    /// The image set being opened or open.
-    opening: Option<PathBuf>,
     /// The opened set, once prepared.
     pub(crate) scene: Option<Box<StreamScene>>,
     pub(crate) textures: Option<Textures>,
@@ -82,7 +80,6 @@ impl Workbench {
     pub fn new(tx: Sender<WorkerMsg>) -> Self {
         Self {
             client: StreamClient::new(tx),
-            opening: None,
             scene: None,
             textures: None,
             settings: StreamSettings::default(),
@@ -112,7 +109,6 @@ impl Workbench {
     pub fn open(&mut self, input: PathBuf) {
         self.close();
         self.last_input = Some(input.clone());
-        self.opening = Some(input.clone());
         self.client.open(input, self.model.clone(), self.settings);
     }
 
@@ -122,7 +118,6 @@ impl Workbench {
         self.cancel.store(true, Ordering::Relaxed);
         self.cancel = Arc::new(AtomicBool::new(false));
         self.client.close();
-        self.opening = None;
         self.scene = None;
         self.textures = None;
         self.series = RunSeries::default();
@@ -267,12 +262,9 @@ impl Workbench {
     pub(crate) fn handle(&mut self, msg: StreamMsg, ctx: &egui::Context) -> Option<WorkbenchEvent> {
         match self.client.accept(msg)? {
             StreamMsg::Progress { stage, fraction, .. } => {
-                Some(WorkbenchEvent::Progress { input: self.opening.clone()?, stage, fraction })
+                Some(WorkbenchEvent::Progress { input: self.last_input.clone()?, stage, fraction })
             }
-            StreamMsg::OpenFailed { input, error, .. } => {
-                self.opening = None;
-                Some(WorkbenchEvent::OpenFailed { input, error })
-            }
+            StreamMsg::OpenFailed { input, error, .. } => Some(WorkbenchEvent::OpenFailed { input, error }),
             StreamMsg::Restarted { .. } => None,
             StreamMsg::Opened { scene, .. } => {
                 // A model configured with the selective update starts with it on.

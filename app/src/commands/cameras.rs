@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use ttt_datasets::cameras_json::write_cameras_json;
 
-use super::support::{existing_parent, open};
+use super::support::open;
 
 /// Write the cameras of any supported dataset as opencv_cameras.json (original world frame).
 #[derive(clap::Args, Debug)]
@@ -37,4 +37,10 @@ impl CamerasArgs {
         eprintln!("wrote {} ({} frames from {})", self.out.display(), frames.len(), dataset.format);
         Ok(())
     }
+}
+
+/// The folder `out` will be written into, which must exist.
+fn existing_parent(out: &Path) -> Result<PathBuf> {
+    let dir = out.parent().map(|p| if p.as_os_str().is_empty() { Path::new(".") } else { p }).unwrap_or(Path::new("."));
+    std::fs::canonicalize(dir).map_err(|_| anyhow::anyhow!("{}: the output folder does not exist", dir.display()))
 }

@@ -1,7 +1,7 @@
 //! What several subcommands share: the progress bar, opening a dataset,
 //! scoring held-out views (with PNGs), and refining with a progress bar.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
@@ -80,9 +80,15 @@ pub fn score(scene: &GaussianSet, views: &[PreparedView], renders: Option<&Path>
     Ok(out)
 }
 
-/// The mean of one score over the scored views (0 without views).
+impl AsRef<ViewScore> for Scored {
+    fn as_ref(&self) -> &ViewScore {
+        &self.score
+    }
+}
+
+/// The mean of one score over the scored views (0 without views, as the reports always wrote).
 pub fn mean(scores: &[Scored], f: impl Fn(&ViewScore) -> f64) -> f64 {
-    scores.iter().map(|s| f(&s.score)).sum::<f64>() / scores.len().max(1) as f64
+    ttt_train::held_out::mean(scores, f).unwrap_or(0.0)
 }
 
 /// What `refine` needs from the command line.
@@ -135,10 +141,4 @@ pub fn write_json(path: &Path, value: &serde_json::Value) -> Result<()> {
     let text = serde_json::to_string_pretty(value)?;
     ttt_scene::atomic_write::write_atomic(path, |w| std::io::Write::write_all(w, text.as_bytes()))
         .with_context(|| format!("{}: could not write", path.display()))
-}
-
-/// The folder `out` will be written into, which must exist.
-pub fn existing_parent(out: &Path) -> Result<PathBuf> {
-    let dir = out.parent().map(|p| if p.as_os_str().is_empty() { Path::new(".") } else { p }).unwrap_or(Path::new("."));
-    std::fs::canonicalize(dir).map_err(|_| anyhow::anyhow!("{}: the output folder does not exist", dir.display()))
 }

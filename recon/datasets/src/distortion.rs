@@ -12,6 +12,8 @@ use image::Rgb32FImage;
 use rayon::prelude::*;
 use ttt_scene::Intrinsics;
 
+use crate::colmap::CameraModel;
+
 /// A lens model with distortion parameters (focal length and principal point are the camera's).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum LensModel {
@@ -38,30 +40,19 @@ pub enum LensModel {
 }
 
 impl LensModel {
-    /// The model's name in its source format.
+    /// The model's name in its source format (COLMAP's table for COLMAP's models).
     pub fn name(self) -> &'static str {
-        match self {
-            Self::SimpleRadial => "SIMPLE_RADIAL",
-            Self::Radial => "RADIAL",
-            Self::Opencv => "OPENCV",
-            Self::OpencvFisheye => "OPENCV_FISHEYE",
-            Self::FullOpencv => "FULL_OPENCV",
-            Self::Fov => "FOV",
-            Self::SimpleRadialFisheye => "SIMPLE_RADIAL_FISHEYE",
-            Self::RadialFisheye => "RADIAL_FISHEYE",
-            Self::ThinPrismFisheye => "THIN_PRISM_FISHEYE",
-            Self::NerfstudioOpencv => "OPENCV (k1 k2 k3 k4 p1 p2)",
+        match CameraModel::from_lens(self) {
+            Some(m) => m.name(),
+            None => "OPENCV (k1 k2 k3 k4 p1 p2)",
         }
     }
 
-    /// How many distortion parameters the model takes.
+    /// How many distortion parameters the model takes (COLMAP's count less the intrinsics).
     pub fn param_count(self) -> usize {
-        match self {
-            Self::SimpleRadial | Self::Fov | Self::SimpleRadialFisheye => 1,
-            Self::Radial | Self::RadialFisheye => 2,
-            Self::Opencv | Self::OpencvFisheye => 4,
-            Self::NerfstudioOpencv => 6,
-            Self::FullOpencv | Self::ThinPrismFisheye => 8,
+        match CameraModel::from_lens(self) {
+            Some(m) => m.param_count() - m.intrinsic_count(),
+            None => 6,
         }
     }
 }

@@ -95,17 +95,20 @@ fn read_file(path: &Path, split: Option<Split>) -> Result<(Vec<DatasetFrame>, Ve
     let mut missing = Vec::new();
     for (i, f) in frames.iter().enumerate() {
         let f = f.as_object().ok_or_else(|| DatasetError::malformed(path, format!("frame {i}: expected an object")))?;
-        if let Some(rel) = f.get("file_path").and_then(Value::as_str) {
-            let image = resolve_image(dir, rel);
-            if !image.is_file() {
-                missing.push(image);
-                continue;
-            }
-        }
-        let mut frame = read_frame(f, global, dir, path).map_err(|m| match m {
+        let problem = |m| match m {
             FrameProblem::Message(m) => DatasetError::malformed(path, format!("frame {i}: {m}")),
             FrameProblem::Dataset(e) => e,
-        })?;
+        };
+        let rel = f
+            .get("file_path")
+            .and_then(Value::as_str)
+            .ok_or_else(|| problem("no \"file_path\" string".to_string().into()))?;
+        let image = resolve_image(dir, rel);
+        if !image.is_file() {
+            missing.push(image);
+            continue;
+        }
+        let mut frame = read_frame(f, global, image).map_err(problem)?;
         frame.split = split;
         present.push(frame);
     }
@@ -140,11 +143,8 @@ fn resolve_image(dir: &Path, rel: &str) -> PathBuf {
 fn read_frame(
     f: &Map<String, Value>,
     global: &Map<String, Value>,
-    dir: &Path,
-    listed_in: &Path,
+    image_path: PathBuf,
 ) -> Result<DatasetFrame, FrameProblem> {
-    let rel = f.get("file_path").and_then(Value::as_str).ok_or_else(|| "no \"file_path\" string".to_string())?;
-    let image_path = resolve_image(dir, rel);
     let m = f
         .get("transform_matrix")
         .and_then(Value::as_array)
@@ -168,16 +168,8 @@ fn read_frame(
 
     let (w, h) = match (number(f, global, "w")?, number(f, global, "h")?) {
         (Some(w), Some(h)) => (w as u32, h as u32),
-        // Blender files give no size: it is the image's.
-        _ => {
-            if !image_path.is_file() {
-                return Err(FrameProblem::Dataset(DatasetError::MissingImage {
-                    image: image_path,
-                    listed_in: listed_in.into(),
-                }));
-            }
-            image_file::oriented_dimensions(&image_path).map_err(FrameProblem::Dataset)?
-        }
+        // Blender files give no size: it is the image's (which exists: frames without one are skipped).
+        _ => image_file::oriented_dimensions(&image_path).map_err(FrameProblem::Dataset)?,
     };
     let focal_from_angle = |angle: Option<f64>, size: u32| angle.map(|a| 0.5 * size as f64 / (0.5 * a).tan());
     let fx = number(f, global, "fl_x")?.or(focal_from_angle(number(f, global, "camera_angle_x")?, w));

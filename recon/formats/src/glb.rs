@@ -201,7 +201,12 @@ pub fn encode_glb(set: &GaussianSet) -> Result<Vec<u8>, GlbProblem> {
     let map: serde_json::Map<String, Value> =
         attrs.iter().enumerate().map(|(i, (name, _, _))| (name.clone(), Value::from(i))).collect();
     doc["meshes"][0]["primitives"][0]["attributes"] = Value::Object(map);
-    let json_bytes = serde_json::to_vec(&doc).map_err(|e| problem(e.to_string()))?;
+    container(&doc, bin)
+}
+
+/// The binary container of a JSON document and its buffer.
+fn container(doc: &Value, bin: Vec<u8>) -> Result<Vec<u8>, GlbProblem> {
+    let json_bytes = serde_json::to_vec(doc).map_err(|e| problem(e.to_string()))?;
     let glb = gltf::binary::Glb {
         header: gltf::binary::Header { magic: *b"glTF", version: 2, length: 0 },
         json: Cow::Owned(json_bytes),
@@ -553,13 +558,7 @@ mod tests {
 
     /// A .glb from a JSON document and a binary chunk, as another tool would lay it out.
     fn glb(doc: Value, bin: Vec<u8>) -> Vec<u8> {
-        gltf::binary::Glb {
-            header: gltf::binary::Header { magic: *b"glTF", version: 2, length: 0 },
-            json: Cow::Owned(serde_json::to_vec(&doc).unwrap()),
-            bin: Some(Cow::Owned(bin)),
-        }
-        .to_vec()
-        .unwrap()
+        container(&doc, bin).unwrap()
     }
 
     /// Two Gaussians: positions float, rotations normalized i16, scales u8 (not normalized),

@@ -70,11 +70,6 @@ impl<M: From<StreamMsg> + Send + 'static> StreamClient<M> {
         self.worker.is_some()
     }
 
-    /// The current run id.
-    pub fn run(&self) -> u64 {
-        self.run
-    }
-
     /// True when `msg` is a reply that still counts: about opening, from the
     /// current worker; anything else, from the current run.
     pub fn is_current(&self, msg: &StreamMsg) -> bool {

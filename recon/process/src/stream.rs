@@ -44,8 +44,6 @@ pub struct StreamScene {
     pub model_selective: Option<f32>,
     /// One line: model, views, format, held-out views and the dataset's warnings.
     pub summary: String,
-    /// What the dataset reader warned about (skipped frames, approximations).
-    pub warnings: Vec<String>,
 }
 
 /// What a chunk (or a refine) produced.
@@ -169,7 +167,6 @@ fn open(
         Err(PrepareError::Cancelled) => anyhow::bail!("{}: opening was cancelled", input.display()),
         other => other?,
     };
-    let warnings = dataset.warnings();
     let mut summary = format!(
         "{}: {} input views of {} frames ({}), {} held out",
         choice.label(),
@@ -178,7 +175,7 @@ fn open(
         dataset.format,
         prepared.tests.len()
     );
-    for w in &warnings {
+    for w in dataset.warnings() {
         summary.push_str(&format!("; warning: {w}"));
     }
     let prepared = Arc::new(prepared);
@@ -187,7 +184,6 @@ fn open(
         prepared: prepared.clone(),
         model_selective: model.config.elastic.map(|e| e.lambda),
         summary,
-        warnings,
     };
     Ok((model, prepared, scene))
 }

@@ -20,11 +20,6 @@ impl Resolution {
         Self { width: w as u32, height: h as u32 }
     }
 
-    /// Pixels in the image.
-    pub fn pixels(self) -> usize {
-        self.width as usize * self.height as usize
-    }
-
     /// True when either side is zero.
     pub fn is_empty(self) -> bool {
         self.width == 0 || self.height == 0
@@ -47,7 +42,6 @@ mod tests {
         let r = Resolution::from_hw((64, 96));
         assert_eq!((r.width, r.height), (96, 64));
         assert_eq!(r.to_string(), "96x64");
-        assert_eq!(r.pixels(), 6144);
         assert!(Resolution::new(0, 3).is_empty() && !r.is_empty());
     }
 }

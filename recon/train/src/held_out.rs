@@ -54,9 +54,15 @@ pub fn render_and_score(set: &GaussianSet, targets: &[(Camera, &PreparedView)]) 
     HeldOutScores { renders: scores.into_iter().map(|s| s.render).collect(), psnr, ssim }
 }
 
-/// The mean of one score over the views, `None` without views.
-pub fn mean(scores: &[ViewScore], f: impl Fn(&ViewScore) -> f64) -> Option<f64> {
-    (!scores.is_empty()).then(|| scores.iter().map(f).sum::<f64>() / scores.len() as f64)
+/// The mean of one score over the views (anything that holds a `ViewScore`), `None` without views.
+pub fn mean<T: AsRef<ViewScore>>(scores: &[T], f: impl Fn(&ViewScore) -> f64) -> Option<f64> {
+    (!scores.is_empty()).then(|| scores.iter().map(|s| f(s.as_ref())).sum::<f64>() / scores.len() as f64)
+}
+
+impl AsRef<ViewScore> for ViewScore {
+    fn as_ref(&self) -> &ViewScore {
+        self
+    }
 }
 
 /// The views as refinement targets, their cameras mapped into `frame`'s normalised frame when given.

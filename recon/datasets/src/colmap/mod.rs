@@ -104,6 +104,20 @@ impl CameraModel {
         })
     }
 
+    /// The COLMAP model of a lens model; `None` for nerfstudio's OPENCV variant.
+    pub fn from_lens(lens: LensModel) -> Option<Self> {
+        MODELS.iter().map(|m| m.0).find(|m| m.lens() == Some(lens))
+    }
+
+    /// How many of the parameters are focal lengths and principal point.
+    pub fn intrinsic_count(self) -> usize {
+        if self.single_focal() {
+            3
+        } else {
+            4
+        }
+    }
+
     /// (fx, fy, cx, cy) and the remaining distortion parameters.
     pub fn split_params(self, p: &[f64]) -> ([f64; 4], &[f64]) {
         if self.single_focal() {

@@ -99,19 +99,9 @@ pub fn load_view(frame: &DatasetFrame, index: usize, target: Resolution) -> Resu
     })
 }
 
-/// Loads frames in parallel, calling `progress(done, total)` as each finishes.
-pub fn load_views(
-    dataset: &Dataset,
-    indices: &[usize],
-    target: Resolution,
-    progress: &(dyn Fn(usize, usize) + Sync),
-) -> Result<Vec<PreparedView>, DatasetError> {
-    // Never cancelled, so always `Some`.
-    Ok(load_views_until(dataset, indices, target, progress, &AtomicBool::new(false))?.unwrap_or_default())
-}
-
-/// `load_views` that stops early (`None`) once `cancel` is set.
-fn load_views_until(
+/// Loads frames in parallel, calling `progress(done, total)` as each finishes;
+/// stops early (`None`) once `cancel` is set.
+fn load_views(
     dataset: &Dataset,
     indices: &[usize],
     target: Resolution,
@@ -173,7 +163,7 @@ pub fn prepare_until(
     };
     let mut all = inputs.clone();
     all.extend(&tests);
-    let mut views = load_views_until(dataset, &all, resolution, progress, cancel)?.ok_or(PrepareError::Cancelled)?;
+    let mut views = load_views(dataset, &all, resolution, progress, cancel)?.ok_or(PrepareError::Cancelled)?;
     let test_views = views.split_off(inputs.len());
     let virtual_of = match opts.virtual_views {
         Some(0) => return Err(PrepareError::Options("--virtual-views must be at least 1".into())),
