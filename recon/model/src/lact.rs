@@ -11,7 +11,7 @@ use super::config::{Elastic, NsPrecision};
 use super::layers::{linear, rms_norm, round_bf16, sigmoid, softplus};
 
 /// Quintic Newton-Schulz coefficients (Muon).
-const NS_COEFFS: (f64, f64, f64) = (3.4445, -4.7750, 2.0315);
+pub(crate) const NS_COEFFS: (f64, f64, f64) = (3.4445, -4.7750, 2.0315);
 
 /// The three fast weights of every head: w0, w2 `[nh, hd, dh]`, w1 `[nh, dh, hd]`.
 #[derive(Clone, Debug)]
@@ -39,7 +39,7 @@ pub struct LactState {
     pub weights: FastWeights,
     pub(super) init_norms: FastWeights,
     /// Fisher estimate and anchor, for the selective update.
-    elastic: Option<(Elastic, FastWeights, FastWeights)>,
+    pub(crate) elastic: Option<(Elastic, FastWeights, FastWeights)>,
 }
 
 /// Column norms over axis 1: for w0/w2 one per hidden unit, for w1 one per output channel.

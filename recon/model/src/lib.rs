@@ -3,6 +3,7 @@
 
 pub mod attention;
 pub mod config;
+mod fused;
 pub mod gaussian_head;
 pub mod io;
 pub mod lact;

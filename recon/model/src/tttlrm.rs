@@ -80,6 +80,9 @@ impl Block {
         index: usize,
         trace: &mut Trace<'_>,
     ) -> Result<Tensor> {
+        if crate::fused::block::supported(self, state, cfg, x) {
+            return crate::fused::block::forward(self, x, views, state, ops, cfg, index, trace);
+        }
         let (t, d) = x.dims2()?;
         let h = layer_norm(x, &self.ln[0], LN_EPS)?;
         let attn = self.attn.forward(&h.reshape((views, t / views, d))?)?.reshape((t, d))?;

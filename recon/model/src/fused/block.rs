@@ -1,0 +1,183 @@
+//! One transformer block on flat buffers: window attention, LaCT, MLP, each
+//! `x <- x + f(LN(x))`, recording the same named intermediates as the candle path.
+
+use candle_core::{Result, Tensor};
+use rayon::prelude::*;
+use ttt_kernels::{act, gemm, rows, Mat, MatMut, Threads};
+
+use super::lact::{self as fused_lact, LactDims};
+use super::{frozen, host};
+use crate::config::{ModelConfig, NsPrecision};
+use crate::lact::LactState;
+use crate::tttlrm::{Block, Trace, TttOp};
+
+const LN_EPS: f32 = 1e-5;
+/// torch's RMSNorm default eps for the q/k norms: the float32 machine epsilon.
+const QK_NORM_EPS: f32 = f32::EPSILON;
+
+/// True when this block and state can run on the fused path: nothing tracks a gradient,
+/// float32 Newton-Schulz, no selective update.
+pub(crate) fn supported(block: &Block, state: &LactState, cfg: &ModelConfig, x: &Tensor) -> bool {
+    let w = &state.weights;
+    cfg.ns_precision == NsPrecision::F32
+        && state.elastic.is_none()
+        && frozen(&[x, &w.w0, &w.w1, &w.w2, &block.ln[0], &block.ln[1], &block.ln[2]])
+        && frozen(&[&block.attn.to_qkv, &block.attn.c_proj, &block.attn.q_norm, &block.attn.k_norm])
+        && frozen(&[&block.lact.to_qkv, &block.lact.c_proj, &block.lact.lr_fc, &block.lact.lr_fc_bias])
+        && frozen(&[&block.lact.o_norm, &block.mlp_fc, &block.mlp_proj])
+}
+
+fn tensor(v: &[f32], shape: (usize, usize), dev: &candle_core::Device) -> Result<Tensor> {
+    Tensor::from_slice(v, shape, dev)
+}
+
+/// `out = x @ w^T` for a PyTorch-layout weight `[out, in]`.
+fn linear(x: &[f32], rows: usize, w: &Tensor, out: &mut [f32]) -> Result<()> {
+    let (o, i) = w.dims2()?;
+    let w = host(w)?;
+    gemm(MatMut::new(out, rows, o), Mat::new(x, rows, i), Mat::new(w.slice(), o, i).t(), None, 1.0, Threads::Auto);
+    Ok(())
+}
+
+/// The block's forward, as `Block::forward` computes it.
+pub(crate) fn forward(
+    block: &Block,
+    x: &Tensor,
+    views: usize,
+    state: &mut LactState,
+    ops: &[TttOp],
+    cfg: &ModelConfig,
+    index: usize,
+    trace: &mut Trace<'_>,
+) -> Result<Tensor> {
+    let (t, d) = x.dims2()?;
+    let dev = x.device().clone();
+    let mut record = |name: &str, v: &[f32], shape: (usize, usize)| -> Result<()> {
+        if let Some(f) = trace.as_mut() {
+            f(&format!("block.{index}.{name}"), &tensor(v, shape, &dev)?);
+        }
+        Ok(())
+    };
+    let mut xs = host(x)?.slice().to_vec();
+    let mut h = vec![0f32; t * d];
+    let mut tmp = vec![0f32; t * d];
+
+    // Window attention.
+    rows::layer_norm(&xs, host(&block.ln[0])?.slice(), LN_EPS, &mut h);
+    let mut qkv = vec![0f32; t * 3 * d];
+    linear(&h, t, &block.attn.to_qkv, &mut qkv)?;
+    window_attention(block, &qkv, views, t, d, &mut h)?;
+    linear(&h, t, &block.attn.c_proj, &mut tmp)?;
+    record("attn_out", &tmp, (t, d))?;
+    act::add_assign(&mut xs, &tmp);
+
+    // LaCT.
+    let lact = &block.lact;
+    let (nh, hd) = (lact.heads(), lact.head_dim);
+    let dims = LactDims { t, d, nh, hd, dh: lact.initial.w0.dim(2)? };
+    rows::layer_norm(&xs, host(&block.ln[1])?.slice(), LN_EPS, &mut h);
+    linear(&h, t, &lact.to_qkv, &mut qkv)?;
+    act::silu(&mut qkv);
+    for head in 0..nh {
+        rows::l2_normalize_segments(&mut qkv, 3 * d, head * hd, hd, 1e-5);
+        rows::l2_normalize_segments(&mut qkv, 3 * d, d + head * hd, hd, 1e-5);
+    }
+    let mut lr = vec![0f32; t * 3 * nh];
+    linear(&h, t, &lact.lr_fc, &mut lr)?;
+    let bias = host(&lact.lr_fc_bias)?;
+    for (r, b) in lr.iter_mut().zip(bias.slice().iter().cycle()) {
+        *r += b;
+    }
+    record("lact_lr_fc_out", &lr, (t, 3 * nh))?;
+    let shift = (lact.base_lr as f64).exp_m1().ln() as f32;
+    for r in lr.iter_mut() {
+        *r = act::softplus(*r + shift);
+    }
+    let mut o = vec![0f32; t * d];
+    let mut row = 0;
+    for op in ops {
+        let len = op.end - op.start;
+        if op.update {
+            fused_lact::update(state, &qkv, &lr, dims, op.start, len, cfg.muon_steps)?;
+        }
+        if op.apply {
+            fused_lact::apply(&state.weights, &qkv, dims, op.start, len, &mut o, row)?;
+            row += len;
+        }
+    }
+    if row != t {
+        candle_core::bail!("the op list applies the fast weights to {row} of {t} tokens");
+    }
+    if index == 0 {
+        if let Some(f) = trace.as_mut() {
+            f("block.0.lact_w0_final", &state.weights.w0);
+            f("block.0.lact_w1_final", &state.weights.w1);
+            f("block.0.lact_w2_final", &state.weights.w2);
+        }
+    }
+    rows::rms_norm(&o, host(&lact.o_norm)?.slice(), 1e-5, &mut h);
+    linear(&h, t, &lact.c_proj, &mut tmp)?;
+    let mut record = |name: &str, v: &[f32], shape: (usize, usize)| -> Result<()> {
+        if let Some(f) = trace.as_mut() {
+            f(&format!("block.{index}.{name}"), &tensor(v, shape, &dev)?);
+        }
+        Ok(())
+    };
+    record("lact_out", &tmp, (t, d))?;
+    act::add_assign(&mut xs, &tmp);
+
+    // MLP.
+    rows::layer_norm(&xs, host(&block.ln[2])?.slice(), LN_EPS, &mut h);
+    let inner = block.mlp_fc.dim(0)?;
+    let mut f = vec![0f32; t * inner];
+    linear(&h, t, &block.mlp_fc, &mut f)?;
+    act::gelu_erf(&mut f);
+    linear(&f, t, &block.mlp_proj, &mut tmp)?;
+    record("mlp_out", &tmp, (t, d))?;
+    act::add_assign(&mut xs, &tmp);
+    record("out", &xs, (t, d))?;
+    Tensor::from_vec(xs, (t, d), &dev)
+}
+
+/// Self-attention inside each view's window, heads of `attn.head_dim`, q/k RMSNorm;
+/// reads the `[T, 3d]` projection (q | k | v, head-major inside each) and writes `[T, d]`.
+fn window_attention(block: &Block, qkv: &[f32], views: usize, t: usize, d: usize, out: &mut [f32]) -> Result<()> {
+    let attn = &block.attn;
+    let hd = attn.head_dim;
+    let n = t / views;
+    let heads = d / hd;
+    let (qn, kn) = (host(&attn.q_norm)?, host(&attn.k_norm)?);
+    let (qn, kn) = (qn.slice(), kn.slice());
+    let scale = 1.0 / (hd as f32).sqrt();
+    out.par_chunks_mut(n * d).enumerate().for_each(|(v, dst)| {
+        let mut q = vec![0f32; n * hd];
+        let mut k = vec![0f32; n * hd];
+        let mut raw = vec![0f32; n * hd];
+        let mut s = vec![0f32; n * n];
+        let all = Mat::new(qkv, t, 3 * d);
+        for h in 0..heads {
+            let block = |which: usize| all.block(v * n, n, which * d + h * hd, hd);
+            copy_block(block(0), &mut raw);
+            rows::rms_norm_serial(&raw, qn, QK_NORM_EPS, &mut q);
+            copy_block(block(1), &mut raw);
+            rows::rms_norm_serial(&raw, kn, QK_NORM_EPS, &mut k);
+            let kv = Mat::new(&k, n, hd);
+            gemm(MatMut::new(&mut s, n, n), Mat::new(&q, n, hd), kv.t(), None, scale, Threads::One);
+            rows::softmax_serial(&mut s, n);
+            let o = MatMut::new(dst, n, d).block(0, n, h * hd, hd);
+            gemm(o, Mat::new(&s, n, n), block(2), None, 1.0, Threads::One);
+        }
+    });
+    Ok(())
+}
+
+/// Copies a matrix view into a row-major buffer.
+fn copy_block(m: Mat<'_>, out: &mut [f32]) {
+    let mut dst = MatMut::new(out, m.rows(), m.cols());
+    // A GEMM with the identity would do; a plain copy is cheaper.
+    for i in 0..m.rows() {
+        for j in 0..m.cols() {
+            dst.set(i, j, m.get(i, j));
+        }
+    }
+}
