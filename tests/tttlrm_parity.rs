@@ -7,7 +7,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
-use ttt_model::lact::newton_schulz;
+use ttt_model::lact::{newton_schulz, newton_schulz_fused};
 use ttt_model::{ModelConfig, NsPrecision, SceneViews, StateDict, TttLrm};
 use ttt_studio_tests::tttlrm_fixture::{dir as fixture, inputs, load, worst_ratio, Inputs};
 
@@ -84,27 +84,35 @@ fn ar_sh0_matches_the_official_code() {
 
 #[test]
 fn newton_schulz_matches_the_probe_in_both_precisions() {
-    for name in ["full_sh0", "ar_sh0"] {
-        let dir = fixture(name);
-        let fp32 = load(&dir.join("intermediates_ns_fp32.safetensors"));
-        let ours = newton_schulz(&fp32["ns_probe.G"], 5, NsPrecision::F32).unwrap();
-        let r = worst_ratio(&ours, &fp32["ns_probe.out"]);
-        assert!(r <= 1.0, "{name}: float32 NS off by {r}");
-        let bf16 = load(&dir.join("intermediates.safetensors"));
-        let ours = newton_schulz(&bf16["ns_probe.G"], 5, NsPrecision::Bf16).unwrap();
-        let diff = (ours - &bf16["ns_probe.out"])
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
-        println!("{name}: bf16 NS vs official probe: max abs {diff:e}, float32 NS ratio {r:.3}");
-        // Bit-exact on the public fixtures; two bf16 ulps (|x| < 1) allowed for accumulation order.
-        assert!(diff <= 1.0 / 128.0, "{name}: bf16 NS differs by {diff}");
+    // The op-by-op candle reference and the fused kernels (AMX tiles for bf16 where the CPU
+    // has them, else the float32 GEMM of bf16-rounded inputs) against the official probe.
+    type Ns = fn(&Tensor, usize, NsPrecision) -> candle_core::Result<Tensor>;
+    for (path, ns) in [("candle", newton_schulz as Ns), ("fused", newton_schulz_fused as Ns)] {
+        for name in ["full_sh0", "ar_sh0"] {
+            let dir = fixture(name);
+            let fp32 = load(&dir.join("intermediates_ns_fp32.safetensors"));
+            let ours = ns(&fp32["ns_probe.G"], 5, NsPrecision::F32).unwrap();
+            let r = worst_ratio(&ours, &fp32["ns_probe.out"]);
+            assert!(r <= 1.0, "{name} ({path}): float32 NS off by {r}");
+            let bf16 = load(&dir.join("intermediates.safetensors"));
+            let ours = ns(&bf16["ns_probe.G"], 5, NsPrecision::Bf16).unwrap();
+            let diff = (ours - &bf16["ns_probe.out"])
+                .unwrap()
+                .abs()
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .max(0)
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            println!(
+                "{name} ({path}, AMX {}): bf16 NS vs official probe: max abs {diff:e}, float32 NS ratio {r:.3}",
+                ttt_kernels::amx::available()
+            );
+            // Bit-exact on the public fixtures; two bf16 ulps (|x| < 1) allowed for accumulation order.
+            assert!(diff <= 1.0 / 128.0, "{name} ({path}): bf16 NS differs by {diff}");
+        }
     }
 }
 

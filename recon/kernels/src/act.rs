@@ -21,7 +21,9 @@ pub fn exp(x: f32) -> f32 {
         + r * (1.0
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
-    p * f32::from_bits(((n as i32 + 127) as u32) << 23)
+    // 2^n from the bits of n + 127 + 2^23 (n + 127 in [1, 254] lands in the low mantissa
+    // bits); no float-to-int conversion, which would keep LLVM from vectorising.
+    p * f32::from_bits((n + (127.0 + 8_388_608.0)).to_bits() << 23)
 }
 
 /// erf(x) by Abramowitz-Stegun 7.1.26 (absolute error <= 1.5e-7, 5e-7 in f32).
@@ -30,12 +32,7 @@ pub fn erf(x: f32) -> f32 {
     let a = x.abs();
     let t = 1.0 / (1.0 + 0.327_591_1 * a);
     let poly = t * (0.254_829_6 + t * (-0.284_496_74 + t * (1.421_413_8 + t * (-1.453_152 + t * 1.061_405_4))));
-    let y = 1.0 - poly * exp(-a * a);
-    if x < 0.0 {
-        -y
-    } else {
-        y
-    }
+    (1.0 - poly * exp(-a * a)).copysign(x)
 }
 
 /// Logistic sigmoid.
@@ -106,51 +103,55 @@ pub fn add_assign(x: &mut [f32], y: &[f32]) {
 }
 
 dispatch! {
-    fn swiglu_rows(g: &mut [f32], a: &[f32]) {
-        for (gv, av) in g.iter_mut().zip(a) {
-            *gv = *gv * sigmoid(*gv) * *av;
-        }
-    }
-}
-
-/// The fast network's hidden activation in place: `g <- silu(g) * a`.
-pub fn swiglu(g: &mut [f32], a: &[f32]) {
-    assert_eq!(g.len(), a.len(), "swiglu: lengths");
-    g.par_chunks_mut(CHUNK).zip(a.par_chunks(CHUNK)).for_each(|(g, a)| swiglu_rows(g, a));
-}
-
-dispatch! {
-    fn lact_chain_rows(g: &mut [f32], a: &mut [f32], e: &mut [f32], lr: &[[f32; 3]], width: usize) {
-        for (r, l) in lr.iter().enumerate() {
-            let s = r * width..(r + 1) * width;
-            let (gr, ar, er) = (&mut g[s.clone()], &mut a[s.clone()], &mut e[s]);
-            for j in 0..width {
-                let (gv, av, ev) = (gr[j], ar[j], er[j]);
-                let sig = sigmoid(gv);
-                let silu = gv * sig;
-                // d silu(g)/dg = sig * (1 + g * (1 - sig))
-                let dsilu = sig * (gv * (1.0 - sig) + 1.0);
-                gr[j] = l[0] * (ev * av * dsilu);
-                ar[j] = l[1] * (silu * av);
-                er[j] = l[2] * (ev * silu);
+    fn swiglu_rows(ga: &mut [f32], width: usize) {
+        for r in ga.chunks_exact_mut(2 * width) {
+            let (g, a) = r.split_at_mut(width);
+            for (gv, av) in g.iter_mut().zip(a.iter()) {
+                *gv = *gv * sigmoid(*gv) * *av;
             }
         }
     }
 }
 
-/// The element-wise part of the LaCT gradient, in place on `[rows, width]` buffers.
-/// In: `g = k w0`, `a = k w2`, `e = v w1^T`, per-row learning rates `lr`.
-/// Out: `g <- lr0 * e*a*silu'(g)`, `a <- lr1 * silu(g)*a` (the hidden state),
-/// `e <- lr2 * e*silu(g)`; then G0 = k^T g, G1 = a^T v, G2 = k^T e.
-pub fn lact_gradient_chain(g: &mut [f32], a: &mut [f32], e: &mut [f32], lr: &[[f32; 3]], width: usize) {
+/// The fast network's hidden activation in place on rows laid out `[g | a]` (each of
+/// `width`): `g <- silu(g) * a`.
+pub fn swiglu(ga: &mut [f32], width: usize) {
+    assert!(width > 0 && ga.len() % (2 * width) == 0, "swiglu: shapes");
+    let step = (CHUNK / width).max(1) * 2 * width;
+    ga.par_chunks_mut(step).for_each(|c| swiglu_rows(c, width));
+}
+
+dispatch! {
+    fn lact_chain_rows(ga: &mut [f32], e: &mut [f32], lr: &[[f32; 3]], width: usize) {
+        for (r, l) in lr.iter().enumerate() {
+            let (g, a) = ga[2 * r * width..2 * (r + 1) * width].split_at_mut(width);
+            let er = &mut e[r * width..(r + 1) * width];
+            for j in 0..width {
+                let (gv, av, ev) = (g[j], a[j], er[j]);
+                let sig = sigmoid(gv);
+                let silu = gv * sig;
+                // d silu(g)/dg = sig * (1 + g * (1 - sig))
+                let dsilu = sig * (gv * (1.0 - sig) + 1.0);
+                g[j] = l[0] * (ev * av * dsilu);
+                a[j] = l[2] * (ev * silu);
+                er[j] = l[1] * (silu * av);
+            }
+        }
+    }
+}
+
+/// The element-wise part of the LaCT gradient, in place. In: rows `ga = [k w0 | k w2]`
+/// (`[rows, 2 width]`), `e = v w1^T` (`[rows, width]`), per-row learning rates `lr`.
+/// Out: `ga <- [lr0 e a silu'(g) | lr2 e silu(g)]`, `e <- lr1 silu(g) a` (the hidden state),
+/// so that `[G0 | G2] = k^T ga` and `G1 = e^T v`.
+pub fn lact_gradient_chain(ga: &mut [f32], e: &mut [f32], lr: &[[f32; 3]], width: usize) {
     let rows = lr.len();
-    assert!(g.len() == rows * width && a.len() == g.len() && e.len() == g.len(), "lact chain: shapes");
+    assert!(ga.len() == 2 * rows * width && e.len() == rows * width, "lact chain: shapes");
     let step = (CHUNK / width.max(1)).max(1);
-    g.par_chunks_mut(step * width)
-        .zip(a.par_chunks_mut(step * width))
+    ga.par_chunks_mut(2 * step * width)
         .zip(e.par_chunks_mut(step * width))
         .zip(lr.par_chunks(step))
-        .for_each(|(((g, a), e), l)| lact_chain_rows(g, a, e, l, width));
+        .for_each(|((ga, e), l)| lact_chain_rows(ga, e, l, width));
 }
 
 #[cfg(test)]
@@ -199,17 +200,23 @@ mod tests {
         let a0: Vec<f32> = (0..rows * w).map(|i| (i as f32 * 0.11).cos()).collect();
         let e0: Vec<f32> = (0..rows * w).map(|i| (i as f32 * 0.23).sin()).collect();
         let lr = vec![[0.5, 2.0, 0.25], [1.0, 1.0, 1.0], [0.1, 0.2, 0.3]];
-        let (mut g, mut a, mut e) = (g0.clone(), a0.clone(), e0.clone());
-        lact_gradient_chain(&mut g, &mut a, &mut e, &lr, w);
+        let mut ga: Vec<f32> =
+            (0..rows).flat_map(|r| g0[r * w..(r + 1) * w].iter().chain(&a0[r * w..(r + 1) * w])).copied().collect();
+        let mut e = e0.clone();
+        lact_gradient_chain(&mut ga, &mut e, &lr, w);
         for i in 0..rows * w {
             let l = lr[i / w];
             let (gv, av, ev) = (g0[i] as f64, a0[i] as f64, e0[i] as f64);
             let s = 1.0 / (1.0 + (-gv).exp());
             let ds = s * (1.0 + gv * (1.0 - s));
-            assert!((g[i] as f64 - l[0] as f64 * ev * av * ds).abs() < 1e-6);
-            assert!((a[i] as f64 - l[1] as f64 * gv * s * av).abs() < 1e-6);
-            assert!((e[i] as f64 - l[2] as f64 * ev * gv * s).abs() < 1e-6);
+            let (r, j) = (i / w, i % w);
+            assert!((ga[2 * r * w + j] as f64 - l[0] as f64 * ev * av * ds).abs() < 1e-6);
+            assert!((ga[2 * r * w + w + j] as f64 - l[2] as f64 * ev * gv * s).abs() < 1e-6);
+            assert!((e[i] as f64 - l[1] as f64 * gv * s * av).abs() < 1e-6);
         }
+        let mut ga = vec![-3.0f32, 1.0, 2.0, 3.0];
+        swiglu(&mut ga, 2);
+        assert!((ga[0] + 3.0 * 0.047_425_87 * 2.0).abs() < 1e-6 && (ga[1] - 0.731_058_6 * 3.0).abs() < 1e-6);
         let mut x = vec![-3.0f32, 0.0, 2.5];
         gelu_erf(&mut x);
         assert!((x[2] - 2.484_467).abs() < 1e-5 && x[1] == 0.0 && (x[0] + 0.004_049_7).abs() < 1e-6);

@@ -13,6 +13,7 @@
 #[macro_use]
 pub mod simd;
 pub mod act;
+pub mod amx;
 pub mod matmul;
 pub mod rows;
 

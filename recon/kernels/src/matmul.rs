@@ -62,6 +62,11 @@ impl<'a> Mat<'a> {
         self.data[i * self.rs + j * self.cs]
     }
 
+    /// Row i as a slice when the columns are contiguous (column stride 1).
+    pub fn row(&self, i: usize) -> Option<&'a [f32]> {
+        (self.cs == 1 && i < self.rows).then(|| &self.data[i * self.rs..i * self.rs + self.cols])
+    }
+
     /// Rows.
     pub fn rows(&self) -> usize {
         self.rows
@@ -91,6 +96,18 @@ impl<'a> MatMut<'a> {
     pub fn set(&mut self, i: usize, j: usize, v: f32) {
         assert!(i < self.rows && j < self.cols, "({i}, {j}) outside a {}x{} matrix", self.rows, self.cols);
         self.data[i * self.rs + j * self.cs] = v;
+    }
+
+    /// Sets row i from `v` (a slice copy when the columns are contiguous).
+    pub fn set_row(&mut self, i: usize, v: &[f32]) {
+        assert!(i < self.rows && v.len() == self.cols, "set_row: row {i} of {} values", v.len());
+        if self.cs == 1 {
+            self.data[i * self.rs..i * self.rs + self.cols].copy_from_slice(v);
+        } else {
+            for (j, &x) in v.iter().enumerate() {
+                self.data[i * self.rs + j * self.cs] = x;
+            }
+        }
     }
 
     /// Rows `r0..r0+rows`, columns `c0..c0+cols`.

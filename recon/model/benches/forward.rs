@@ -1,14 +1,19 @@
 //! tttLRM forward time, peak memory, tokens per second and share of the
 //! machine's measured f32 GEMM rate, with random weights (official init).
 //!
-//!     cargo bench -p ttt-recon --bench forward -- [--runs N] [--out FILE] [--only small|official]
+//!     cargo bench -p ttt-model --bench forward -- [--runs N] [--out FILE] [--only small|official|official-bf16]
 //!
 //! Configurations (issue 3):
 //! - small: d=256, attention head dim 64, one LaCT head, inter_multi 2, 6 layers,
 //!   patch 8, 8 input + 8 virtual views at 128x128, full schedule;
 //! - official: d=768, 24 layers (attention head dim 64, one LaCT head of 768,
 //!   inter_multi 4 as in the release's configs/dl3dv.yaml, MLP x4), 4 + 4 views
-//!   at 64x112, full schedule.
+//!   at 64x112, full schedule;
+//! - official-bf16: the same with Newton-Schulz in bfloat16 (`--ns-precision bf16`), on
+//!   AMX tiles where the CPU has them.
+//!
+//! FLOPs count the matmuls only (Newton-Schulz as it runs, without the symmetric
+//! blocks the fused path skips), so GFLOP/s is comparable with the official code's.
 
 use std::time::Instant;
 
@@ -46,7 +51,8 @@ fn flops(c: &ModelConfig, views: usize, virt: usize, n: usize) -> f64 {
         + t * (2.0 * d * 3.0 * d + 2.0 * d * 3.0 * heads + 2.0 * d * d) // LaCT projections
         + heads * ti * 12.0 * hd * dh // update: forward of the fast net and the three gradients
         + heads * t * 6.0 * hd * dh // apply
-        + heads * 3.0 * c.muon_steps as f64 * 6.0 * hd.min(dh).powi(2) * hd.max(dh) // Newton-Schulz
+        // Newton-Schulz per step on the wide [m, n] orientation: A = X X^T (2 m^2 n), A A (2 m^3), B X (2 m^2 n)
+        + heads * 3.0 * c.muon_steps as f64 * (4.0 * hd.min(dh).powi(2) * hd.max(dh) + 2.0 * hd.min(dh).powi(3))
         + t * 2.0 * 2.0 * d * c.mlp_inter_multi as f64 * d; // MLP
     let p2 = (c.patch * c.patch) as f64;
     c.n_layer as f64 * per_block
@@ -75,9 +81,13 @@ fn main() {
     let gemm = gemm_gflops(&dev);
     println!("f32 GEMM 1024^3: {gemm:.1} GFLOP/s; {runs} runs each, medians");
     let mut rows = Vec::new();
-    for (name, cfg, views, virt, h, w) in
-        [("small", config(256, 6, 256, 2), 8, 8, 128, 128), ("official", config(768, 24, 768, 4), 4, 4, 64, 112)]
-    {
+    let mut official_bf16 = config(768, 24, 768, 4);
+    official_bf16.ns_precision = ttt_model::NsPrecision::Bf16;
+    for (name, cfg, views, virt, h, w) in [
+        ("small", config(256, 6, 256, 2), 8, 8, 128, 128),
+        ("official", config(768, 24, 768, 4), 4, 4, 64, 112),
+        ("official-bf16", official_bf16, 4, 4, 64, 112),
+    ] {
         if only.as_deref().is_some_and(|o| o != name) {
             continue;
         }

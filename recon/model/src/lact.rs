@@ -79,6 +79,21 @@ pub fn newton_schulz(g: &Tensor, steps: usize, precision: NsPrecision) -> Result
     }
 }
 
+/// NS(G) for each matrix of `[nh, r, c]` on the fused kernels (what inference runs; bf16
+/// products on AMX tiles where the CPU has them). Same values as [`newton_schulz`] up to
+/// float32 summation order.
+pub fn newton_schulz_fused(g: &Tensor, steps: usize, precision: NsPrecision) -> Result<Tensor> {
+    let (nh, r, c) = g.dims3()?;
+    let host = crate::fused::host(g)?;
+    let values = host.slice();
+    let mut out = Vec::with_capacity(nh * r * c);
+    for h in 0..nh {
+        let m = ttt_kernels::Mat::new(&values[h * r * c..(h + 1) * r * c], r, c);
+        out.extend(crate::fused::lact::orthogonalize(m, steps, precision));
+    }
+    Tensor::from_vec(out, (nh, r, c), g.device())
+}
+
 /// `f(x) = (silu(x w0) * (x w2)) w1` per head; `x` is `[nh, n, hd]`.
 pub fn apply(w: &FastWeights, x: &Tensor) -> Result<Tensor> {
     let g = x.matmul(&w.w0)?;

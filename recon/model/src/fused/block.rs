@@ -5,9 +5,9 @@ use candle_core::{Result, Tensor};
 use rayon::prelude::*;
 use ttt_kernels::{act, gemm, rows, Mat, MatMut, Threads};
 
-use super::lact::{self as fused_lact, LactDims};
+use super::lact::{self as fused_lact, copy_block, LactDims};
 use super::{frozen, host};
-use crate::config::{ModelConfig, NsPrecision};
+use crate::config::ModelConfig;
 use crate::lact::LactState;
 use crate::tttlrm::{Block, Trace, TttOp};
 
@@ -16,11 +16,10 @@ const LN_EPS: f32 = 1e-5;
 const QK_NORM_EPS: f32 = f32::EPSILON;
 
 /// True when this block and state can run on the fused path: nothing tracks a gradient,
-/// float32 Newton-Schulz, no selective update.
-pub(crate) fn supported(block: &Block, state: &LactState, cfg: &ModelConfig, x: &Tensor) -> bool {
+/// no selective update.
+pub(crate) fn supported(block: &Block, state: &LactState, _cfg: &ModelConfig, x: &Tensor) -> bool {
     let w = &state.weights;
-    cfg.ns_precision == NsPrecision::F32
-        && state.elastic.is_none()
+    state.elastic.is_none()
         && frozen(&[x, &w.w0, &w.w1, &w.w2, &block.ln[0], &block.ln[1], &block.ln[2]])
         && frozen(&[&block.attn.to_qkv, &block.attn.c_proj, &block.attn.q_norm, &block.attn.k_norm])
         && frozen(&[&block.lact.to_qkv, &block.lact.c_proj, &block.lact.lr_fc, &block.lact.lr_fc_bias])
@@ -98,7 +97,7 @@ pub(crate) fn forward(
     for op in ops {
         let len = op.end - op.start;
         if op.update {
-            fused_lact::update(state, &qkv, &lr, dims, op.start, len, cfg.muon_steps)?;
+            fused_lact::update(state, &qkv, &lr, dims, op.start, len, cfg.muon_steps, cfg.ns_precision)?;
         }
         if op.apply {
             fused_lact::apply(&state.weights, &qkv, dims, op.start, len, &mut o, row)?;
@@ -169,15 +168,4 @@ fn window_attention(block: &Block, qkv: &[f32], views: usize, t: usize, d: usize
         }
     });
     Ok(())
-}
-
-/// Copies a matrix view into a row-major buffer.
-fn copy_block(m: Mat<'_>, out: &mut [f32]) {
-    let mut dst = MatMut::new(out, m.rows(), m.cols());
-    // A GEMM with the identity would do; a plain copy is cheaper.
-    for i in 0..m.rows() {
-        for j in 0..m.cols() {
-            dst.set(i, j, m.get(i, j));
-        }
-    }
 }

@@ -6,9 +6,12 @@
 //! of width hd), so head h's k is the block at column d + h*hd with row stride 3d.
 
 use candle_core::{Result, Tensor};
+use rayon::prelude::*;
+use ttt_kernels::amx::{gemm_bf16, round_bf16};
 use ttt_kernels::{act, gemm, rows, Mat, MatMut, Threads};
 
 use super::host;
+use crate::config::NsPrecision;
 use crate::lact::{FastWeights, LactState, NS_COEFFS};
 
 /// Shapes of one LaCT layer's fused inputs.
@@ -32,10 +35,12 @@ impl LactDims {
 
 /// NS(G) for one `[r, c]` matrix: X = G/(|G|_F + 1e-7), then `steps` times
 /// A = X X^T, B = bA + cA A, X = aX + B X, on the wide orientation (r <= c).
-pub(crate) fn newton_schulz(g: &[f32], r: usize, c: usize, steps: usize) -> Vec<f32> {
+pub(crate) fn newton_schulz(g: Mat<'_>, steps: usize) -> Vec<f32> {
+    let (r, c) = (g.rows(), g.cols());
     let transpose = r > c;
     let (m, n) = if transpose { (c, r) } else { (r, c) };
-    let mut x = if transpose { transposed(g, r, c) } else { g.to_vec() };
+    let mut x = vec![0f32; m * n];
+    copy_block(if transpose { g.t() } else { g }, &mut x);
     let denom = rows::sum_of_squares(&x).sqrt() + 1e-7;
     act::div_scalar(&mut x, denom);
     let (a, b, cc) = NS_COEFFS;
@@ -45,10 +50,11 @@ pub(crate) fn newton_schulz(g: &[f32], r: usize, c: usize, steps: usize) -> Vec<
     let mut xn = vec![0f32; m * n];
     for _ in 0..steps {
         let xv = Mat::new(&x, m, n);
-        gemm(MatMut::new(&mut am, m, m), xv, xv.t(), None, 1.0, Threads::Auto);
+        // A = X X^T and A A are symmetric: only their upper blocks are computed.
+        symmetric_product(&mut am, xv, xv.t(), None, 1.0);
         bm.copy_from_slice(&am);
         let av = Mat::new(&am, m, m);
-        gemm(MatMut::new(&mut bm, m, m), av, av, Some(b), cc, Threads::Auto);
+        symmetric_product(&mut bm, av, av, Some(b), cc);
         xn.copy_from_slice(&x);
         gemm(MatMut::new(&mut xn, m, n), Mat::new(&bm, m, m), Mat::new(&x, m, n), Some(a), 1.0, Threads::Auto);
         std::mem::swap(&mut x, &mut xn);
@@ -60,18 +66,133 @@ pub(crate) fn newton_schulz(g: &[f32], r: usize, c: usize, steps: usize) -> Vec<
     }
 }
 
-fn transposed(x: &[f32], r: usize, c: usize) -> Vec<f32> {
-    let mut t = vec![0f32; x.len()];
-    for i in 0..r {
-        for j in 0..c {
-            t[j * r + i] = x[i * c + j];
+/// Side of the diagonal blocks of [`symmetric_product`]: small enough that skipping the
+/// lower blocks saves work, large enough that each block's GEMM stays efficient.
+const SYM_BLOCK: usize = 192;
+
+/// `dst = alpha*dst + beta*l@r` for a product known to be symmetric (m x m): the blocks on
+/// and above the diagonal are computed, in parallel, one thread each, and mirrored. With
+/// 4 blocks a side this is 10 of 16 block products (Newton-Schulz at the official size
+/// spends most of its time here).
+fn symmetric_product(dst: &mut [f32], l: Mat<'_>, r: Mat<'_>, alpha: Option<f32>, beta: f32) {
+    use rayon::prelude::*;
+    let m = l.rows();
+    let nb = (m / SYM_BLOCK).max(1);
+    if nb == 1 {
+        gemm(MatMut::new(dst, m, m), l, r, alpha, beta, Threads::Auto);
+        return;
+    }
+    let edge = |b: usize| b * m / nb;
+    let pairs: Vec<(usize, usize)> = (0..nb).flat_map(|i| (i..nb).map(move |j| (i, j))).collect();
+    let src: &[f32] = dst;
+    let blocks: Vec<Vec<f32>> = pairs
+        .par_iter()
+        .map(|&(i, j)| {
+            let (r0, r1, c0, c1) = (edge(i), edge(i + 1), edge(j), edge(j + 1));
+            let mut out = vec![0f32; (r1 - r0) * (c1 - c0)];
+            if alpha.is_some() {
+                copy_block(Mat::new(src, m, m).block(r0, r1 - r0, c0, c1 - c0), &mut out);
+            }
+            let lb = l.block(r0, r1 - r0, 0, l.cols());
+            let rb = r.block(0, r.rows(), c0, c1 - c0);
+            gemm(MatMut::new(&mut out, r1 - r0, c1 - c0), lb, rb, alpha, beta, Threads::One);
+            out
+        })
+        .collect();
+    for (&(i, j), out) in pairs.iter().zip(&blocks) {
+        let (r0, r1, c0, c1) = (edge(i), edge(i + 1), edge(j), edge(j + 1));
+        let w = c1 - c0;
+        for (a, row) in (r0..r1).zip(out.chunks_exact(w)) {
+            dst[a * m + c0..a * m + c1].copy_from_slice(row);
+            if i != j {
+                for (b, &v) in (c0..c1).zip(row) {
+                    dst[b * m + a] = v;
+                }
+            }
         }
     }
+}
+
+/// NS(G) with every operation's result rounded to bfloat16, as the official code runs it
+/// (`lact::newton_schulz` with `NsPrecision::Bf16` is the op-by-op reference); the three
+/// products run as bf16 GEMMs with float32 accumulation, on AMX tiles where the CPU has them.
+pub(crate) fn newton_schulz_bf16(g: Mat<'_>, steps: usize) -> Vec<f32> {
+    let (r, c) = (g.rows(), g.cols());
+    let transpose = r > c;
+    let (m, n) = if transpose { (c, r) } else { (r, c) };
+    let mut x = vec![0f32; m * n];
+    copy_block(if transpose { g.t() } else { g }, &mut x);
+    map(&mut x, |v| v);
+    let norm = round_bf16(rows::sum_of_squares(&x).sqrt());
+    let denom = round_bf16(norm + 1e-7);
+    map(&mut x, |v| v / denom);
+    let (a, b, cc) = NS_COEFFS;
+    let (a, b, cc) = (a as f32, b as f32, cc as f32);
+    let mut am = vec![0f32; m * m];
+    let mut ca = vec![0f32; m * m];
+    let mut bm = vec![0f32; m * m];
+    let mut bx = vec![0f32; m * n];
+    for _ in 0..steps {
+        let xv = Mat::new(&x, m, n);
+        gemm_bf16(MatMut::new(&mut am, m, m), xv, xv.t());
+        map(&mut am, |v| v);
+        // B = b*A + (c*A) @ A, in the official evaluation order, each result rounded.
+        ca.par_iter_mut().zip(&am).for_each(|(o, &v)| *o = round_bf16(cc * v));
+        gemm_bf16(MatMut::new(&mut bm, m, m), Mat::new(&ca, m, m), Mat::new(&am, m, m));
+        bm.par_iter_mut().zip(&am).for_each(|(o, &v)| *o = round_bf16(round_bf16(b * v) + round_bf16(*o)));
+        gemm_bf16(MatMut::new(&mut bx, m, n), Mat::new(&bm, m, m), Mat::new(&x, m, n));
+        x.par_iter_mut().zip(&bx).for_each(|(o, &v)| *o = round_bf16(round_bf16(a * *o) + round_bf16(v)));
+    }
+    if transpose {
+        transposed(&x, m, n)
+    } else {
+        x
+    }
+}
+
+/// `x <- bf16(f(x))` element-wise.
+fn map(x: &mut [f32], f: impl Fn(f32) -> f32 + Sync) {
+    x.par_iter_mut().for_each(|v| *v = round_bf16(f(*v)));
+}
+
+/// NS in the configured precision.
+pub(crate) fn orthogonalize(g: Mat<'_>, steps: usize, precision: NsPrecision) -> Vec<f32> {
+    match precision {
+        NsPrecision::F32 => newton_schulz(g, steps),
+        NsPrecision::Bf16 => newton_schulz_bf16(g, steps),
+    }
+}
+
+fn transposed(x: &[f32], r: usize, c: usize) -> Vec<f32> {
+    let mut t = vec![0f32; x.len()];
+    copy_block(Mat::new(x, r, c).t(), &mut t);
     t
 }
 
+/// A view copied into a row-major buffer.
+pub(crate) fn copy_block(m: Mat<'_>, out: &mut [f32]) {
+    let c = m.cols();
+    assert_eq!(out.len(), m.rows() * c, "copy_block: shapes");
+    for (i, row) in out.chunks_exact_mut(c.max(1)).enumerate() {
+        match m.row(i) {
+            Some(src) => row.copy_from_slice(src),
+            None => row.iter_mut().enumerate().for_each(|(j, v)| *v = m.get(i, j)),
+        }
+    }
+}
+
+/// `[w0 | w2]` of one head, `[hd, 2 dh]`: both fast-network inputs in one GEMM.
+fn side_by_side(w0: &[f32], w2: &[f32], hd: usize, dh: usize) -> Vec<f32> {
+    let mut out = vec![0f32; hd * 2 * dh];
+    for (i, row) in out.chunks_exact_mut(2 * dh).enumerate() {
+        row[..dh].copy_from_slice(&w0[i * dh..(i + 1) * dh]);
+        row[dh..].copy_from_slice(&w2[i * dh..(i + 1) * dh]);
+    }
+    out
+}
+
 /// One update on tokens `[start, start+len)`: W <- renorm(W + NS(G)) for each head
-/// (float32 Newton-Schulz, no selective update: callers check both).
+/// (no selective update: callers check).
 pub(crate) fn update(
     state: &mut LactState,
     qkv: &[f32],
@@ -80,8 +201,9 @@ pub(crate) fn update(
     start: usize,
     len: usize,
     steps: usize,
+    precision: NsPrecision,
 ) -> Result<()> {
-    let [a0, a1, a2] = updated(state, qkv, lr, dims, start, len, steps)?;
+    let [a0, a1, a2] = updated(state, qkv, lr, dims, start, len, steps, precision)?;
     let dev = state.weights.w0.device().clone();
     state.weights = FastWeights {
         w0: Tensor::from_vec(a0, state.weights.w0.shape(), &dev)?,
@@ -100,23 +222,21 @@ fn updated(
     start: usize,
     len: usize,
     steps: usize,
+    precision: NsPrecision,
 ) -> Result<[Vec<f32>; 3]> {
     let LactDims { nh, hd, dh, .. } = dims;
     let (w0, w1, w2) = (host(&state.weights.w0)?, host(&state.weights.w1)?, host(&state.weights.w2)?);
     let (n0, n1, n2) = (host(&state.init_norms.w0)?, host(&state.init_norms.w1)?, host(&state.init_norms.w2)?);
     let (w0, w1, w2) = (w0.slice(), w1.slice(), w2.slice());
     let mut next = [w0.to_vec(), w1.to_vec(), w2.to_vec()];
-    let mut g = vec![0f32; len * dh];
-    let mut a = vec![0f32; len * dh];
+    let mut ga = vec![0f32; len * 2 * dh];
     let mut e = vec![0f32; len * dh];
     for h in 0..nh {
         let (k, v) = (dims.qkv(qkv, 1, h, start, len), dims.qkv(qkv, 2, h, start, len));
         let m = hd * dh;
-        let w0h = Mat::new(&w0[h * m..(h + 1) * m], hd, dh);
+        let w02 = side_by_side(&w0[h * m..(h + 1) * m], &w2[h * m..(h + 1) * m], hd, dh);
         let w1h = Mat::new(&w1[h * m..(h + 1) * m], dh, hd);
-        let w2h = Mat::new(&w2[h * m..(h + 1) * m], hd, dh);
-        gemm(MatMut::new(&mut g, len, dh), k, w0h, None, 1.0, Threads::Auto);
-        gemm(MatMut::new(&mut a, len, dh), k, w2h, None, 1.0, Threads::Auto);
+        gemm(MatMut::new(&mut ga, len, 2 * dh), k, Mat::new(&w02, hd, 2 * dh), None, 1.0, Threads::Auto);
         gemm(MatMut::new(&mut e, len, dh), v, w1h.t(), None, 1.0, Threads::Auto);
         let rates: Vec<[f32; 3]> = (start..start + len)
             .map(|t| {
@@ -124,17 +244,18 @@ fn updated(
                 [r[0], r[1], r[2]]
             })
             .collect();
-        act::lact_gradient_chain(&mut g, &mut a, &mut e, &rates, dh);
-        // G0 = k^T (lr0 e_g), G1 = (lr1 hidden)^T v, G2 = k^T (lr2 e_a).
-        let mut grads = [vec![0f32; m], vec![0f32; m], vec![0f32; m]];
-        gemm(MatMut::new(&mut grads[0], hd, dh), k.t(), Mat::new(&g, len, dh), None, 1.0, Threads::Auto);
-        gemm(MatMut::new(&mut grads[1], dh, hd), Mat::new(&a, len, dh).t(), v, None, 1.0, Threads::Auto);
-        gemm(MatMut::new(&mut grads[2], hd, dh), k.t(), Mat::new(&e, len, dh), None, 1.0, Threads::Auto);
-        let shapes = [(hd, dh), (dh, hd), (hd, dh)];
+        act::lact_gradient_chain(&mut ga, &mut e, &rates, dh);
+        // [G0 | G2] = k^T [lr0 e_g | lr2 e_a], G1 = (lr1 hidden)^T v.
+        let mut g02 = vec![0f32; 2 * m];
+        let mut g1 = vec![0f32; m];
+        gemm(MatMut::new(&mut g02, hd, 2 * dh), k.t(), Mat::new(&ga, len, 2 * dh), None, 1.0, Threads::Auto);
+        gemm(MatMut::new(&mut g1, dh, hd), Mat::new(&e, len, dh).t(), v, None, 1.0, Threads::Auto);
+        let g02v = Mat::new(&g02, hd, 2 * dh);
+        let grads = [g02v.block(0, hd, 0, dh), Mat::new(&g1, dh, hd), g02v.block(0, hd, dh, dh)];
         let norms = [n0.slice(), n1.slice(), n2.slice()];
-        for (i, grad) in grads.iter().enumerate() {
-            let (r, c) = shapes[i];
-            let ns = newton_schulz(grad, r, c, steps);
+        for (i, grad) in grads.into_iter().enumerate() {
+            let c = grad.cols();
+            let ns = orthogonalize(grad, steps, precision);
             let w = &mut next[i][h * m..(h + 1) * m];
             act::add_assign(w, &ns);
             rows::renormalize_columns(w, c, &norms[i][h * c..(h + 1) * c], 1e-5);
@@ -157,17 +278,17 @@ pub(crate) fn apply(
     let LactDims { d, nh, hd, dh, .. } = dims;
     let (w0, w1, w2) = (host(&weights.w0)?, host(&weights.w1)?, host(&weights.w2)?);
     let (w0, w1, w2) = (w0.slice(), w1.slice(), w2.slice());
-    let mut g = vec![0f32; len * dh];
-    let mut a = vec![0f32; len * dh];
+    let mut ga = vec![0f32; len * 2 * dh];
     let out_rows = out.len() / d;
     for h in 0..nh {
         let q = dims.qkv(qkv, 0, h, start, len);
         let m = hd * dh;
-        gemm(MatMut::new(&mut g, len, dh), q, Mat::new(&w0[h * m..(h + 1) * m], hd, dh), None, 1.0, Threads::Auto);
-        gemm(MatMut::new(&mut a, len, dh), q, Mat::new(&w2[h * m..(h + 1) * m], hd, dh), None, 1.0, Threads::Auto);
-        act::swiglu(&mut g, &a);
+        let w02 = side_by_side(&w0[h * m..(h + 1) * m], &w2[h * m..(h + 1) * m], hd, dh);
+        gemm(MatMut::new(&mut ga, len, 2 * dh), q, Mat::new(&w02, hd, 2 * dh), None, 1.0, Threads::Auto);
+        act::swiglu(&mut ga, dh);
+        let hidden = Mat::new(&ga, len, 2 * dh).block(0, len, 0, dh);
         let dst = MatMut::new(out, out_rows, d).block(out_row, len, h * hd, hd);
-        gemm(dst, Mat::new(&g, len, dh), Mat::new(&w1[h * m..(h + 1) * m], dh, hd), None, 1.0, Threads::Auto);
+        gemm(dst, hidden, Mat::new(&w1[h * m..(h + 1) * m], dh, hd), None, 1.0, Threads::Auto);
     }
     Ok(())
 }
