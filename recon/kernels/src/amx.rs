@@ -138,9 +138,10 @@ dispatch! {
 fn pack_b(b: Mat<'_>, kp: usize, np: usize) -> Vec<u16> {
     let (k, n) = (b.rows(), b.cols());
     let mut out = vec![0u16; kp * np];
-    let zeros = vec![0f32; n];
+    let zeros = vec![0f32; n.max(k)];
     let rows_contiguous = b.row(0).is_some();
-    let per_task = (4096 / (2 * np)).max(1);
+    let columns = b.t();
+    let per_task = (16384 / (2 * np)).max(16);
     out.par_chunks_mut(2 * np * per_task).enumerate().for_each(|(task, chunk)| {
         for (q, pair) in chunk.chunks_exact_mut(2 * np).enumerate() {
             let p = task * per_task + q;
@@ -151,12 +152,28 @@ fn pack_b(b: Mat<'_>, kp: usize, np: usize) -> Vec<u16> {
                 let r0 = b.row(2 * p).unwrap_or(&zeros);
                 let r1 = if 2 * p + 1 < k { b.row(2 * p + 1).unwrap_or(&zeros) } else { &zeros };
                 interleave_pair(r0, r1, &mut pair[..2 * n]);
-            } else {
-                // Columns contiguous (b is a transposed row-major matrix): strided reads.
+            } else if columns.row(0).is_none() {
                 for j in 0..n {
                     pair[2 * j] = bf16_bits(b.get(2 * p, j));
                     if 2 * p + 1 < k {
                         pair[2 * j + 1] = bf16_bits(b.get(2 * p + 1, j));
+                    }
+                }
+            }
+        }
+        if !rows_contiguous && columns.row(0).is_some() {
+            // Columns contiguous (b is a transposed row-major matrix, as X^T in X X^T):
+            // column j's values 2p, 2p+1 are adjacent; walk j outside so each column's
+            // run of pairs for this task is read in one sweep.
+            let p0 = task * per_task;
+            let pairs = (chunk.len() / (2 * np)).min(k.div_ceil(2).saturating_sub(p0));
+            for j in 0..n {
+                let col = columns.row(j).unwrap_or(&zeros);
+                for q in 0..pairs {
+                    let kk = 2 * (p0 + q);
+                    chunk[q * 2 * np + 2 * j] = bf16_bits(col[kk]);
+                    if kk + 1 < k {
+                        chunk[q * 2 * np + 2 * j + 1] = bf16_bits(col[kk + 1]);
                     }
                 }
             }
@@ -300,6 +317,15 @@ pub fn gemm_bf16(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>) {
     let (mp, kp, np) = (pad32(m), pad32(k), pad32(n));
     let ap = pack_a(a, mp, kp);
     let bp = pack_b(b, kp, np);
+    if dst.cs == 1 && dst.rs == np && mp == m && dst.data.len() >= m * np {
+        // C lands straight in dst (its rows are already a multiple of 32 wide).
+        let group = (mp / 32).div_ceil(2 * rayon::current_num_threads()).max(1);
+        dst.data[..m * np]
+            .par_chunks_mut(group * 32 * np)
+            .zip(ap.par_chunks(group * 32 * kp))
+            .for_each(|(c, a)| strips(a, kp, &bp, np, c));
+        return;
+    }
     let mut cp = vec![0f32; mp * np];
     // One group of strips per thread (and a few more for balance).
     let n_strips = mp / 32;
@@ -333,22 +359,34 @@ mod tests {
 
     #[test]
     fn tiles_and_fallback_agree_with_the_rounded_product() {
-        // Odd sizes exercise every padding edge.
-        let (m, k, n) = (45, 70, 37);
-        let a = values(m * k, 1);
-        let b = values(k * n, 2);
-        let want: Vec<f64> = (0..m * n)
-            .map(|ij| {
-                let (i, j) = (ij / n, ij % n);
-                (0..k).map(|p| round_bf16(a[i * k + p]) as f64 * round_bf16(b[p * n + j]) as f64).sum()
-            })
-            .collect();
-        for allowed in [true, false] {
-            set_allowed(allowed);
-            let mut c = vec![0f32; m * n];
-            gemm_bf16(MatMut::new(&mut c, m, n), Mat::new(&a, m, k), Mat::new(&b, k, n));
-            for i in 0..m * n {
-                assert!((c[i] as f64 - want[i]).abs() < 1e-4, "amx {allowed}: {i}: {} vs {}", c[i], want[i]);
+        // Odd sizes exercise every padding edge; aligned ones the direct store into dst;
+        // b row-major, b as a transposed view (X^T), b as a column block of a wider matrix.
+        for (m, k, n) in [(45, 70, 37), (64, 96, 32), (33, 64, 64)] {
+            let a = values(m * k, 1);
+            let b = values(k * n, 2);
+            let bt = values(k * n, 3); // [n, k]: its transpose is the operand
+            let wide = values(k * 2 * n, 4);
+            let views = [Mat::new(&b, k, n), Mat::new(&bt, n, k).t(), Mat::new(&wide, k, 2 * n).block(0, k, n, n)];
+            for bv in views {
+                let want: Vec<f64> = (0..m * n)
+                    .map(|ij| {
+                        let (i, j) = (ij / n, ij % n);
+                        (0..k).map(|p| round_bf16(a[i * k + p]) as f64 * round_bf16(bv.get(p, j)) as f64).sum()
+                    })
+                    .collect();
+                for allowed in [true, false] {
+                    set_allowed(allowed);
+                    let mut c = vec![f32::NAN; m * n];
+                    gemm_bf16(MatMut::new(&mut c, m, n), Mat::new(&a, m, k), bv);
+                    for i in 0..m * n {
+                        assert!(
+                            (c[i] as f64 - want[i]).abs() < 1e-4,
+                            "{m}x{k}x{n} amx {allowed}: {i}: {} vs {}",
+                            c[i],
+                            want[i]
+                        );
+                    }
+                }
             }
         }
         set_allowed(true);

@@ -16,11 +16,11 @@ pub struct Mat<'a> {
 /// A writable matrix view, same addressing as [`Mat`].
 #[derive(Debug)]
 pub struct MatMut<'a> {
-    data: &'a mut [f32],
+    pub(crate) data: &'a mut [f32],
     rows: usize,
     cols: usize,
-    rs: usize,
-    cs: usize,
+    pub(crate) rs: usize,
+    pub(crate) cs: usize,
 }
 
 fn check(len: usize, rows: usize, cols: usize, rs: usize, cs: usize) {

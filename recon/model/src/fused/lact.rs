@@ -137,11 +137,11 @@ pub(crate) fn newton_schulz_bf16(g: Mat<'_>, steps: usize) -> Vec<f32> {
         gemm_bf16(MatMut::new(&mut am, m, m), xv, xv.t());
         map(&mut am, |v| v);
         // B = b*A + (c*A) @ A, in the official evaluation order, each result rounded.
-        ca.par_iter_mut().zip(&am).for_each(|(o, &v)| *o = round_bf16(cc * v));
+        zip_map(&mut ca, &am, |_, v| cc * v);
         gemm_bf16(MatMut::new(&mut bm, m, m), Mat::new(&ca, m, m), Mat::new(&am, m, m));
-        bm.par_iter_mut().zip(&am).for_each(|(o, &v)| *o = round_bf16(round_bf16(b * v) + round_bf16(*o)));
+        zip_map(&mut bm, &am, |o, v| round_bf16(b * v) + round_bf16(o));
         gemm_bf16(MatMut::new(&mut bx, m, n), Mat::new(&bm, m, m), Mat::new(&x, m, n));
-        x.par_iter_mut().zip(&bx).for_each(|(o, &v)| *o = round_bf16(round_bf16(a * *o) + round_bf16(v)));
+        zip_map(&mut x, &bx, |o, v| round_bf16(a * o) + round_bf16(v));
     }
     if transpose {
         transposed(&x, m, n)
@@ -152,7 +152,14 @@ pub(crate) fn newton_schulz_bf16(g: Mat<'_>, steps: usize) -> Vec<f32> {
 
 /// `x <- bf16(f(x))` element-wise.
 fn map(x: &mut [f32], f: impl Fn(f32) -> f32 + Sync) {
-    x.par_iter_mut().for_each(|v| *v = round_bf16(f(*v)));
+    x.par_chunks_mut(1 << 14).for_each(|c| c.iter_mut().for_each(|v| *v = round_bf16(f(*v))));
+}
+
+/// `out <- bf16(f(out, y))` element-wise.
+fn zip_map(out: &mut [f32], y: &[f32], f: impl Fn(f32, f32) -> f32 + Sync) {
+    out.par_chunks_mut(1 << 14)
+        .zip(y.par_chunks(1 << 14))
+        .for_each(|(o, y)| o.iter_mut().zip(y).for_each(|(o, &y)| *o = round_bf16(f(*o, y))));
 }
 
 /// NS in the configured precision.
