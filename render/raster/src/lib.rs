@@ -52,4 +52,6 @@ pub mod consts {
     pub const TILE: u32 = 16;
     /// Frustum clamp margin, as a fraction of the half field of view tangent.
     pub const CLAMP_MARGIN: f32 = 0.3;
+    /// Standard deviations per axis of the box that culls and bins a splat (gsplat 1.5.3).
+    pub const BOX_SIGMAS: f32 = 3.33;
 }

@@ -90,10 +90,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let c = dot(j1, cov_cam * j1) + EPS_2D;
     let det = a * c - b * b;
     if (!(det > 0.0)) { splats[i] = out; return; }
-    let mid = 0.5 * (a + c);
-    let radius = ceil(3.0 * sqrt(mid + sqrt(max(0.01, mid * mid - det))));
+    // gsplat 1.5.3's per-axis box of 3.33 sigma (as the CPU rasterizer's project.rs).
+    let radius = ceil(3.33 * sqrt(vec2<f32>(a, c)));
     let m2 = vec2<f32>(fx * p.x / p.z + cx, fy * p.y / p.z + cy);
-    if (!(radius > 0.0) || m2.x + radius <= 0.0 || m2.x - radius >= w || m2.y + radius <= 0.0 || m2.y - radius >= h) {
+    if ((!(radius.x > 0.0) && !(radius.y > 0.0)) || m2.x + radius.x <= 0.0 || m2.x - radius.x >= w || m2.y + radius.y <= 0.0 || m2.y - radius.y >= h) {
         splats[i] = out; return;
     }
     // The union of the 16x16 tiles the splat touches, as the tile rasterizer sees it.

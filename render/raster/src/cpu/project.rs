@@ -6,7 +6,7 @@ use ttt_scene::gaussians::quat_to_matrix;
 use ttt_scene::sh::eval_sh;
 use ttt_scene::{Camera, GaussianSet};
 
-use crate::consts::{CLAMP_MARGIN, EPS_2D, FAR_PLANE, NEAR_PLANE};
+use crate::consts::{BOX_SIGMAS, CLAMP_MARGIN, EPS_2D, FAR_PLANE, NEAR_PLANE};
 
 /// A Gaussian projected to the image.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -15,8 +15,9 @@ pub struct ProjectedSplat {
     pub mean: [f32; 2],
     /// Inverse 2D covariance, upper triangle (a, b, c) of [[a, b], [b, c]].
     pub conic: [f32; 3],
-    /// Screen radius in pixels, 3 sigma of the larger axis, rounded up.
-    pub radius: f32,
+    /// Half-size in pixels of the box that culls and bins the splat, per axis:
+    /// ceil(3.33 sqrt(cov2d_xx)), ceil(3.33 sqrt(cov2d_yy)), as gsplat 1.5.3 has it.
+    pub radius: [f32; 2],
     /// View-space depth z.
     pub depth: f32,
     /// Activated opacity.
@@ -110,16 +111,18 @@ fn project_one(
         return None;
     }
     let conic = [c / det, -b / det, a / det];
-    let mid = 0.5 * (a + c);
-    let lambda_max = mid + (mid * mid - det).max(0.01).sqrt();
-    let radius = (3.0 * lambda_max.sqrt()).ceil();
-    if !(radius > 0.0) {
+    // gsplat 1.5.3's box: per axis, 3.33 standard deviations of the 2D covariance
+    // (sqrt(2 ln 255) = 3.33: beyond it alpha < 1/255 even at opacity 1). The older rule,
+    // a 3-sigma circle of the major axis, dropped edge splats gsplat draws and missed
+    // pixels between 3 and 3.33 sigma.
+    let radius = [(BOX_SIGMAS * a.sqrt()).ceil(), (BOX_SIGMAS * c.sqrt()).ceil()];
+    if !(radius[0] > 0.0) && !(radius[1] > 0.0) {
         return None;
     }
     let k = camera.intrinsics;
     let m2 = [k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy];
     let (w, h) = (camera.width as f32, camera.height as f32);
-    if m2[0] + radius <= 0.0 || m2[0] - radius >= w || m2[1] + radius <= 0.0 || m2[1] - radius >= h {
+    if m2[0] + radius[0] <= 0.0 || m2[0] - radius[0] >= w || m2[1] + radius[1] <= 0.0 || m2[1] - radius[1] >= h {
         return None;
     }
     let opacity = set.opacity(i);
@@ -127,6 +130,8 @@ fn project_one(
     if !(level > 0.0) {
         return None; // alpha < 1/255 everywhere: never drawn
     }
+    // The alpha >= 1/255 box: inside the 3.33-sigma one (equal at opacity 1), a further
+    // cut that skips only pixels the compositing test would skip, so the image is unchanged.
     let extent = [(2.0 * level * a).sqrt(), (2.0 * level * c).sqrt()];
     let dir = (mean - center).normalize_or_zero();
     let sh = eval_sh(set.sh_of(i), degree, dir.to_array());

@@ -9,11 +9,11 @@ use crate::Image;
 /// The tile rectangle `[x0, x1) x [y0, y1)` a splat touches (gsplat `isect_tiles`).
 pub(crate) fn tile_rect(s: &ProjectedSplat, tiles_x: u32, tiles_y: u32) -> (u32, u32, u32, u32) {
     let t = TILE as f32;
-    let r = s.radius / t;
+    let (rx, ry) = (s.radius[0] / t, s.radius[1] / t);
     let (x, y) = (s.mean[0] / t, s.mean[1] / t);
-    let lo = |v: f32, n: u32| ((v - r).floor().max(0.0) as u32).min(n);
-    let hi = |v: f32, n: u32| ((v + r).ceil().max(0.0) as u32).min(n);
-    (lo(x, tiles_x), hi(x, tiles_x), lo(y, tiles_y), hi(y, tiles_y))
+    let lo = |v: f32, r: f32, n: u32| ((v - r).floor().max(0.0) as u32).min(n);
+    let hi = |v: f32, r: f32, n: u32| ((v + r).ceil().max(0.0) as u32).min(n);
+    (lo(x, rx, tiles_x), hi(x, rx, tiles_x), lo(y, ry, tiles_y), hi(y, ry, tiles_y))
 }
 
 /// The splat-tile intersections sorted by (tile, depth) and where each tile's run starts.

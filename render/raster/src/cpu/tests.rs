@@ -53,3 +53,30 @@ fn opaque_splat_hides_what_is_behind() {
     let d = img.depth[(22 * 70 + 35) as usize];
     assert!((d - 7.0).abs() < 0.2, "expected depth {d}");
 }
+
+#[test]
+fn splats_reach_3_33_sigma_per_axis_as_in_gsplat_1_5_3() {
+    // A round splat of sigma 10 px at full opacity: the pixel column 31.5 px left of its
+    // centre (3.15 sigma, alpha 0.007 > 1/255) lies in tile 5, which a 3-sigma circle
+    // (radius 31 from x = 127) never bins; the 3.33-sigma box (34) does.
+    let k = ttt_scene::camera::Intrinsics { fx: 100.0, fy: 100.0, cx: 128.0, cy: 128.0 };
+    let cam = Camera::new(256, 256, k, glam::Mat4::IDENTITY);
+    let mut set = GaussianSet::empty(0);
+    let white = [ttt_scene::sh::rgb_to_sh_dc(1.0); 3];
+    set.push([-0.1, 0.0, 10.0], [0.0; 3], [1.0, 0.0, 0.0, 0.0], 12.0, &[white]);
+    let img = render(&set, &cam, &BG);
+    let alpha = |x: usize| img.alpha[128 * 256 + x];
+    assert!(alpha(95) > 0.006 && alpha(95) < 0.008, "pixel at 3.15 sigma: {}", alpha(95));
+    // Beyond 3.33 sigma alpha < 1/255: not drawn.
+    assert_eq!(alpha(127 - 34), 0.0);
+    // Centred 32 px left of the image (a long lens keeps it nearly round): off-screen by
+    // its 3-sigma circle (31 px), inside by its 3.33-sigma box (34 px): still drawn.
+    let k = ttt_scene::camera::Intrinsics { fx: 1000.0, fy: 1000.0, cx: 128.0, cy: 128.0 };
+    let cam = Camera::new(256, 256, k, glam::Mat4::IDENTITY);
+    let mut edge = GaussianSet::empty(0);
+    edge.push([-16.0, 0.0, 100.0], [0.0; 3], [1.0, 0.0, 0.0, 0.0], 12.0, &[white]);
+    let px = super::project_gaussians(&edge, &cam, 3);
+    let s = px[0].expect("the 3.33-sigma box reaches into the image");
+    assert!((s.mean[0] + 32.0).abs() < 1e-3 && s.radius == [34.0, 34.0], "{s:?}");
+    assert!(render(&edge, &cam, &BG).alpha[128 * 256] > 0.005);
+}
