@@ -116,7 +116,7 @@ dispatch! {
 /// The fast network's hidden activation in place on rows laid out `[g | a]` (each of
 /// `width`): `g <- silu(g) * a`.
 pub fn swiglu(ga: &mut [f32], width: usize) {
-    assert!(width > 0 && ga.len() % (2 * width) == 0, "swiglu: shapes");
+    assert!(width > 0 && ga.len().is_multiple_of(2 * width), "swiglu: shapes");
     let step = (CHUNK / width).max(1) * 2 * width;
     ga.par_chunks_mut(step).for_each(|c| swiglu_rows(c, width));
 }

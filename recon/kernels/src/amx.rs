@@ -206,7 +206,11 @@ fn strips(a: &[u16], kp: usize, bp: &[u16], np: usize, c: &mut [f32]) {
     use std::arch::asm;
     let count = c.len() / (32 * np);
     assert!(
-        a.len() >= count * 32 * kp && bp.len() >= kp * np && c.len() == count * 32 * np && kp % 32 == 0 && np % 32 == 0
+        a.len() >= count * 32 * kp
+            && bp.len() >= kp * np
+            && c.len() == count * 32 * np
+            && kp.is_multiple_of(32)
+            && np.is_multiple_of(32)
     );
     let kb = ((L2_PANEL_BYTES / (2 * np)) / 32 * 32).clamp(32, kp);
     let cfg = tile_config();

@@ -65,27 +65,27 @@ dispatch! {
 
 /// Bias-free LayerNorm over rows of width `w.len()`: `(x - mean) / sqrt(var + eps) * w`.
 pub fn layer_norm(x: &[f32], w: &[f32], eps: f32, out: &mut [f32]) {
-    assert!(x.len() == out.len() && x.len() % w.len().max(1) == 0, "layer_norm: shapes");
+    assert!(x.len() == out.len() && x.len().is_multiple_of(w.len().max(1)), "layer_norm: shapes");
     let step = rows_per_task(w.len()) * w.len();
     out.par_chunks_mut(step).zip(x.par_chunks(step)).for_each(|(o, x)| layer_norm_rows(x, w, eps, o));
 }
 
 /// RMSNorm over rows of width `w.len()`: `x / sqrt(mean(x^2) + eps) * w`.
 pub fn rms_norm(x: &[f32], w: &[f32], eps: f32, out: &mut [f32]) {
-    assert!(x.len() == out.len() && x.len() % w.len().max(1) == 0, "rms_norm: shapes");
+    assert!(x.len() == out.len() && x.len().is_multiple_of(w.len().max(1)), "rms_norm: shapes");
     let step = rows_per_task(w.len()) * w.len();
     out.par_chunks_mut(step).zip(x.par_chunks(step)).for_each(|(o, x)| rms_norm_rows(x, w, eps, o));
 }
 
 /// RMSNorm of one small row block on the calling thread (inside an outer parallel loop).
 pub fn rms_norm_serial(x: &[f32], w: &[f32], eps: f32, out: &mut [f32]) {
-    assert!(x.len() == out.len() && x.len() % w.len().max(1) == 0, "rms_norm: shapes");
+    assert!(x.len() == out.len() && x.len().is_multiple_of(w.len().max(1)), "rms_norm: shapes");
     rms_norm_rows(x, w, eps, out);
 }
 
 /// Softmax over rows of `width`, in place, on the calling thread.
 pub fn softmax_serial(x: &mut [f32], width: usize) {
-    assert!(width > 0 && x.len() % width == 0, "softmax: shapes");
+    assert!(width > 0 && x.len().is_multiple_of(width), "softmax: shapes");
     softmax_rows(x, width);
 }
 
@@ -107,7 +107,7 @@ dispatch! {
 /// In place, for each row of a buffer with row stride `rs`, the segment
 /// `[off, off + width)` becomes `seg / (||seg|| + eps)`.
 pub fn l2_normalize_segments(x: &mut [f32], rs: usize, off: usize, width: usize, eps: f32) {
-    assert!(rs > 0 && x.len() % rs == 0 && off + width <= rs, "l2_normalize: shapes");
+    assert!(rs > 0 && x.len().is_multiple_of(rs) && off + width <= rs, "l2_normalize: shapes");
     let step = rows_per_task(rs) * rs;
     x.par_chunks_mut(step).for_each(|c| l2_rows(c, rs, off, width, eps));
 }
@@ -125,7 +125,7 @@ dispatch! {
 /// The LaCT weight renormalisation of a row-major `[rows, cols]` matrix in place:
 /// each column is divided by (its L2 norm + eps) and multiplied by `target[col]`.
 pub fn renormalize_columns(w: &mut [f32], cols: usize, target: &[f32], eps: f32) {
-    assert!(cols > 0 && w.len() % cols == 0 && target.len() == cols, "renormalize_columns: shapes");
+    assert!(cols > 0 && w.len().is_multiple_of(cols) && target.len() == cols, "renormalize_columns: shapes");
     // Column sums over disjoint row blocks, then added in block order.
     let step = rows_per_task(cols).max(64) * cols;
     let partial: Vec<Vec<f32>> = w
