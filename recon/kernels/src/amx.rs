@@ -124,56 +124,64 @@ dispatch! {
 }
 
 dispatch! {
-    /// One VNNI pair row of a 16-column block: `out[2c + h] = bf16(rows[h][c])`.
-    fn interleave_pair(r0: &[f32], r1: &[f32], out: &mut [u16]) {
-        for c in 0..r0.len() {
-            out[2 * c] = bf16_bits(r0[c]);
-            out[2 * c + 1] = bf16_bits(r1[c]);
+    /// One 32-column block of VNNI pair rows from a row-major `data` (row stride `rs`,
+    /// `k` rows, columns `j0..j0 + width`): `blk[64p + 2c + h] = bf16(data[2p + h][j0 + c])`.
+    fn interleave_block(data: &[f32], rs: usize, k: usize, j0: usize, width: usize, blk: &mut [u16]) {
+        for p in 0..k / 2 {
+            let r0 = &data[2 * p * rs + j0..2 * p * rs + j0 + width];
+            let r1 = &data[(2 * p + 1) * rs + j0..(2 * p + 1) * rs + j0 + width];
+            let out = &mut blk[p * 64..p * 64 + 2 * width];
+            for c in 0..width {
+                out[2 * c] = bf16_bits(r0[c]);
+                out[2 * c + 1] = bf16_bits(r1[c]);
+            }
+        }
+        if k % 2 == 1 {
+            let p = k / 2;
+            let r0 = &data[2 * p * rs + j0..2 * p * rs + j0 + width];
+            for c in 0..width {
+                blk[p * 64 + 2 * c] = bf16_bits(r0[c]);
+            }
         }
     }
 }
 
-/// `b` `[K, N]` packed as VNNI pair rows `[Kp/2][Np][2]`: the tile for K step s and
-/// columns 16jb.. is 16 pair rows of 64 bytes at a stride of 4 Np bytes.
+/// `b` `[K, N]` packed per 32-column block into VNNI pair rows: `[Np/32][Kp/2][32][2]`
+/// (rows 2p and 2p+1 interleaved), so a K step of a block is 2 KiB in one piece and each
+/// of its two tiles is 16 pair rows of 64 bytes at a stride of 128.
 fn pack_b(b: Mat<'_>, kp: usize, np: usize) -> Vec<u16> {
     let (k, n) = (b.rows(), b.cols());
+    let block = kp / 2 * 64;
     let mut out = vec![0u16; kp * np];
-    let zeros = vec![0f32; n.max(k)];
-    let rows_contiguous = b.row(0).is_some();
+    let zeros = [0f32; 32];
     let columns = b.t();
-    let per_task = (16384 / (2 * np)).max(16);
-    out.par_chunks_mut(2 * np * per_task).enumerate().for_each(|(task, chunk)| {
-        for (q, pair) in chunk.chunks_exact_mut(2 * np).enumerate() {
-            let p = task * per_task + q;
-            if 2 * p >= k {
-                break;
-            }
-            if rows_contiguous {
-                let r0 = b.row(2 * p).unwrap_or(&zeros);
-                let r1 = if 2 * p + 1 < k { b.row(2 * p + 1).unwrap_or(&zeros) } else { &zeros };
-                interleave_pair(r0, r1, &mut pair[..2 * n]);
-            } else if columns.row(0).is_none() {
-                for j in 0..n {
-                    pair[2 * j] = bf16_bits(b.get(2 * p, j));
-                    if 2 * p + 1 < k {
-                        pair[2 * j + 1] = bf16_bits(b.get(2 * p + 1, j));
+    out.par_chunks_mut(block).enumerate().for_each(|(q, blk)| {
+        let (j0, j1) = (q * 32, (q * 32 + 32).min(n));
+        if j0 >= n {
+            return;
+        }
+        if b.cs == 1 {
+            // Rows of b contiguous: two row pieces give one pair row of the block.
+            interleave_block(b.data, b.rs, k, j0, j1 - j0, blk);
+        } else if columns.row(0).is_some() {
+            // Columns contiguous (b is a transposed row-major matrix, as X^T in X X^T):
+            // column j's values 2p, 2p+1 are adjacent.
+            for j in j0..j1 {
+                let col = columns.row(j).unwrap_or(&zeros);
+                let c = j - j0;
+                for (p, pair) in col.chunks(2).enumerate() {
+                    blk[p * 64 + 2 * c] = bf16_bits(pair[0]);
+                    if let Some(&v) = pair.get(1) {
+                        blk[p * 64 + 2 * c + 1] = bf16_bits(v);
                     }
                 }
             }
-        }
-        if !rows_contiguous && columns.row(0).is_some() {
-            // Columns contiguous (b is a transposed row-major matrix, as X^T in X X^T):
-            // column j's values 2p, 2p+1 are adjacent; walk j outside so each column's
-            // run of pairs for this task is read in one sweep.
-            let p0 = task * per_task;
-            let pairs = (chunk.len() / (2 * np)).min(k.div_ceil(2).saturating_sub(p0));
-            for j in 0..n {
-                let col = columns.row(j).unwrap_or(&zeros);
-                for q in 0..pairs {
-                    let kk = 2 * (p0 + q);
-                    chunk[q * 2 * np + 2 * j] = bf16_bits(col[kk]);
-                    if kk + 1 < k {
-                        chunk[q * 2 * np + 2 * j + 1] = bf16_bits(col[kk + 1]);
+        } else {
+            for p in 0..k.div_ceil(2) {
+                for j in j0..j1 {
+                    blk[p * 64 + 2 * (j - j0)] = bf16_bits(b.get(2 * p, j));
+                    if 2 * p + 1 < k {
+                        blk[p * 64 + 2 * (j - j0) + 1] = bf16_bits(b.get(2 * p + 1, j));
                     }
                 }
             }
@@ -196,13 +204,14 @@ fn tile_config() -> TileConfig {
     TileConfig(c)
 }
 
-/// Rows of C `[32 s, Np]` (s whole strips) from the packed A rows and all of packed B.
-/// K is walked in blocks whose B panel (`kb x Np` bf16) fits in L2, every strip of the
-/// group visiting one panel before the next, so B streams from L3 once per group; C's
-/// 32x32 blocks are stored and reloaded between K blocks.
+/// Rows of C `[32 s, Np]` (s whole strips, the first at strip index `first`) from the
+/// packed A rows and all of packed B. Columns are walked in panels whose B part
+/// (`Kp x nb` bf16) fits in L2, every strip of the group visiting one panel before the
+/// next, with the whole K inside each 32x32 block of C (no reloads). With `upper`, blocks
+/// left of the strip's diagonal are skipped (a symmetric product's lower half).
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
-fn strips(a: &[u16], kp: usize, bp: &[u16], np: usize, c: &mut [f32]) {
+fn strips(a: &[u16], kp: usize, bp: &[u16], np: usize, c: &mut [f32], first: usize, upper: bool) {
     use std::arch::asm;
     let count = c.len() / (32 * np);
     assert!(
@@ -212,66 +221,53 @@ fn strips(a: &[u16], kp: usize, bp: &[u16], np: usize, c: &mut [f32]) {
             && kp.is_multiple_of(32)
             && np.is_multiple_of(32)
     );
-    let kb = ((L2_PANEL_BYTES / (2 * np)) / 32 * 32).clamp(32, kp);
+    let panel = ((L2_PANEL_BYTES / (2 * kp)) / 32 * 32).clamp(32, np);
     let cfg = tile_config();
     let lda = (kp * 2) as isize;
     let ldc = (np * 4) as isize;
-    let b_stride = (np * 4) as isize;
+    let b_stride: isize = 128;
+    let block = kp / 2 * 64;
     // SAFETY: the tile state was granted (checked by `available` before any call); every
     // tile load reads 16 rows of 64 bytes inside `a` (rows 0-31 of strip r, columns
-    // s*32..s*32+32 < kp) or inside `bp` (pair rows s*16..s*16+16 < kp/2, bytes
-    // 64jb..64jb+128 of each), and every load or store of C touches 16 rows of 16 floats
-    // inside `c` (rows 32r..32r+32, columns < np), as the asserts above guarantee; the
-    // tiles are released before returning.
+    // s*32..s*32+32 < kp) or inside `bp` (block q < np/32, pair rows s*16..s*16+16 < kp/2,
+    // 128 bytes each), and every store of C writes 16 rows of 16 floats inside `c` (rows
+    // 32r..32r+32, columns < np), as the asserts above guarantee; the tiles are released
+    // before returning.
     unsafe {
         asm!("ldtilecfg [{}]", in(reg) cfg.0.as_ptr(), options(nostack));
-        for k0 in (0..kp).step_by(kb) {
-            let k1 = (k0 + kb).min(kp);
+        for n0 in (0..np).step_by(panel) {
+            let n1 = (n0 + panel).min(np);
             for r in 0..count {
                 let a_strip = a.as_ptr().add(r * 32 * kp);
                 let c_strip = c.as_mut_ptr().add(r * 32 * np);
-                for jb in (0..np / 16).step_by(2) {
-                    let c0 = c_strip.add(jb * 16);
-                    let c1 = c_strip.add(16 * np + jb * 16);
-                    if k0 == 0 {
-                        asm!("tilezero tmm0", "tilezero tmm1", "tilezero tmm2", "tilezero tmm3", options(nostack));
-                    } else {
-                        asm!(
-                            "tileloadd tmm0, [{c0} + {ldc}*1]",
-                            "tileloadd tmm1, [{c0x} + {ldc}*1]",
-                            "tileloadd tmm2, [{c1} + {ldc}*1]",
-                            "tileloadd tmm3, [{c1x} + {ldc}*1]",
-                            c0 = in(reg) c0,
-                            c0x = in(reg) c0.add(16),
-                            c1 = in(reg) c1,
-                            c1x = in(reg) c1.add(16),
-                            ldc = in(reg) ldc,
-                            options(nostack)
-                        );
-                    }
-                    for s in k0 / 32..k1 / 32 {
+                let start = if upper { n0.max((first + r) * 32) } else { n0 };
+                for q in start / 32..n1 / 32 {
+                    let b_block = bp.as_ptr().add(q * block);
+                    asm!("tilezero tmm0", "tilezero tmm1", "tilezero tmm2", "tilezero tmm3", options(nostack));
+                    for s in 0..kp / 32 {
                         let a0 = a_strip.add(s * 32);
                         let a1 = a_strip.add(16 * kp + s * 32);
-                        let b0 = bp.as_ptr().add(s * 32 * np + jb * 32);
-                        let b1 = bp.as_ptr().add(s * 32 * np + jb * 32 + 32);
+                        let b0 = b_block.add(s * 16 * 64);
                         asm!(
                             "tileloadd tmm4, [{a0} + {lda}*1]",
-                            "tileloadd tmm5, [{a1} + {lda}*1]",
                             "tileloadd tmm6, [{b0} + {bs}*1]",
                             "tileloadd tmm7, [{b1} + {bs}*1]",
                             "tdpbf16ps tmm0, tmm4, tmm6",
+                            "tileloadd tmm5, [{a1} + {lda}*1]",
                             "tdpbf16ps tmm1, tmm4, tmm7",
                             "tdpbf16ps tmm2, tmm5, tmm6",
                             "tdpbf16ps tmm3, tmm5, tmm7",
                             a0 = in(reg) a0,
                             a1 = in(reg) a1,
                             b0 = in(reg) b0,
-                            b1 = in(reg) b1,
+                            b1 = in(reg) b0.add(32),
                             lda = in(reg) lda,
                             bs = in(reg) b_stride,
                             options(nostack)
                         );
                     }
+                    let c0 = c_strip.add(q * 32);
+                    let c1 = c_strip.add(16 * np + q * 32);
                     asm!(
                         "tilestored [{c0} + {ldc}*1], tmm0",
                         "tilestored [{c0x} + {ldc}*1], tmm1",
@@ -295,13 +291,41 @@ fn strips(a: &[u16], kp: usize, bp: &[u16], np: usize, c: &mut [f32]) {
 const L2_PANEL_BYTES: usize = 1 << 20;
 
 #[cfg(not(target_arch = "x86_64"))]
-fn strips(_: &[u16], _: usize, _: &[u16], _: usize, _: &mut [f32]) {
+fn strips(_: &[u16], _: usize, _: &[u16], _: usize, _: &mut [f32], _: usize, _: bool) {
     unreachable!("AMX is x86-64 only; `available` is false elsewhere")
 }
 
 /// `dst = bf16(a) @ bf16(b)` with float32 accumulation: on AMX tiles when
 /// [`available`], else the float32 GEMM of the rounded inputs.
 pub fn gemm_bf16(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>) {
+    product(dst, a, b, false);
+}
+
+/// `dst = bf16(x) @ bf16(x)^T` (symmetric): on AMX, x is packed once (its VNNI pairs are
+/// its own packed rows, transposed as 32-bit pairs) and only the blocks on and above the
+/// diagonal are computed, the rest mirrored.
+pub fn gemm_bf16_xxt(dst: MatMut<'_>, x: Mat<'_>) {
+    product(dst, x, x.t(), true);
+}
+
+/// VNNI pair blocks of `x^T` from `x`'s packed rows `[Mp, Kp]`: block q, pair row p,
+/// column c is the 32-bit pair at row 32q + c, columns 2p, 2p+1 of the packed rows.
+fn pack_b_transposed_rows(ap: &[u16], mp: usize, kp: usize) -> Vec<u16> {
+    let block = kp / 2 * 64;
+    let mut out = vec![0u16; mp * kp];
+    out.par_chunks_mut(block).enumerate().for_each(|(q, blk)| {
+        for c in 0..32 {
+            let row = &ap[(q * 32 + c) * kp..(q * 32 + c + 1) * kp];
+            for (p, pair) in row.chunks_exact(2).enumerate() {
+                blk[p * 64 + 2 * c] = pair[0];
+                blk[p * 64 + 2 * c + 1] = pair[1];
+            }
+        }
+    });
+    out
+}
+
+fn product(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, symmetric: bool) {
     let (m, k, n) = (a.rows(), a.cols(), b.cols());
     assert_eq!(b.rows(), k, "gemm_bf16: a is {m}x{k} but b is {}x{n}", b.rows());
     if !available() || m == 0 || n == 0 || k == 0 {
@@ -320,24 +344,42 @@ pub fn gemm_bf16(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>) {
     }
     let (mp, kp, np) = (pad32(m), pad32(k), pad32(n));
     let ap = pack_a(a, mp, kp);
-    let bp = pack_b(b, kp, np);
-    if dst.cs == 1 && dst.rs == np && mp == m && dst.data.len() >= m * np {
-        // C lands straight in dst (its rows are already a multiple of 32 wide).
-        let group = (mp / 32).div_ceil(2 * rayon::current_num_threads()).max(1);
-        dst.data[..m * np]
-            .par_chunks_mut(group * 32 * np)
-            .zip(ap.par_chunks(group * 32 * kp))
-            .for_each(|(c, a)| strips(a, kp, &bp, np, c));
-        return;
-    }
-    let mut cp = vec![0f32; mp * np];
-    // One group of strips per thread (and a few more for balance).
+    // With `symmetric` (only from `gemm_bf16_xxt`) b is a^T: its pairs are a's packed rows.
+    let bp = if symmetric { pack_b_transposed_rows(&ap, mp, kp) } else { pack_b(b, kp, np) };
+    // Groups of strips, a few per thread; with `symmetric` the later strips have less work
+    // (fewer blocks right of the diagonal), so the groups are smaller for balance.
     let n_strips = mp / 32;
-    let group = n_strips.div_ceil(2 * rayon::current_num_threads()).max(1);
-    cp.par_chunks_mut(group * 32 * np).zip(ap.par_chunks(group * 32 * kp)).for_each(|(c, a)| strips(a, kp, &bp, np, c));
+    let per = if symmetric { 4 } else { 2 };
+    let group = n_strips.div_ceil(per * rayon::current_num_threads()).max(1);
+    let run = |c: &mut [f32]| {
+        c.par_chunks_mut(group * 32 * np)
+            .zip(ap.par_chunks(group * 32 * kp))
+            .enumerate()
+            .for_each(|(g, (c, a))| strips(a, kp, &bp, np, c, g * group, symmetric));
+    };
     let mut dst = dst;
-    for i in 0..m {
-        dst.set_row(i, &cp[i * np..i * np + n]);
+    let direct = dst.cs == 1 && dst.rs == np && mp == m && dst.data.len() >= m * np;
+    let mut cp = Vec::new();
+    if direct {
+        // C lands straight in dst (its rows are already a multiple of 32 wide).
+        run(&mut dst.data[..m * np]);
+    } else {
+        cp = vec![0f32; mp * np];
+        run(&mut cp);
+        for i in 0..m {
+            dst.set_row(i, &cp[i * np..i * np + n]);
+        }
+    }
+    if symmetric {
+        // Mirror the strict lower part from the computed upper blocks: entries (i, j) with
+        // j below row i's strip start were skipped.
+        for i in 0..m {
+            let strip_start = i / 32 * 32;
+            for j in 0..strip_start.min(n) {
+                let v = if direct { dst.data[j * np + i] } else { cp[j * np + i] };
+                dst.set(i, j, v);
+            }
+        }
     }
 }
 
@@ -391,6 +433,19 @@ mod tests {
                         );
                     }
                 }
+            }
+        }
+        // A symmetric product computed from its upper blocks (tiles, then the fallback).
+        for (m, allowed) in [(40, true), (96, true), (96, false)] {
+            set_allowed(allowed);
+            let x = values(m * 70, 5);
+            let xv = Mat::new(&x, m, 70);
+            let mut full = vec![0f32; m * m];
+            let mut sym = vec![f32::NAN; m * m];
+            gemm_bf16(MatMut::new(&mut full, m, m), xv, xv.t());
+            gemm_bf16_xxt(MatMut::new(&mut sym, m, m), xv);
+            for i in 0..m * m {
+                assert!((full[i] - sym[i]).abs() < 1e-4, "symmetric {m}: {i}: {} vs {}", sym[i], full[i]);
             }
         }
         set_allowed(true);

@@ -6,11 +6,11 @@
 /// A read-only matrix view: element (i, j) is `data[i*rs + j*cs]`.
 #[derive(Clone, Copy, Debug)]
 pub struct Mat<'a> {
-    data: &'a [f32],
+    pub(crate) data: &'a [f32],
     rows: usize,
     cols: usize,
-    rs: usize,
-    cs: usize,
+    pub(crate) rs: usize,
+    pub(crate) cs: usize,
 }
 
 /// A writable matrix view, same addressing as [`Mat`].
@@ -116,6 +116,32 @@ impl<'a> MatMut<'a> {
         let off = if rows == 0 || cols == 0 { 0 } else { r0 * self.rs + c0 * self.cs };
         let len = self.data.len();
         MatMut { data: &mut self.data[off.min(len)..], rows, cols, rs: self.rs, cs: self.cs }
+    }
+}
+
+/// Copies a view into a row-major `rows x cols` buffer: row slices when the columns are
+/// contiguous, 32x32 tiles when the view is a transposed row-major matrix.
+pub fn copy_to(m: Mat<'_>, out: &mut [f32]) {
+    let (r, c) = (m.rows, m.cols);
+    assert_eq!(out.len(), r * c, "copy_to: a {r}x{c} view into {} values", out.len());
+    if r == 0 || c == 0 {
+        return;
+    }
+    if m.cs == 1 {
+        for (i, row) in out.chunks_exact_mut(c).enumerate() {
+            row.copy_from_slice(&m.data[i * m.rs..i * m.rs + c]);
+        }
+        return;
+    }
+    const T: usize = 32;
+    for i0 in (0..r).step_by(T) {
+        for j0 in (0..c).step_by(T) {
+            for j in j0..(j0 + T).min(c) {
+                for i in i0..(i0 + T).min(r) {
+                    out[i * c + j] = m.data[i * m.rs + j * m.cs];
+                }
+            }
+        }
     }
 }
 

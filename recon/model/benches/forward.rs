@@ -2,6 +2,7 @@
 //! machine's measured f32 GEMM rate, with random weights (official init).
 //!
 //!     cargo bench -p ttt-model --bench forward -- [--runs N] [--out FILE] [--only small|official|official-bf16]
+//!     cargo bench -p ttt-model --bench forward -- --write-small DIR   (files for a whole `ttt-studio forward`)
 //!
 //! Configurations (issue 3):
 //! - small: d=256, attention head dim 64, one LaCT head, inter_multi 2, 6 layers,
@@ -74,7 +75,38 @@ fn gemm_gflops(dev: &Device) -> f64 {
     2.0 * 1024f64.powi(3) / median(times) / 1e9
 }
 
+/// Writes the small config as files for a whole `ttt-studio forward` process:
+/// `model.safetensors` (random weights, official init), `config.json`, `inputs.safetensors`.
+fn write_small(dir: &std::path::Path) {
+    let dev = Device::Cpu;
+    let mut cfg = config(256, 6, 256, 2);
+    cfg.image_size = Some((128, 128));
+    std::fs::create_dir_all(dir).unwrap();
+    let sd = random_state_dict(&cfg, 1, &dev).unwrap();
+    candle_core::safetensors::save(sd.tensors(), dir.join("model.safetensors")).unwrap();
+    std::fs::write(dir.join("config.json"), serde_json::to_string_pretty(&cfg.to_json()).unwrap()).unwrap();
+    let (views, h, w) = (8, 128, 128);
+    let cams: Vec<ViewCamera> = (0..views).map(|i| camera(i, views, h, w)).collect();
+    let k: Vec<f32> = cams.iter().flat_map(|c| c.fxfycxcy).collect();
+    let m: Vec<f32> = cams.iter().flat_map(|c| c.c2w.iter().flatten().copied().collect::<Vec<_>>()).collect();
+    let k = Tensor::from_vec(k, (1, views, 4), &dev).unwrap();
+    let m = Tensor::from_vec(m, (1, views, 4, 4), &dev).unwrap();
+    let tensors = std::collections::HashMap::from([
+        ("image".to_string(), Tensor::rand(0f32, 1.0, (1, views, 3, h, w), &dev).unwrap()),
+        ("fxfycxcy".to_string(), k.clone()),
+        ("c2w".to_string(), m.clone()),
+        ("virtual_fxfycxcy".to_string(), k),
+        ("virtual_c2w".to_string(), m),
+        ("virtual_input_indices".to_string(), Tensor::arange(0i64, views as i64, &dev).unwrap().unsqueeze(0).unwrap()),
+    ]);
+    candle_core::safetensors::save(&tensors, dir.join("inputs.safetensors")).unwrap();
+    println!("wrote the small config's model.safetensors, config.json, inputs.safetensors to {}", dir.display());
+}
+
 fn main() {
+    if let Some(dir) = arg("--write-small") {
+        return write_small(std::path::Path::new(&dir));
+    }
     let runs: usize = arg("--runs").and_then(|s| s.parse().ok()).unwrap_or(5);
     let only = arg("--only");
     let dev = Device::Cpu;

@@ -7,7 +7,7 @@
 
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
-use ttt_kernels::amx::{gemm_bf16, round_bf16};
+use ttt_kernels::amx::{gemm_bf16, gemm_bf16_xxt, round_bf16};
 use ttt_kernels::{act, gemm, rows, Mat, MatMut, Threads};
 
 use super::host;
@@ -66,9 +66,10 @@ pub(crate) fn newton_schulz(g: Mat<'_>, steps: usize) -> Vec<f32> {
     }
 }
 
-/// Side of the diagonal blocks of [`symmetric_product`]: small enough that skipping the
-/// lower blocks saves work, large enough that each block's GEMM stays efficient.
-const SYM_BLOCK: usize = 192;
+/// Smallest side of the diagonal blocks of [`symmetric_product`] (at most 4 a side):
+/// small enough that skipping the lower blocks saves work, large enough that each
+/// block's GEMM stays efficient.
+const SYM_BLOCK: usize = 128;
 
 /// `dst = alpha*dst + beta*l@r` for a product known to be symmetric (m x m): the blocks on
 /// and above the diagonal are computed, in parallel, one thread each, and mirrored. With
@@ -77,7 +78,7 @@ const SYM_BLOCK: usize = 192;
 fn symmetric_product(dst: &mut [f32], l: Mat<'_>, r: Mat<'_>, alpha: Option<f32>, beta: f32) {
     use rayon::prelude::*;
     let m = l.rows();
-    let nb = (m / SYM_BLOCK).max(1);
+    let nb = (m / SYM_BLOCK).clamp(1, 4);
     if nb == 1 {
         gemm(MatMut::new(dst, m, m), l, r, alpha, beta, Threads::Auto);
         return;
@@ -134,7 +135,8 @@ pub(crate) fn newton_schulz_bf16(g: Mat<'_>, steps: usize) -> Vec<f32> {
     let mut bx = vec![0f32; m * n];
     for _ in 0..steps {
         let xv = Mat::new(&x, m, n);
-        gemm_bf16(MatMut::new(&mut am, m, m), xv, xv.t());
+        // X X^T from its upper blocks; (cA) A in full, as its two halves round differently.
+        gemm_bf16_xxt(MatMut::new(&mut am, m, m), xv);
         map(&mut am, |v| v);
         // B = b*A + (c*A) @ A, in the official evaluation order, each result rounded.
         zip_map(&mut ca, &am, |_, v| cc * v);
@@ -178,14 +180,7 @@ fn transposed(x: &[f32], r: usize, c: usize) -> Vec<f32> {
 
 /// A view copied into a row-major buffer.
 pub(crate) fn copy_block(m: Mat<'_>, out: &mut [f32]) {
-    let c = m.cols();
-    assert_eq!(out.len(), m.rows() * c, "copy_block: shapes");
-    for (i, row) in out.chunks_exact_mut(c.max(1)).enumerate() {
-        match m.row(i) {
-            Some(src) => row.copy_from_slice(src),
-            None => row.iter_mut().enumerate().for_each(|(j, v)| *v = m.get(i, j)),
-        }
-    }
+    ttt_kernels::matmul::copy_to(m, out);
 }
 
 /// `[w0 | w2]` of one head, `[hd, 2 dh]`: both fast-network inputs in one GEMM.

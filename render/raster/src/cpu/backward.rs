@@ -80,43 +80,54 @@ pub fn rasterize_backward(
             let list: Vec<ProjectedSplat> = idx.iter().filter_map(|&i| splats[i]).collect();
             let (ox, oy) = bins.origin(t);
             let tile = TILE as usize;
-            let mut contribs: Vec<Vec<(u32, f32, f32)>> = vec![Vec::new(); tile * tile];
-            let t_final =
-                walk_tile(&list, ox, oy, width, height, |l, s, alpha, tr| contribs[l].push((s as u32, alpha, tr)));
+            // Every contribution of the forward walk in walk order (splats front to back,
+            // each over its pixels): read in reverse, each pixel sees its splats back to
+            // front, which is the order the suffix sums need. One buffer per tile.
+            let mut contribs: Vec<(u16, u32, f32, f32)> = Vec::new();
+            let t_final = walk_tile(&list, ox, oy, width, height, |l, s, alpha, tr| {
+                contribs.push((l as u16, s as u32, alpha, tr))
+            });
             let mut g = vec![SplatGrad::default(); list.len()];
-            for (l, pixel) in contribs.iter().enumerate() {
-                if pixel.is_empty() {
+            // S_i = sum_{j > i} c_j a_j T_j + T_N bg, per pixel, built back to front.
+            let mut suffix: Vec<[f32; 3]> = t_final.iter().map(|t| background.map(|b| b * t)).collect();
+            let dpixels: Vec<[f32; 3]> = (0..tile * tile)
+                .map(|l| {
+                    let (px, py) = (ox + (l % tile) as u32, oy + (l / tile) as u32);
+                    if px < width && py < height {
+                        d_rgb[(py * width + px) as usize]
+                    } else {
+                        [0.0; 3]
+                    }
+                })
+                .collect();
+            for &(l, si, alpha, tr) in contribs.iter().rev() {
+                let l = l as usize;
+                let (px, py) = (ox + (l % tile) as u32, oy + (l / tile) as u32);
+                let dpix = dpixels[l];
+                let s = &list[si as usize];
+                let gs = &mut g[si as usize];
+                let suffix = &mut suffix[l];
+                let mut d_alpha = 0.0;
+                for ch in 0..3 {
+                    gs.color[ch] += alpha * tr * dpix[ch];
+                    d_alpha += dpix[ch] * (s.color[ch] * tr - suffix[ch] / (1.0 - alpha));
+                    suffix[ch] += s.color[ch] * alpha * tr;
+                }
+                // alpha = min(0.999, opacity * vis): at the clamp no gradient flows through it,
+                // below it vis is alpha / opacity (to a rounding), which saves the exp.
+                if alpha >= ALPHA_MAX {
                     continue;
                 }
-                let (lx, ly) = ((l % tile) as u32, (l / tile) as u32);
-                let (px, py) = (ox + lx, oy + ly);
-                let dpix = d_rgb[(py * width + px) as usize];
-                // S_i = sum_{j > i} c_j a_j T_j + T_N bg, built back to front.
-                let mut suffix = background.map(|b| b * t_final[l]);
-                for &(si, alpha, tr) in pixel.iter().rev() {
-                    let s = &list[si as usize];
-                    let gs = &mut g[si as usize];
-                    let mut d_alpha = 0.0;
-                    for ch in 0..3 {
-                        gs.color[ch] += alpha * tr * dpix[ch];
-                        d_alpha += dpix[ch] * (s.color[ch] * tr - suffix[ch] / (1.0 - alpha));
-                        suffix[ch] += s.color[ch] * alpha * tr;
-                    }
-                    let dx = s.mean[0] - (px as f32 + 0.5);
-                    let dy = s.mean[1] - (py as f32 + 0.5);
-                    let sigma = 0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy) + s.conic[1] * dx * dy;
-                    let vis = (-sigma).exp();
-                    if s.opacity * vis > ALPHA_MAX {
-                        continue; // alpha clamped at 0.999: no gradient through it
-                    }
-                    gs.opacity += d_alpha * vis;
-                    let d_sigma = -d_alpha * s.opacity * vis;
-                    gs.conic[0] += d_sigma * 0.5 * dx * dx;
-                    gs.conic[1] += d_sigma * dx * dy;
-                    gs.conic[2] += d_sigma * 0.5 * dy * dy;
-                    gs.mean[0] += d_sigma * (s.conic[0] * dx + s.conic[1] * dy);
-                    gs.mean[1] += d_sigma * (s.conic[2] * dy + s.conic[1] * dx);
-                }
+                let vis = alpha / s.opacity;
+                let dx = s.mean[0] - (px as f32 + 0.5);
+                let dy = s.mean[1] - (py as f32 + 0.5);
+                gs.opacity += d_alpha * vis;
+                let d_sigma = -d_alpha * alpha;
+                gs.conic[0] += d_sigma * 0.5 * dx * dx;
+                gs.conic[1] += d_sigma * dx * dy;
+                gs.conic[2] += d_sigma * 0.5 * dy * dy;
+                gs.mean[0] += d_sigma * (s.conic[0] * dx + s.conic[1] * dy);
+                gs.mean[1] += d_sigma * (s.conic[2] * dy + s.conic[1] * dx);
             }
             idx.into_iter().zip(g).collect()
         })
