@@ -1,11 +1,12 @@
 //! Element-wise activations with a vectorisable exp and erf, and the fused element-wise
-//! chains of the LaCT layer. Accuracy: exp within 2 ulp on the range used, erf within
+//! chains of the LaCT layer. Accuracy: exp within 4e-7 relative on the range used, erf within
 //! 5e-7 absolute (Abramowitz-Stegun 7.1.26, 1.5e-7, plus f32 rounding), so the engine's outputs stay inside the
 //! official-code parity bound (1e-4 relative) with a wide margin.
 
 use rayon::prelude::*;
 
-/// e^x for f32, by Cody-Waite reduction to |r| <= ln2/2 and a degree-7 Taylor polynomial;
+/// e^x for f32 (within 4e-7 relative), by Cody-Waite reduction to |r| <= ln2/2 and a
+/// degree-7 Taylor polynomial;
 /// inputs are clamped to [-87.3, 88.3] (so e^x stays a normal float; below, the tiny
 /// value 1e-38 stands for 0, which no caller can tell from 0 after a sum with 1).
 #[inline(always)]

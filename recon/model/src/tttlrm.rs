@@ -80,7 +80,7 @@ impl Block {
         index: usize,
         trace: &mut Trace<'_>,
     ) -> Result<Tensor> {
-        if crate::fused::block::supported(self, state, cfg, x) {
+        if crate::fused::block::supported(self, state, x) {
             return crate::fused::block::forward(self, x, views, state, ops, cfg, index, trace);
         }
         let (t, d) = x.dims2()?;

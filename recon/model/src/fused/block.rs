@@ -17,7 +17,7 @@ const QK_NORM_EPS: f32 = f32::EPSILON;
 
 /// True when this block and state can run on the fused path: nothing tracks a gradient,
 /// no selective update.
-pub(crate) fn supported(block: &Block, state: &LactState, _cfg: &ModelConfig, x: &Tensor) -> bool {
+pub(crate) fn supported(block: &Block, state: &LactState, x: &Tensor) -> bool {
     let w = &state.weights;
     state.elastic.is_none()
         && frozen(&[x, &w.w0, &w.w1, &w.w2, &block.ln[0], &block.ln[1], &block.ln[2]])

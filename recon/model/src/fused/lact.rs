@@ -123,7 +123,7 @@ pub(crate) fn newton_schulz_bf16(g: Mat<'_>, steps: usize) -> Vec<f32> {
     let (m, n) = if transpose { (c, r) } else { (r, c) };
     let mut x = vec![0f32; m * n];
     copy_block(if transpose { g.t() } else { g }, &mut x);
-    map(&mut x, |v| v);
+    map(&mut x, |v| v); // G rounded to bf16
     let norm = round_bf16(rows::sum_of_squares(&x).sqrt());
     let denom = round_bf16(norm + 1e-7);
     map(&mut x, |v| v / denom);
@@ -205,7 +205,47 @@ pub(crate) fn update(
     steps: usize,
     precision: NsPrecision,
 ) -> Result<()> {
-    let [a0, a1, a2] = updated(state, qkv, lr, dims, start, len, steps, precision)?;
+    // The new weights, computed while the old ones are borrowed from their tensors.
+    let [a0, a1, a2] = {
+        let LactDims { nh, hd, dh, .. } = dims;
+        let (w0, w1, w2) = (host(&state.weights.w0)?, host(&state.weights.w1)?, host(&state.weights.w2)?);
+        let (n0, n1, n2) = (host(&state.init_norms.w0)?, host(&state.init_norms.w1)?, host(&state.init_norms.w2)?);
+        let (w0, w1, w2) = (w0.slice(), w1.slice(), w2.slice());
+        let mut next = [w0.to_vec(), w1.to_vec(), w2.to_vec()];
+        let mut ga = vec![0f32; len * 2 * dh];
+        let mut e = vec![0f32; len * dh];
+        for h in 0..nh {
+            let (k, v) = (dims.qkv(qkv, 1, h, start, len), dims.qkv(qkv, 2, h, start, len));
+            let m = hd * dh;
+            let w02 = side_by_side(&w0[h * m..(h + 1) * m], &w2[h * m..(h + 1) * m], hd, dh);
+            let w1h = Mat::new(&w1[h * m..(h + 1) * m], dh, hd);
+            gemm(MatMut::new(&mut ga, len, 2 * dh), k, Mat::new(&w02, hd, 2 * dh), None, 1.0, Threads::Auto);
+            gemm(MatMut::new(&mut e, len, dh), v, w1h.t(), None, 1.0, Threads::Auto);
+            let rates: Vec<[f32; 3]> = (start..start + len)
+                .map(|t| {
+                    let r = &lr[t * 3 * nh + 3 * h..t * 3 * nh + 3 * h + 3];
+                    [r[0], r[1], r[2]]
+                })
+                .collect();
+            act::lact_gradient_chain(&mut ga, &mut e, &rates, dh);
+            // [G0 | G2] = k^T [lr0 e_g | lr2 e_a], G1 = (lr1 hidden)^T v.
+            let mut g02 = vec![0f32; 2 * m];
+            let mut g1 = vec![0f32; m];
+            gemm(MatMut::new(&mut g02, hd, 2 * dh), k.t(), Mat::new(&ga, len, 2 * dh), None, 1.0, Threads::Auto);
+            gemm(MatMut::new(&mut g1, dh, hd), Mat::new(&e, len, dh).t(), v, None, 1.0, Threads::Auto);
+            let g02v = Mat::new(&g02, hd, 2 * dh);
+            let grads = [g02v.block(0, hd, 0, dh), Mat::new(&g1, dh, hd), g02v.block(0, hd, dh, dh)];
+            let norms = [n0.slice(), n1.slice(), n2.slice()];
+            for (i, grad) in grads.into_iter().enumerate() {
+                let c = grad.cols();
+                let ns = orthogonalize(grad, steps, precision);
+                let w = &mut next[i][h * m..(h + 1) * m];
+                act::add_assign(w, &ns);
+                rows::renormalize_columns(w, c, &norms[i][h * c..(h + 1) * c], 1e-5);
+            }
+        }
+        next
+    };
     let dev = state.weights.w0.device().clone();
     state.weights = FastWeights {
         w0: Tensor::from_vec(a0, state.weights.w0.shape(), &dev)?,
@@ -213,57 +253,6 @@ pub(crate) fn update(
         w2: Tensor::from_vec(a2, state.weights.w2.shape(), &dev)?,
     };
     Ok(())
-}
-
-/// The three updated weight buffers of [`update`].
-fn updated(
-    state: &LactState,
-    qkv: &[f32],
-    lr: &[f32],
-    dims: LactDims,
-    start: usize,
-    len: usize,
-    steps: usize,
-    precision: NsPrecision,
-) -> Result<[Vec<f32>; 3]> {
-    let LactDims { nh, hd, dh, .. } = dims;
-    let (w0, w1, w2) = (host(&state.weights.w0)?, host(&state.weights.w1)?, host(&state.weights.w2)?);
-    let (n0, n1, n2) = (host(&state.init_norms.w0)?, host(&state.init_norms.w1)?, host(&state.init_norms.w2)?);
-    let (w0, w1, w2) = (w0.slice(), w1.slice(), w2.slice());
-    let mut next = [w0.to_vec(), w1.to_vec(), w2.to_vec()];
-    let mut ga = vec![0f32; len * 2 * dh];
-    let mut e = vec![0f32; len * dh];
-    for h in 0..nh {
-        let (k, v) = (dims.qkv(qkv, 1, h, start, len), dims.qkv(qkv, 2, h, start, len));
-        let m = hd * dh;
-        let w02 = side_by_side(&w0[h * m..(h + 1) * m], &w2[h * m..(h + 1) * m], hd, dh);
-        let w1h = Mat::new(&w1[h * m..(h + 1) * m], dh, hd);
-        gemm(MatMut::new(&mut ga, len, 2 * dh), k, Mat::new(&w02, hd, 2 * dh), None, 1.0, Threads::Auto);
-        gemm(MatMut::new(&mut e, len, dh), v, w1h.t(), None, 1.0, Threads::Auto);
-        let rates: Vec<[f32; 3]> = (start..start + len)
-            .map(|t| {
-                let r = &lr[t * 3 * nh + 3 * h..t * 3 * nh + 3 * h + 3];
-                [r[0], r[1], r[2]]
-            })
-            .collect();
-        act::lact_gradient_chain(&mut ga, &mut e, &rates, dh);
-        // [G0 | G2] = k^T [lr0 e_g | lr2 e_a], G1 = (lr1 hidden)^T v.
-        let mut g02 = vec![0f32; 2 * m];
-        let mut g1 = vec![0f32; m];
-        gemm(MatMut::new(&mut g02, hd, 2 * dh), k.t(), Mat::new(&ga, len, 2 * dh), None, 1.0, Threads::Auto);
-        gemm(MatMut::new(&mut g1, dh, hd), Mat::new(&e, len, dh).t(), v, None, 1.0, Threads::Auto);
-        let g02v = Mat::new(&g02, hd, 2 * dh);
-        let grads = [g02v.block(0, hd, 0, dh), Mat::new(&g1, dh, hd), g02v.block(0, hd, dh, dh)];
-        let norms = [n0.slice(), n1.slice(), n2.slice()];
-        for (i, grad) in grads.into_iter().enumerate() {
-            let c = grad.cols();
-            let ns = orthogonalize(grad, steps, precision);
-            let w = &mut next[i][h * m..(h + 1) * m];
-            act::add_assign(w, &ns);
-            rows::renormalize_columns(w, c, &norms[i][h * c..(h + 1) * c], 1e-5);
-        }
-    }
-    Ok(next)
 }
 
 /// `f(q) = (silu(q w0) * (q w2)) w1` for tokens `[start, start+len)`, written to rows

@@ -23,6 +23,7 @@ impl Host<'_> {
     /// The values, row-major.
     pub(crate) fn slice(&self) -> &[f32] {
         match self {
+            // `host` only borrows CPU f32 storage, so the empty fallback is never taken.
             Host::Borrowed(guard, start, len) => match &**guard {
                 Storage::Cpu(c) => c.as_slice::<f32>().map(|s| &s[*start..*start + *len]).unwrap_or(&[]),
                 _ => &[],
