@@ -15,7 +15,7 @@ use std::sync::atomic::{AtomicU8, Ordering};
 
 use rayon::prelude::*;
 
-use crate::matmul::{gemm, Mat, MatMut, Threads};
+use crate::matmul::{copy_to, gemm, Mat, MatMut, Threads};
 
 /// The nearest bfloat16 (ties to even) of `x`, as its 16 bits.
 #[inline(always)]
@@ -331,11 +331,8 @@ fn product(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, symmetric: bool) {
     if !available() || m == 0 || n == 0 || k == 0 {
         let round = |x: Mat<'_>| -> Vec<f32> {
             let mut v = vec![0f32; x.rows() * x.cols()];
-            for (i, row) in v.chunks_exact_mut(x.cols().max(1)).enumerate() {
-                for (j, o) in row.iter_mut().enumerate() {
-                    *o = round_bf16(x.get(i, j));
-                }
-            }
+            copy_to(x, &mut v);
+            round_bf16_slice(&mut v);
             v
         };
         let (ar, br) = (round(a), round(b));

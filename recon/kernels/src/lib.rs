@@ -17,4 +17,4 @@ pub mod amx;
 pub mod matmul;
 pub mod rows;
 
-pub use matmul::{gemm, Mat, MatMut, Threads};
+pub use matmul::{copy_to, gemm, Mat, MatMut, Threads};

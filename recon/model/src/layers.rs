@@ -5,7 +5,7 @@ use candle_core::{DType, Result, Tensor, D};
 
 /// True when no gradient can flow through these tensors, so candle's fused
 /// (parallel, but not differentiable) kernels are safe to use.
-fn inference_only(ts: &[&Tensor]) -> bool {
+pub(crate) fn inference_only(ts: &[&Tensor]) -> bool {
     ts.iter().all(|t| !t.track_op())
 }
 

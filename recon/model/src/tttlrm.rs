@@ -51,7 +51,7 @@ pub fn schedule_ops(
 /// Receives named intermediate tensors (the fixtures' names) during a forward pass.
 pub type Trace<'a> = Option<&'a mut dyn FnMut(&str, &Tensor)>;
 
-fn record(trace: &mut Trace<'_>, name: &str, t: &Tensor) {
+pub(crate) fn record(trace: &mut Trace<'_>, name: &str, t: &Tensor) {
     if let Some(f) = trace.as_mut() {
         f(name, t);
     }

@@ -3,13 +3,14 @@
 
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
-use ttt_kernels::{act, gemm, rows, Mat, MatMut, Threads};
+use ttt_kernels::{act, copy_to, gemm, rows, Mat, MatMut, Threads};
 
-use super::lact::{self as fused_lact, copy_block, LactDims};
-use super::{frozen, host};
+use super::host;
+use super::lact::{self as fused_lact, LactDims};
 use crate::config::ModelConfig;
 use crate::lact::LactState;
-use crate::tttlrm::{Block, Trace, TttOp};
+use crate::layers::inference_only;
+use crate::tttlrm::{record, Block, Trace, TttOp};
 
 const LN_EPS: f32 = 1e-5;
 /// torch's RMSNorm default eps for the q/k norms: the float32 machine epsilon.
@@ -20,14 +21,18 @@ const QK_NORM_EPS: f32 = f32::EPSILON;
 pub(crate) fn supported(block: &Block, state: &LactState, x: &Tensor) -> bool {
     let w = &state.weights;
     state.elastic.is_none()
-        && frozen(&[x, &w.w0, &w.w1, &w.w2, &block.ln[0], &block.ln[1], &block.ln[2]])
-        && frozen(&[&block.attn.to_qkv, &block.attn.c_proj, &block.attn.q_norm, &block.attn.k_norm])
-        && frozen(&[&block.lact.to_qkv, &block.lact.c_proj, &block.lact.lr_fc, &block.lact.lr_fc_bias])
-        && frozen(&[&block.lact.o_norm, &block.mlp_fc, &block.mlp_proj])
+        && inference_only(&[x, &w.w0, &w.w1, &w.w2, &block.ln[0], &block.ln[1], &block.ln[2]])
+        && inference_only(&[&block.attn.to_qkv, &block.attn.c_proj, &block.attn.q_norm, &block.attn.k_norm])
+        && inference_only(&[&block.lact.to_qkv, &block.lact.c_proj, &block.lact.lr_fc, &block.lact.lr_fc_bias])
+        && inference_only(&[&block.lact.o_norm, &block.mlp_fc, &block.mlp_proj])
 }
 
-fn tensor(v: &[f32], shape: (usize, usize), dev: &candle_core::Device) -> Result<Tensor> {
-    Tensor::from_slice(v, shape, dev)
+/// Records `block.{index}.{name}` from a flat buffer (a tensor is only made when tracing).
+fn record_flat(trace: &mut Trace<'_>, index: usize, name: &str, v: &[f32], shape: (usize, usize)) -> Result<()> {
+    if trace.is_some() {
+        record(trace, &format!("block.{index}.{name}"), &Tensor::from_slice(v, shape, &candle_core::Device::Cpu)?);
+    }
+    Ok(())
 }
 
 /// `out = x @ w^T` for a PyTorch-layout weight `[out, in]`.
@@ -51,12 +56,7 @@ pub(crate) fn forward(
 ) -> Result<Tensor> {
     let (t, d) = x.dims2()?;
     let dev = x.device().clone();
-    let mut record = |name: &str, v: &[f32], shape: (usize, usize)| -> Result<()> {
-        if let Some(f) = trace.as_mut() {
-            f(&format!("block.{index}.{name}"), &tensor(v, shape, &dev)?);
-        }
-        Ok(())
-    };
+    let mut rec = |name: &str, v: &[f32], shape: (usize, usize)| record_flat(trace, index, name, v, shape);
     let mut xs = host(x)?.slice().to_vec();
     let mut h = vec![0f32; t * d];
     let mut tmp = vec![0f32; t * d];
@@ -67,7 +67,7 @@ pub(crate) fn forward(
     linear(&h, t, &block.attn.to_qkv, &mut qkv)?;
     window_attention(block, &qkv, views, t, d, &mut h)?;
     linear(&h, t, &block.attn.c_proj, &mut tmp)?;
-    record("attn_out", &tmp, (t, d))?;
+    rec("attn_out", &tmp, (t, d))?;
     act::add_assign(&mut xs, &tmp);
 
     // LaCT.
@@ -87,42 +87,51 @@ pub(crate) fn forward(
     for (r, b) in lr.iter_mut().zip(bias.slice().iter().cycle()) {
         *r += b;
     }
-    record("lact_lr_fc_out", &lr, (t, 3 * nh))?;
+    rec("lact_lr_fc_out", &lr, (t, 3 * nh))?;
     let shift = (lact.base_lr as f64).exp_m1().ln() as f32;
     for r in lr.iter_mut() {
         *r = act::softplus(*r + shift);
     }
     let mut o = vec![0f32; t * d];
     let mut row = 0;
+    // Applies queued while no update comes between them and their ranges join: one pass
+    // over the joined range (the full schedule's inputs-then-virtuals become one).
+    let mut pending: Option<(usize, usize)> = None;
+    let mut flush = |pending: &mut Option<(usize, usize)>, state: &LactState, row: &mut usize| -> Result<()> {
+        if let Some((start, end)) = pending.take() {
+            fused_lact::apply(&state.weights, &qkv, dims, start, end - start, &mut o, *row)?;
+            *row += end - start;
+        }
+        Ok(())
+    };
     for op in ops {
-        let len = op.end - op.start;
         if op.update {
-            fused_lact::update(state, &qkv, &lr, dims, op.start, len, cfg.muon_steps, cfg.ns_precision)?;
+            flush(&mut pending, state, &mut row)?;
+            fused_lact::update(state, &qkv, &lr, dims, op.start, op.end - op.start, cfg.muon_steps, cfg.ns_precision)?;
         }
         if op.apply {
-            fused_lact::apply(&state.weights, &qkv, dims, op.start, len, &mut o, row)?;
-            row += len;
+            pending = match pending {
+                Some((start, end)) if end == op.start => Some((start, op.end)),
+                _ => {
+                    flush(&mut pending, state, &mut row)?;
+                    Some((op.start, op.end))
+                }
+            };
         }
     }
+    flush(&mut pending, state, &mut row)?;
     if row != t {
         candle_core::bail!("the op list applies the fast weights to {row} of {t} tokens");
     }
     if index == 0 {
-        if let Some(f) = trace.as_mut() {
-            f("block.0.lact_w0_final", &state.weights.w0);
-            f("block.0.lact_w1_final", &state.weights.w1);
-            f("block.0.lact_w2_final", &state.weights.w2);
-        }
+        record(trace, "block.0.lact_w0_final", &state.weights.w0);
+        record(trace, "block.0.lact_w1_final", &state.weights.w1);
+        record(trace, "block.0.lact_w2_final", &state.weights.w2);
     }
     rows::rms_norm(&o, host(&lact.o_norm)?.slice(), 1e-5, &mut h);
     linear(&h, t, &lact.c_proj, &mut tmp)?;
-    let mut record = |name: &str, v: &[f32], shape: (usize, usize)| -> Result<()> {
-        if let Some(f) = trace.as_mut() {
-            f(&format!("block.{index}.{name}"), &tensor(v, shape, &dev)?);
-        }
-        Ok(())
-    };
-    record("lact_out", &tmp, (t, d))?;
+    let mut rec = |name: &str, v: &[f32], shape: (usize, usize)| record_flat(trace, index, name, v, shape);
+    rec("lact_out", &tmp, (t, d))?;
     act::add_assign(&mut xs, &tmp);
 
     // MLP.
@@ -132,9 +141,9 @@ pub(crate) fn forward(
     linear(&h, t, &block.mlp_fc, &mut f)?;
     act::gelu_erf(&mut f);
     linear(&f, t, &block.mlp_proj, &mut tmp)?;
-    record("mlp_out", &tmp, (t, d))?;
+    rec("mlp_out", &tmp, (t, d))?;
     act::add_assign(&mut xs, &tmp);
-    record("out", &xs, (t, d))?;
+    rec("out", &xs, (t, d))?;
     Tensor::from_vec(xs, (t, d), &dev)
 }
 
@@ -156,9 +165,9 @@ fn window_attention(block: &Block, qkv: &[f32], views: usize, t: usize, d: usize
         let all = Mat::new(qkv, t, 3 * d);
         for h in 0..heads {
             let block = |which: usize| all.block(v * n, n, which * d + h * hd, hd);
-            copy_block(block(0), &mut raw);
+            copy_to(block(0), &mut raw);
             rows::rms_norm_serial(&raw, qn, QK_NORM_EPS, &mut q);
-            copy_block(block(1), &mut raw);
+            copy_to(block(1), &mut raw);
             rows::rms_norm_serial(&raw, kn, QK_NORM_EPS, &mut k);
             let kv = Mat::new(&k, n, hd);
             gemm(MatMut::new(&mut s, n, n), Mat::new(&q, n, hd), kv.t(), None, scale, Threads::One);

@@ -7,8 +7,8 @@
 
 use candle_core::{Result, Tensor};
 use rayon::prelude::*;
-use ttt_kernels::amx::{gemm_bf16, gemm_bf16_xxt, round_bf16};
-use ttt_kernels::{act, gemm, rows, Mat, MatMut, Threads};
+use ttt_kernels::amx::{gemm_bf16, gemm_bf16_xxt, round_bf16, round_bf16_slice};
+use ttt_kernels::{act, copy_to, gemm, rows, Mat, MatMut, Threads};
 
 use super::host;
 use crate::config::NsPrecision;
@@ -36,11 +36,7 @@ impl LactDims {
 /// NS(G) for one `[r, c]` matrix: X = G/(|G|_F + 1e-7), then `steps` times
 /// A = X X^T, B = bA + cA A, X = aX + B X, on the wide orientation (r <= c).
 pub(crate) fn newton_schulz(g: Mat<'_>, steps: usize) -> Vec<f32> {
-    let (r, c) = (g.rows(), g.cols());
-    let transpose = r > c;
-    let (m, n) = if transpose { (c, r) } else { (r, c) };
-    let mut x = vec![0f32; m * n];
-    copy_block(if transpose { g.t() } else { g }, &mut x);
+    let (mut x, m, n) = wide(g);
     let denom = rows::sum_of_squares(&x).sqrt() + 1e-7;
     act::div_scalar(&mut x, denom);
     let (a, b, cc) = NS_COEFFS;
@@ -59,8 +55,24 @@ pub(crate) fn newton_schulz(g: Mat<'_>, steps: usize) -> Vec<f32> {
         gemm(MatMut::new(&mut xn, m, n), Mat::new(&bm, m, m), Mat::new(&x, m, n), Some(a), 1.0, Threads::Auto);
         std::mem::swap(&mut x, &mut xn);
     }
-    if transpose {
-        transposed(&x, m, n)
+    back_to(g, x, m, n)
+}
+
+/// G copied in its wide orientation (`m <= n`, transposed when G is tall): (X, m, n).
+fn wide(g: Mat<'_>) -> (Vec<f32>, usize, usize) {
+    let (r, c) = (g.rows(), g.cols());
+    let (m, n) = (r.min(c), r.max(c));
+    let mut x = vec![0f32; m * n];
+    copy_to(if r > c { g.t() } else { g }, &mut x);
+    (x, m, n)
+}
+
+/// The wide `[m, n]` result in G's own orientation.
+fn back_to(g: Mat<'_>, x: Vec<f32>, m: usize, n: usize) -> Vec<f32> {
+    if g.rows() > g.cols() {
+        let mut t = vec![0f32; x.len()];
+        copy_to(Mat::new(&x, m, n).t(), &mut t);
+        t
     } else {
         x
     }
@@ -76,7 +88,6 @@ const SYM_BLOCK: usize = 128;
 /// 4 blocks a side this is 10 of 16 block products (Newton-Schulz at the official size
 /// spends most of its time here).
 fn symmetric_product(dst: &mut [f32], l: Mat<'_>, r: Mat<'_>, alpha: Option<f32>, beta: f32) {
-    use rayon::prelude::*;
     let m = l.rows();
     let nb = (m / SYM_BLOCK).clamp(1, 4);
     if nb == 1 {
@@ -92,7 +103,7 @@ fn symmetric_product(dst: &mut [f32], l: Mat<'_>, r: Mat<'_>, alpha: Option<f32>
             let (r0, r1, c0, c1) = (edge(i), edge(i + 1), edge(j), edge(j + 1));
             let mut out = vec![0f32; (r1 - r0) * (c1 - c0)];
             if alpha.is_some() {
-                copy_block(Mat::new(src, m, m).block(r0, r1 - r0, c0, c1 - c0), &mut out);
+                copy_to(Mat::new(src, m, m).block(r0, r1 - r0, c0, c1 - c0), &mut out);
             }
             let lb = l.block(r0, r1 - r0, 0, l.cols());
             let rb = r.block(0, r.rows(), c0, c1 - c0);
@@ -118,12 +129,8 @@ fn symmetric_product(dst: &mut [f32], l: Mat<'_>, r: Mat<'_>, alpha: Option<f32>
 /// (`lact::newton_schulz` with `NsPrecision::Bf16` is the op-by-op reference); the three
 /// products run as bf16 GEMMs with float32 accumulation, on AMX tiles where the CPU has them.
 pub(crate) fn newton_schulz_bf16(g: Mat<'_>, steps: usize) -> Vec<f32> {
-    let (r, c) = (g.rows(), g.cols());
-    let transpose = r > c;
-    let (m, n) = if transpose { (c, r) } else { (r, c) };
-    let mut x = vec![0f32; m * n];
-    copy_block(if transpose { g.t() } else { g }, &mut x);
-    map(&mut x, |v| v); // G rounded to bf16
+    let (mut x, m, n) = wide(g);
+    round_bf16_slice(&mut x);
     let norm = round_bf16(rows::sum_of_squares(&x).sqrt());
     let denom = round_bf16(norm + 1e-7);
     map(&mut x, |v| v / denom);
@@ -137,7 +144,7 @@ pub(crate) fn newton_schulz_bf16(g: Mat<'_>, steps: usize) -> Vec<f32> {
         let xv = Mat::new(&x, m, n);
         // X X^T from its upper blocks; (cA) A in full, as its two halves round differently.
         gemm_bf16_xxt(MatMut::new(&mut am, m, m), xv);
-        map(&mut am, |v| v);
+        round_bf16_slice(&mut am);
         // B = b*A + (c*A) @ A, in the official evaluation order, each result rounded.
         zip_map(&mut ca, &am, |_, v| cc * v);
         gemm_bf16(MatMut::new(&mut bm, m, m), Mat::new(&ca, m, m), Mat::new(&am, m, m));
@@ -145,11 +152,7 @@ pub(crate) fn newton_schulz_bf16(g: Mat<'_>, steps: usize) -> Vec<f32> {
         gemm_bf16(MatMut::new(&mut bx, m, n), Mat::new(&bm, m, m), Mat::new(&x, m, n));
         zip_map(&mut x, &bx, |o, v| round_bf16(a * o) + round_bf16(v));
     }
-    if transpose {
-        transposed(&x, m, n)
-    } else {
-        x
-    }
+    back_to(g, x, m, n)
 }
 
 /// `x <- bf16(f(x))` element-wise.
@@ -170,17 +173,6 @@ pub(crate) fn orthogonalize(g: Mat<'_>, steps: usize, precision: NsPrecision) ->
         NsPrecision::F32 => newton_schulz(g, steps),
         NsPrecision::Bf16 => newton_schulz_bf16(g, steps),
     }
-}
-
-fn transposed(x: &[f32], r: usize, c: usize) -> Vec<f32> {
-    let mut t = vec![0f32; x.len()];
-    copy_block(Mat::new(x, r, c).t(), &mut t);
-    t
-}
-
-/// A view copied into a row-major buffer.
-pub(crate) fn copy_block(m: Mat<'_>, out: &mut [f32]) {
-    ttt_kernels::matmul::copy_to(m, out);
 }
 
 /// `[w0 | w2]` of one head, `[hd, 2 dh]`: both fast-network inputs in one GEMM.

@@ -44,8 +44,3 @@ pub(crate) fn host(t: &Tensor) -> Result<Host<'_>> {
     drop(guard);
     Ok(Host::Owned(t.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1()?))
 }
-
-/// True when none of these tensors carries a gradient (so the fused path may replace them).
-pub(crate) fn frozen(ts: &[&Tensor]) -> bool {
-    ts.iter().all(|t| !t.track_op())
-}
