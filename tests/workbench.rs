@@ -59,10 +59,16 @@ fn views_done(h: &Harness<'static, StudioApp>) -> usize {
 #[test]
 fn toggling_feed_forward_while_the_set_is_prepared_still_opens_it() {
     let scene = PathBuf::from("../assets/scenes/procedural-objects");
-    let mut h = harness_sized(StudioOptions { open: Some(scene), hide_frame_time: true, ..Default::default() }, SIZE);
-    assert!(h.state().is_loading());
-    h.state_mut().workbench_mut().settings.streaming = false;
-    h.state_mut().workbench_mut().act(StreamAction::Restart);
+    let opts = StudioOptions { open: Some(scene), hide_frame_time: true, ..Default::default() };
+    // Toggled before the first frame, so the window cannot have folded in the open's answer
+    // yet, however fast the worker prepares the set (after a frame it sometimes had).
+    let mut h = Harness::builder().with_size(SIZE).wgpu().build_eframe(move |cc| {
+        let mut app = StudioApp::new(cc, opts);
+        assert!(app.is_loading());
+        app.workbench_mut().settings.streaming = false;
+        app.workbench_mut().act(StreamAction::Restart);
+        app
+    });
     wait_for_load(&mut h);
     assert!(h.state().error().is_none(), "{:?}", h.state().error());
     click(&mut h, "Step");
