@@ -11,7 +11,7 @@ use std::time::Duration;
 use ttt_model::MergePolicy;
 use ttt_pipeline::streaming::StreamSettings;
 use ttt_process::models::ModelChoice;
-use ttt_process::{StreamClient, StreamCommand, StreamMsg};
+use ttt_process::{RefineRequest, RefineStart, StreamClient, StreamCommand, StreamMsg};
 
 /// 12 frames; every 8th (0 and 8) held out, so 10 input views.
 const INPUTS: usize = 10;
@@ -94,20 +94,34 @@ fn a_whole_stream_runs_over_the_channels() {
         }
     };
     assert_eq!(before.views, INPUTS, "feed-forward pushes every view at once");
-    client.send(StreamCommand::Refine { steps: 6, cancel: Arc::new(AtomicBool::new(false)) });
+    // A procedural set has no sparse points: that start is refused, clearly, and the stream stays open.
+    let request =
+        |steps, start| RefineRequest { steps, max_size: 512, start, cancel: Arc::new(AtomicBool::new(false)) };
+    client.send(StreamCommand::Refine(request(30, RefineStart::SparsePoints)));
+    match next_event(&mut client, &rx) {
+        StreamMsg::Failed { error, .. } => assert!(error.contains("no sparse points"), "{error}"),
+        other => panic!("unexpected {other:?}"),
+    }
+    client.send(StreamCommand::Refine(request(30, RefineStart::Streamed)));
     let mut progress = 0;
+    let mut snapshots = Vec::new();
     let refined = loop {
         match next_event(&mut client, &rx) {
-            StreamMsg::RefineProgress { step, total, .. } => {
-                assert_eq!(total, 6);
-                progress = step;
+            StreamMsg::RefineProgress { progress: p, .. } => {
+                assert_eq!(p.total, 30);
+                progress = p.step;
+                if let Some(scene) = &p.scene {
+                    assert!(!scene.is_empty() && p.psnr.is_some(), "a snapshot carries the scene and its scores");
+                    snapshots.push(p.step);
+                }
             }
             StreamMsg::Chunk { outcome, .. } => break outcome,
             other => panic!("unexpected {other:?}"),
         }
     };
-    assert_eq!(progress, 6);
-    assert_eq!(refined.refined, Some((6, false)));
+    assert_eq!(progress, 30);
+    assert_eq!(snapshots, [25, 30], "a snapshot every 25 steps and at the end");
+    assert_eq!(refined.refined, Some((30, false)));
     let (p0, p1) = (before.psnr.unwrap(), refined.stats.psnr.unwrap());
     assert!(p1 > p0, "refine raises the held-out PSNR: {p0:.2} -> {p1:.2} dB");
 }

@@ -10,7 +10,7 @@ use ttt_raster::diff::CpuDiffRenderer;
 use ttt_raster::RenderSettings;
 use ttt_train::data::TrainData;
 use ttt_train::losses::LossWeights;
-use ttt_train::lrm::{sample_loss, TrainableModel};
+use ttt_train::lrm::{sample_loss, Objective, TrainableModel};
 use ttt_train::trainer::{TrainOptions, Trainer};
 
 fn tiny_config() -> ModelConfig {
@@ -20,6 +20,29 @@ fn tiny_config() -> ModelConfig {
     c
 }
 
+/// Names of the weights that get no finite, non-zero gradient from `objective`.
+fn dead_weights(
+    model: &TrainableModel,
+    sample: &ttt_train::lrm::TrainSample,
+    schedule: Schedule,
+    objective: Objective,
+) -> Vec<String> {
+    let renderer = CpuDiffRenderer { settings: RenderSettings::WHITE };
+    let m = model.model().unwrap();
+    let weights = LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0, points: 0.0 };
+    let (loss, renders) = sample_loss(&m, sample, schedule, &renderer, &weights, objective).unwrap();
+    assert_eq!(renders.len(), sample.targets.len());
+    let grads = loss.backward().unwrap();
+    let mut dead = Vec::new();
+    for (name, var) in &model.vars {
+        let g = grads.get(var).map(|g| g.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap()).unwrap_or(0.0);
+        if !(g > 0.0 && g.is_finite()) {
+            dead.push(name.clone());
+        }
+    }
+    dead
+}
+
 #[test]
 fn every_weight_gets_a_gradient_in_both_schedules() {
     let config = tiny_config();
@@ -27,23 +50,33 @@ fn every_weight_gets_a_gradient_in_both_schedules() {
     let model = TrainableModel::from_state_dict(config, &weights).unwrap();
     let data = TrainData::Procedural { seed: 5 };
     let sample = data.sample(0, 4, 2, ttt_scene::Resolution::new(24, 16), 8).unwrap();
-    let renderer = CpuDiffRenderer { settings: RenderSettings::WHITE };
+    let head = ["novel_view.0.weight", "novel_view.1.weight"];
+    let decoder = ["decoder.0.weight", "decoder.1.weight"];
     for schedule in [Schedule::Full, Schedule::Ar] {
-        let m = model.model().unwrap();
-        let (loss, _) =
-            sample_loss(&m, &sample, schedule, &renderer, &LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0, points: 0.0 })
-                .unwrap();
-        let grads = loss.backward().unwrap();
-        let mut dead = Vec::new();
-        for (name, var) in &model.vars {
-            let g =
-                grads.get(var).map(|g| g.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap()).unwrap_or(0.0);
-            if !(g > 0.0 && g.is_finite()) {
-                dead.push(name.clone());
-            }
-        }
-        assert!(dead.is_empty(), "{schedule:?}: no gradient for {dead:?}");
+        // The Gaussian objective never reads the novel-view head, pretraining never the Gaussian decoder.
+        assert_eq!(dead_weights(&model, &sample, schedule, Objective::Gaussians), head, "{schedule:?}");
+        assert_eq!(dead_weights(&model, &sample, schedule, Objective::NovelView), decoder, "{schedule:?}");
+        assert!(dead_weights(&model, &sample, schedule, Objective::Both).is_empty(), "{schedule:?}");
     }
+}
+
+#[test]
+fn novel_view_pretraining_learns() {
+    let config = tiny_config();
+    let weights = random_state_dict(&config, 3, &candle_core::Device::Cpu).unwrap();
+    let options = TrainOptions { total_steps: 30, peak_lr: 3e-3, warmup_steps: 3, ..TrainOptions::default() };
+    let renderer = CpuDiffRenderer { settings: RenderSettings::WHITE };
+    let loss = LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0, points: 0.0 };
+    let data = TrainData::Procedural { seed: 4 };
+    let mut sample = |_step: usize| data.sample(0, 4, 2, ttt_scene::Resolution::new(24, 16), 8);
+    let cancel = AtomicBool::new(false);
+    let mut t = Trainer::new(config, &weights, options).unwrap();
+    t.state.objective = Objective::NovelView;
+    t.train(30, &mut |_| Schedule::Full, &mut sample, &renderer, &loss, &mut |_| {}, &cancel).unwrap();
+    let h = &t.state.history;
+    let first: f32 = h[..3].iter().map(|e| e.loss).sum();
+    let last: f32 = h[27..].iter().map(|e| e.loss).sum();
+    assert!(last < 0.7 * first, "novel-view loss {first} -> {last}");
 }
 
 #[test]

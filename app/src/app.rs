@@ -9,7 +9,7 @@ use ttt_ui::status_bar::StatusBar;
 use ttt_ui::view_settings::ViewSettings;
 use ttt_ui::{OrbitCamera, SceneHandle, Viewport};
 
-use ttt_ui::stream_controls::StreamAction;
+use ttt_ui::stream_controls::{Decoder, StreamAction};
 
 use crate::workbench::{Workbench, WorkbenchEvent};
 use crate::worker::{spawn_dialog, spawn_export, spawn_load, Pick, WorkerMsg};
@@ -417,6 +417,12 @@ impl StudioApp {
         }
         let response = self.viewport.ui(ui, self.scene.as_ref());
         let painter = ui.painter_at(response.rect);
+        if self.workbench.decoder == Decoder::NovelView && !self.workbench.series().points.is_empty() {
+            let ppp = ctx.pixels_per_point();
+            let (w, h) = ((response.rect.width() * ppp).round() as u32, (response.rect.height() * ppp).round() as u32);
+            self.workbench.request_novel_view(self.viewport.orbit.camera(w, h));
+            self.workbench.novel.paint(&painter, response.rect);
+        }
         if let Some((frusta, depth)) = self.workbench.frusta() {
             let ppp = ctx.pixels_per_point();
             let (w, h) = ((response.rect.width() * ppp).round() as u32, (response.rect.height() * ppp).round() as u32);

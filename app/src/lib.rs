@@ -3,6 +3,7 @@
 pub mod app;
 pub mod cli;
 pub mod commands;
+mod novel_view;
 pub mod workbench;
 mod workbench_panels;
 pub mod worker;

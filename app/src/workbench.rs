@@ -11,13 +11,14 @@ use std::time::{Duration, Instant};
 
 use ttt_pipeline::streaming::StreamSettings;
 use ttt_scene::{Camera, GaussianSet};
-use ttt_ui::chunk_plots::RunSeries;
+use ttt_ui::chunk_plots::{RefinePoint, RunSeries};
 use ttt_ui::comparison::CompareMode;
 use ttt_ui::stream_controls::{Decoder, StreamAction, StreamStatus};
 
 use ttt_process::models::ModelChoice;
-use ttt_process::{StreamClient, StreamCommand, StreamMsg, StreamOutcome, StreamScene};
+use ttt_process::{RefineRequest, RefineStart, StreamClient, StreamCommand, StreamMsg, StreamOutcome, StreamScene};
 
+use crate::novel_view::NovelViewState;
 use crate::worker::WorkerMsg;
 
 /// Textures of the opened set: thumbnails (inputs, then held-out views) and the latest held-out renders.
@@ -39,6 +40,12 @@ pub(crate) enum WorkbenchEvent {
     /// An error to show.
     Error(String),
 }
+
+/// Refine's default steps and image size: what fits about two minutes on two
+/// CPU cores at that size (docs/benchmarks.md, refine against wall time).
+pub const DEFAULT_REFINE_STEPS: usize = 600;
+/// See `DEFAULT_REFINE_STEPS`.
+pub const DEFAULT_REFINE_MAX_SIZE: u32 = 512;
 
 /// The workbench.
 pub struct Workbench {
@@ -63,8 +70,13 @@ pub struct Workbench {
     pub(crate) compare_mode: CompareMode,
     pub(crate) show_frusta: bool,
     pub refine_steps: usize,
+    /// Longest image side a refine optimises at.
+    pub refine_max_size: u32,
+    pub(crate) refine_start: RefineStart,
     /// Refine progress (step, total) while one runs.
     pub refining: Option<(usize, usize)>,
+    /// The novel-view decoder's requests and image.
+    pub(crate) novel: NovelViewState,
     cancel: Arc<AtomicBool>,
     pub(crate) model: ModelChoice,
     /// Press Play once the opened set is ready (`ttt-studio view DIR --play`).
@@ -95,8 +107,11 @@ impl Workbench {
             selected: None,
             compare_mode: CompareMode::SideBySide,
             show_frusta: true,
-            refine_steps: 50,
+            refine_steps: DEFAULT_REFINE_STEPS,
+            refine_max_size: DEFAULT_REFINE_MAX_SIZE,
+            refine_start: RefineStart::Streamed,
             refining: None,
+            novel: NovelViewState::default(),
             cancel: Arc::new(AtomicBool::new(false)),
             model: ModelChoice::Bundled,
             play_when_open: false,
@@ -127,6 +142,7 @@ impl Workbench {
         self.refining = None;
         self.framed = false;
         self.selected = None;
+        self.novel.clear();
     }
 
     /// The image set being streamed, if one is open.
@@ -196,18 +212,36 @@ impl Workbench {
         self.playing = false;
         self.busy = false;
         self.refining = None;
+        self.novel.clear();
         self.client.restart(self.settings);
     }
 
-    /// Refines the Gaussians on screen for `refine_steps` steps.
+    /// Refines for `refine_steps` steps from the chosen start (the Gaussians on screen by default).
     pub fn refine(&mut self) {
-        if self.series.points.is_empty() || self.busy || self.refining.is_some() {
+        let nothing = self.refine_start == RefineStart::Streamed && self.series.points.is_empty();
+        if nothing || self.scene.is_none() || self.busy || self.refining.is_some() {
             return;
         }
         self.playing = false;
         self.busy = true;
         self.refining = Some((0, self.refine_steps));
-        self.send(StreamCommand::Refine { steps: self.refine_steps, cancel: self.cancel.clone() });
+        self.series.refine_curve.clear();
+        self.send(StreamCommand::Refine(RefineRequest {
+            steps: self.refine_steps,
+            max_size: self.refine_max_size,
+            start: self.refine_start,
+            cancel: self.cancel.clone(),
+        }));
+    }
+
+    /// Asks the worker for the novel view of `camera` when it is due (the decoder is on).
+    pub(crate) fn request_novel_view(&mut self, camera: Camera) {
+        if self.decoder != Decoder::NovelView || self.series.points.is_empty() || self.busy {
+            return;
+        }
+        if let Some(camera) = self.novel.wanted(camera) {
+            self.send(StreamCommand::NovelView { camera });
+        }
     }
 
     /// Stops a running refine after its current step (the result so far is kept).
@@ -280,14 +314,23 @@ impl Workbench {
                 Some(WorkbenchEvent::Opened(input))
             }
             StreamMsg::Chunk { outcome, .. } => Some(self.fold_outcome(*outcome, ctx)),
-            StreamMsg::RefineProgress { step, total, .. } => {
-                self.refining = Some((step, total));
+            StreamMsg::RefineProgress { progress, .. } => {
+                let p = *progress;
+                self.refining = Some((p.step, p.total));
+                if let Some(psnr) = p.psnr {
+                    self.series.refine_curve.push(RefinePoint { step: p.step, seconds: p.seconds, psnr, ssim: p.ssim });
+                }
+                p.scene.map(|scene| WorkbenchEvent::Scene { scene, frame: false })
+            }
+            StreamMsg::NovelView { camera, image, .. } => {
+                self.novel.receive(ctx, camera, &image);
                 None
             }
             StreamMsg::Failed { error, .. } => {
                 self.busy = false;
                 self.playing = false;
                 self.refining = None;
+                self.novel.clear();
                 Some(WorkbenchEvent::Error(error))
             }
         }
@@ -295,6 +338,7 @@ impl Workbench {
 
     fn fold_outcome(&mut self, o: StreamOutcome, ctx: &egui::Context) -> WorkbenchEvent {
         self.busy = false;
+        self.novel.invalidate();
         self.last_chunk = Some(Instant::now());
         match o.refined {
             Some((steps, _cancelled)) => {

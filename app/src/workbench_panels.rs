@@ -11,6 +11,7 @@ use ttt_ui::view_strip::{role_color, Thumb, ViewRole, ViewStrip, VIRTUAL_COLOR};
 use crate::workbench::Workbench;
 use crate::worker::Pick;
 use ttt_process::models::ModelChoice;
+use ttt_process::RefineStart;
 
 impl Workbench {
     /// The left panel's stream, refine and model sections; returns a file dialog to open.
@@ -26,6 +27,7 @@ impl Workbench {
             lambda: &mut self.lambda,
             chunks_per_second: &mut self.chunks_per_second,
             status,
+            novel_view_available: self.scene.as_ref().is_some_and(|s| s.has_novel_view),
         }
         .ui(ui);
         if let Some(a) = action {
@@ -44,10 +46,40 @@ impl Workbench {
                 }
             }
             None => {
+                let has_points = self.scene.as_ref().is_some_and(|s| s.has_points);
+                if !has_points {
+                    self.refine_start = RefineStart::Streamed;
+                }
                 ui.horizontal(|ui| {
-                    ui.add(egui::DragValue::new(&mut self.refine_steps).range(1..=5000).suffix(" steps"));
-                    let can = !self.series.points.is_empty() && !status.busy;
-                    if ui.add_enabled(can, egui::Button::new("Refine")).on_hover_text("Optimise the Gaussians on screen against the views streamed so far (the next chunk decodes afresh)").clicked() {
+                    ui.label("Start from");
+                    ui.radio_value(&mut self.refine_start, RefineStart::Streamed, "streamed")
+                        .on_hover_text("The Gaussians on screen");
+                    ui.add_enabled_ui(has_points, |ui| {
+                        ui.radio_value(&mut self.refine_start, RefineStart::SparsePoints, "sparse points")
+                            .on_hover_text("The dataset's COLMAP points, as 3DGS starts")
+                            .on_disabled_hover_text("Only COLMAP datasets carry sparse points");
+                    });
+                });
+                ui.horizontal(|ui| {
+                    ui.add(
+                        egui::DragValue::new(&mut self.refine_max_size)
+                            .range(64..=4096)
+                            .prefix("at most ")
+                            .suffix(" px"),
+                    )
+                    .on_hover_text("Optimise at the dataset's own image size, scaled down to this on the long side");
+                });
+                ui.horizontal(|ui| {
+                    ui.add(egui::DragValue::new(&mut self.refine_steps).range(1..=20000).suffix(" steps"));
+                    let start_ok = match self.refine_start {
+                        RefineStart::Streamed => !self.series.points.is_empty(),
+                        RefineStart::SparsePoints => status.open,
+                    };
+                    if ui
+                        .add_enabled(start_ok && !status.busy, egui::Button::new("Refine"))
+                        .on_hover_text("Optimise against the views streamed so far at full resolution, with 3DGS densification and a growing SH degree; the viewport follows every few steps (the next chunk decodes afresh)")
+                        .clicked()
+                    {
                         self.refine();
                     }
                 });

@@ -1,6 +1,9 @@
 //! Per-chunk plots (held-out PSNR and SSIM, Gaussian count, chunk latency,
 //! fast-weight state bytes) against views pushed, with the current values in a
-//! table; a second run on the same stream can be overlaid (dashed).
+//! table; a second run on the same stream can be overlaid (dashed). The
+//! novel-view decoder's scores, when the model has it, are a second series
+//! (violet) in the PSNR and SSIM plots; a refine's held-out curve against its
+//! steps and seconds gets a plot of its own.
 
 use egui_plot::{Line, LineStyle, Plot, PlotPoints, Points};
 use ttt_model::MergePolicy;
@@ -13,6 +16,18 @@ pub struct RunSeries {
     pub points: Vec<ChunkStats>,
     /// Scores after a refine of the last chunk's Gaussians, with the steps done.
     pub refined: Option<(ChunkStats, usize)>,
+    /// The held-out scores of the last refine as it ran.
+    pub refine_curve: Vec<RefinePoint>,
+}
+
+/// One point of a refine's held-out curve.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RefinePoint {
+    pub step: usize,
+    /// Seconds of optimisation so far.
+    pub seconds: f64,
+    pub psnr: f64,
+    pub ssim: Option<f64>,
 }
 
 impl RunSeries {
@@ -42,7 +57,7 @@ pub struct ChunkPlots<'a> {
 type Metric = (&'static str, fn(&ChunkStats) -> Option<f64>);
 
 const METRICS: [Metric; 5] = [
-    ("held-out PSNR (dB)", |c| c.psnr),
+    ("held-out PSNR (dB): Gaussians (blue), novel view (violet)", |c| c.psnr),
     ("held-out SSIM", |c| c.ssim),
     ("Gaussians", |c| Some(c.gaussians as f64)),
     ("chunk latency (ms)", |c| Some(1e3 * c.latency_s)),
@@ -50,6 +65,17 @@ const METRICS: [Metric; 5] = [
 ];
 
 const CURRENT: egui::Color32 = egui::Color32::from_rgb(90, 170, 255);
+const NOVEL: egui::Color32 = egui::Color32::from_rgb(190, 110, 255);
+const REFINE: egui::Color32 = egui::Color32::from_rgb(120, 220, 120);
+
+/// The novel-view decoder's value of the PSNR (0) and SSIM (1) plots.
+fn novel_metric(i: usize, c: &ChunkStats) -> Option<f64> {
+    match i {
+        0 => c.novel_psnr,
+        1 => c.novel_ssim,
+        _ => None,
+    }
+}
 const OVERLAY: egui::Color32 = egui::Color32::from_rgb(255, 160, 60);
 
 impl ChunkPlots<'_> {
@@ -57,6 +83,7 @@ impl ChunkPlots<'_> {
     pub fn ui(self, ui: &mut egui::Ui) {
         self.table(ui);
         ui.add_space(4.0);
+        self.refine_plot(ui);
         for (i, (name, metric)) in METRICS.iter().enumerate() {
             if i == 3 && self.hide_timings {
                 ui.label(egui::RichText::new("chunk latency: hidden in this run").weak());
@@ -84,6 +111,16 @@ impl ChunkPlots<'_> {
                             .style(LineStyle::Dashed { length: 6.0 }),
                     );
                 }
+                let novel: Vec<[f64; 2]> = self
+                    .current
+                    .points
+                    .iter()
+                    .filter_map(|c| novel_metric(i, c).map(|v| [c.views as f64, v]))
+                    .collect();
+                if !novel.is_empty() {
+                    p.line(Line::new("novel view", PlotPoints::from(novel.clone())).color(NOVEL).width(1.5));
+                    p.points(Points::new("novel view chunks", PlotPoints::from(novel)).color(NOVEL).radius(2.5));
+                }
                 let cur = series(self.current);
                 p.line(Line::new(self.current.label.clone(), PlotPoints::from(cur.clone())).color(CURRENT).width(2.0));
                 p.points(
@@ -95,7 +132,7 @@ impl ChunkPlots<'_> {
                     if let Some(v) = metric(r).filter(|_| i != 3) {
                         p.points(
                             Points::new("refined", PlotPoints::from(vec![[r.views as f64, v]]))
-                                .color(egui::Color32::from_rgb(120, 220, 120))
+                                .color(REFINE)
                                 .radius(4.0)
                                 .shape(egui_plot::MarkerShape::Diamond),
                         );
@@ -103,6 +140,29 @@ impl ChunkPlots<'_> {
                 }
             });
         }
+    }
+
+    /// The refine's held-out PSNR against seconds (steps in the hover).
+    fn refine_plot(&self, ui: &mut egui::Ui) {
+        let curve = &self.current.refine_curve;
+        if curve.is_empty() {
+            return;
+        }
+        let last = curve[curve.len() - 1];
+        ui.label(format!("refine: held-out PSNR (dB) against seconds, {} steps so far", last.step));
+        let x = |p: &RefinePoint| if self.hide_timings { p.step as f64 } else { p.seconds };
+        let pts: Vec<[f64; 2]> = curve.iter().map(|p| [x(p), p.psnr]).collect();
+        Plot::new("refine-plot")
+            .height(78.0)
+            .allow_drag(false)
+            .allow_zoom(false)
+            .allow_scroll(false)
+            .include_x(0.0)
+            .x_axis_label(if self.hide_timings { "steps" } else { "seconds" })
+            .show(ui, |p| {
+                p.line(Line::new("refine", PlotPoints::from(pts.clone())).color(REFINE).width(2.0));
+                p.points(Points::new("refine steps", PlotPoints::from(pts)).color(REFINE).radius(2.0));
+            });
     }
 
     fn table(&self, ui: &mut egui::Ui) {
@@ -147,6 +207,11 @@ impl ChunkPlots<'_> {
                 ui.label(if self.overlay.is_some() { value(over) } else { String::new() });
                 ui.end_row();
             }
+            if let Some(c) = cur.filter(|c| c.novel_psnr.is_some()) {
+                ui.label(egui::RichText::new("novel view").color(NOVEL));
+                ui.label(format!("{} dB / {}", fmt(c.novel_psnr, 2), fmt(c.novel_ssim, 3)));
+                ui.end_row();
+            }
             if let Some((r, steps)) = &self.current.refined {
                 ui.label(format!("refined ({steps} steps)"));
                 ui.label(format!("{} dB / {}", fmt(r.psnr, 2), fmt(r.ssim, 3)));
@@ -171,6 +236,8 @@ mod tests {
             policy,
             psnr: None,
             ssim: None,
+            novel_psnr: None,
+            novel_ssim: None,
         }
     }
 

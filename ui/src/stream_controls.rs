@@ -4,13 +4,15 @@
 use ttt_model::MergePolicy;
 use ttt_pipeline::streaming::StreamSettings;
 
-/// Which decoder turns the fast-weight readout into a scene.
+/// Which decoder turns the fast-weight readout into what the viewport shows.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Decoder {
     #[default]
     Gaussian,
     /// The paper's triplane NeRF decoder (not in the official release, not built yet).
     Triplane,
+    /// TTT-LVSM's direct head: the viewport camera rendered straight from the fast weights.
+    NovelView,
 }
 
 /// What the user asked for this frame.
@@ -55,6 +57,8 @@ pub struct StreamControls<'a> {
     /// Play speed: at most this many chunks per second.
     pub chunks_per_second: &'a mut f32,
     pub status: StreamStatus,
+    /// The model has the novel-view head.
+    pub novel_view_available: bool,
 }
 
 impl StreamControls<'_> {
@@ -103,7 +107,20 @@ impl StreamControls<'_> {
             ui.radio_value(self.decoder, Decoder::Gaussian, "Gaussians");
             ui.add_enabled(false, egui::RadioButton::new(*self.decoder == Decoder::Triplane, "Triplane"))
                 .on_disabled_hover_text("The triplane NeRF decoder is described in the paper but not in the official release, and ttt-studio does not have it yet.");
+            let novel = ui
+                .add_enabled(
+                    self.novel_view_available,
+                    egui::RadioButton::new(*self.decoder == Decoder::NovelView, "Novel view"),
+                )
+                .on_hover_text("Render the viewport camera straight from the fast weights (TTT-LVSM's head, the pretraining task), at the model's resolution")
+                .on_disabled_hover_text("This model has no novel-view head (weights novel_view.*): train one with `ttt-studio train --objective novel-view` or `both`.");
+            if novel.clicked() {
+                *self.decoder = Decoder::NovelView;
+            }
         });
+        if !self.novel_view_available && *self.decoder == Decoder::NovelView {
+            *self.decoder = Decoder::Gaussian;
+        }
 
         ui.label(egui::RichText::new("Schedule").strong());
         let before = *self.settings;

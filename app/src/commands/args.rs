@@ -98,6 +98,9 @@ pub struct RefineArgs {
     /// Multiplies every learning rate.
     #[arg(long, default_value_t = 1.0)]
     pub lr_scale: f64,
+    /// Keep the Gaussian count fixed (no 3DGS cloning, splitting and opacity resets; --prune-every still prunes).
+    #[arg(long)]
+    pub no_densify: bool,
 }
 
 /// Dataset and model options shared by `reconstruct` and `eval`.

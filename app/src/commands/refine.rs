@@ -11,7 +11,7 @@ use ttt_scene::Resolution;
 use ttt_train::init::gaussians_from_points;
 
 use super::args::{parse_resolution, RefineArgs};
-use super::support::{bar, mean, name_of, open, refine, score, write_json, RefineSettings};
+use super::support::{bar, mean, name_of, open, refine_watched, score, write_json, RefineSettings};
 
 /// Refine a scene (or the dataset's sparse points) by gradient descent against the input views.
 #[derive(clap::Args, Debug)]
@@ -25,14 +25,22 @@ pub struct RefineCommandArgs {
     /// Start from the dataset's sparse points (COLMAP points3D) instead.
     #[arg(long)]
     pub from_points: bool,
-    /// SH degree of Gaussians made from points.
-    #[arg(long, default_value_t = 0)]
+    /// SH degree to refine with: Gaussians made from points get it, a start scene
+    /// of a lower degree is raised to it (new coefficients zero); the degree used
+    /// in the renders grows to it during the run unless --no-densify.
+    #[arg(long, default_value_t = 3)]
     pub sh_degree: u32,
     #[command(flatten)]
     pub refine: RefineArgs,
-    /// Image size as HxW (default: the first frame scaled to 384 pixels on its long side).
+    /// Image size as HxW (default: the dataset's own, scaled down to --max-size on its long side).
     #[arg(long, value_parser = parse_resolution)]
     pub resolution: Option<Resolution>,
+    /// Longest image side of the default resolution.
+    #[arg(long, default_value_t = 1024)]
+    pub max_size: u32,
+    /// Score the held-out views every this many steps into the JSON's curve (0: before and after only).
+    #[arg(long, default_value_t = 0)]
+    pub eval_every: usize,
     /// Also write held-out PSNR/SSIM before and after as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -41,9 +49,9 @@ pub struct RefineCommandArgs {
     pub out: PathBuf,
 }
 
-/// The default image size: the first frame scaled to 384 pixels on its long side.
-fn default_resolution(w: u32, h: u32) -> Resolution {
-    let s = 384.0 / w.max(h) as f64;
+/// The default image size: the first frame scaled down to `max` pixels on its long side.
+fn default_resolution(w: u32, h: u32, max: u32) -> Resolution {
+    let s = max.max(1) as f64 / w.max(h) as f64;
     if s >= 1.0 {
         Resolution::new(w, h)
     } else {
@@ -56,6 +64,9 @@ impl RefineCommandArgs {
     pub fn run(self) -> Result<()> {
         ttt_formats::scene_file::SceneFormat::from_path(&self.out)?;
         let total = Instant::now();
+        if self.sh_degree > 3 {
+            bail!("--sh-degree must be 0..=3");
+        }
         let dataset = open(&self.input)?;
         let init = match (&self.scene, self.from_points) {
             (Some(p), _) => read_scene(p)?,
@@ -66,15 +77,14 @@ impl RefineCommandArgs {
                         dataset.source.display()
                     );
                 }
-                if self.sh_degree > 3 {
-                    bail!("--sh-degree must be 0..=3");
-                }
                 gaussians_from_points(&dataset.points, self.sh_degree)
             }
             (None, false) => bail!("refine needs --scene or --from-points"),
         };
+        let init = init.with_sh_degree(self.sh_degree);
         let first = &dataset.frames[0].camera;
-        let resolution = self.resolution.unwrap_or_else(|| default_resolution(first.width, first.height));
+        let resolution =
+            self.resolution.unwrap_or_else(|| default_resolution(first.width, first.height, self.max_size));
         let pb = bar(0, "loading");
         let opts = PrepareOptions {
             resolution,
@@ -95,8 +105,26 @@ impl RefineCommandArgs {
             prune_every: self.refine.prune_every,
             lr_scale: self.refine.lr_scale,
             seed: 0,
+            densify: !self.refine.no_densify,
         };
-        let result = refine(&init, &prepared.inputs, &settings)?;
+        // The held-out curve: scored on the snapshots, the scoring time left out of the seconds.
+        let mut curve = vec![serde_json::json!({"step": 0, "seconds": 0.0, "gaussians": init.len(),
+            "psnr": mean(&before, |s| s.psnr), "ssim": mean(&before, |s| s.ssim)})];
+        let mut scoring = 0.0f64;
+        let mut score_error = None;
+        let result = refine_watched(&init, &prepared.inputs, &settings, self.eval_every, &mut |p| {
+            let Some(scene) = &p.scene else { return };
+            let t = Instant::now();
+            match score(scene, &prepared.tests, None) {
+                Ok(s) => curve.push(serde_json::json!({"step": p.step, "seconds": p.seconds - scoring,
+                    "gaussians": scene.len(), "psnr": mean(&s, |v| v.psnr), "ssim": mean(&s, |v| v.ssim)})),
+                Err(e) => score_error = Some(e),
+            }
+            scoring += t.elapsed().as_secs_f64();
+        })?;
+        if let Some(e) = score_error {
+            return Err(e.context("scoring the held-out views during refinement"));
+        }
         let after = score(&result.scene, &prepared.tests, None)?;
         write_scene(&self.out, &result.scene)?;
         let (p0, p1) = (mean(&before, |s| s.psnr), mean(&after, |s| s.psnr));
@@ -116,7 +144,10 @@ impl RefineCommandArgs {
                 })).collect::<Vec<_>>(),
                 "mean": {"psnr_before": p0, "psnr_after": p1, "ssim_before": s0, "ssim_after": s1},
                 "losses": result.losses,
-                "timings": {"refine_s": result.seconds, "steps_per_s": result.steps_done as f64 / result.seconds.max(1e-9), "total_s": total.elapsed().as_secs_f64()},
+                "curve": curve,
+                "densify": settings.densify,
+                "sh_degree": self.sh_degree,
+                "timings": {"refine_s": result.seconds - scoring, "scoring_s": scoring, "steps_per_s": result.steps_done as f64 / result.seconds.max(1e-9), "total_s": total.elapsed().as_secs_f64()},
             });
             write_json(json, &report)?;
         }

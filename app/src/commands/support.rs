@@ -11,7 +11,7 @@ use ttt_datasets::prepare::PreparedView;
 use ttt_datasets::{open_dataset, Dataset};
 use ttt_scene::GaussianSet;
 use ttt_train::held_out::{camera_extent, refine_on_white, refine_targets, score_view, ViewScore};
-use ttt_train::{RefineOptions, RefineResult};
+use ttt_train::{RefineOptions, RefineProgress, RefineResult};
 
 /// A progress bar (drawn only on a terminal).
 pub fn bar(len: u64, what: &str) -> ProgressBar {
@@ -97,20 +97,38 @@ pub struct RefineSettings {
     pub prune_every: usize,
     pub lr_scale: f64,
     pub seed: u64,
+    /// 3DGS density control and a growing SH degree.
+    pub densify: bool,
 }
 
 /// Refines `init` against `views` (original world frame) on white with a progress bar.
 pub fn refine(init: &GaussianSet, views: &[PreparedView], s: &RefineSettings) -> Result<RefineResult> {
+    refine_watched(init, views, s, 0, &mut |_| {})
+}
+
+/// `refine`, handing `watch` a copy of the scene every `snapshot_every` steps (0: never) with its step and seconds.
+pub fn refine_watched(
+    init: &GaussianSet,
+    views: &[PreparedView],
+    s: &RefineSettings,
+    snapshot_every: usize,
+    watch: &mut dyn FnMut(&RefineProgress),
+) -> Result<RefineResult> {
     if !(s.lr_scale > 0.0 && s.lr_scale.is_finite()) {
         bail!("--lr-scale must be a positive number");
     }
     let targets = refine_targets(views, None)?;
-    let mut opts = RefineOptions::new(s.steps, camera_extent(&targets));
+    let extent = camera_extent(&targets);
+    let mut opts =
+        if s.densify { RefineOptions::densifying(s.steps, extent) } else { RefineOptions::new(s.steps, extent) };
+    opts.snapshot_every = snapshot_every;
     let lr = &mut opts.lr;
     for v in [&mut lr.means, &mut lr.log_scales, &mut lr.rotations, &mut lr.opacity, &mut lr.sh_dc, &mut lr.sh_rest] {
         *v *= s.lr_scale;
     }
-    opts.prune_every = s.prune_every;
+    if !s.densify {
+        opts.prune_every = s.prune_every;
+    }
     opts.seed = s.seed;
     let pb = bar(s.steps as u64, "refining");
     let result = refine_on_white(
@@ -119,7 +137,8 @@ pub fn refine(init: &GaussianSet, views: &[PreparedView], s: &RefineSettings) ->
         &opts,
         &mut |p| {
             pb.set_position(p.step as u64);
-            pb.set_message(format!("loss {:.4}", p.loss));
+            pb.set_message(format!("loss {:.4}, {} Gaussians", p.loss, p.gaussians));
+            watch(&p);
         },
         &AtomicBool::new(false),
     )?;

@@ -9,11 +9,12 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use clap::ValueEnum;
 use ttt_model::random_init::random_state_dict;
-use ttt_model::ModelConfig;
+use ttt_model::{ModelConfig, StateDict};
 use ttt_raster::diff::CpuDiffRenderer;
 use ttt_raster::RenderSettings;
 use ttt_train::data::TrainData;
 use ttt_train::losses::LossWeights;
+use ttt_train::lrm::Objective;
 use ttt_train::recipe::{ScheduleRecipe, TrainRecipe};
 use ttt_train::trainer::{RunRecord, TrainOptions, Trainer};
 
@@ -88,6 +89,56 @@ pub struct TrainArgs {
     /// against the surface point it sees; not in the paper); 0 turns it off.
     #[arg(long, default_value_t = 0.0)]
     pub point_loss: f32,
+    /// What the steps optimise: the Gaussians' renders, the novel-view head's
+    /// direct renders (TTT-LVSM pretraining), or both (default: gaussians for a
+    /// new run, the checkpoint's own on --resume).
+    #[arg(long, value_enum)]
+    pub objective: Option<ObjectiveArg>,
+    /// Start a new run from this checkpoint folder's weights (fine-tuning a
+    /// pretrained backbone): its config is used, tensors it lacks (a head it was
+    /// not trained with) start from the seeded random init; a fresh optimiser.
+    #[arg(long, conflicts_with_all = ["resume", "config"])]
+    pub init: Option<PathBuf>,
+}
+
+/// The training objective.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ObjectiveArg {
+    Gaussians,
+    NovelView,
+    Both,
+}
+
+impl From<ObjectiveArg> for Objective {
+    fn from(o: ObjectiveArg) -> Self {
+        match o {
+            ObjectiveArg::Gaussians => Objective::Gaussians,
+            ObjectiveArg::NovelView => Objective::NovelView,
+            ObjectiveArg::Both => Objective::Both,
+        }
+    }
+}
+
+/// The weights of `dir` with any tensor of `config`'s random init that they lack.
+fn init_weights(dir: &std::path::Path, seed: u64) -> Result<(ModelConfig, StateDict)> {
+    let config = ModelConfig::from_file(&dir.join("config.json"))
+        .with_context(|| format!("{}: cannot read the config to start from", dir.display()))?;
+    let loaded = StateDict::load(&dir.join("model.safetensors"), &candle_core::Device::Cpu)
+        .with_context(|| format!("{}: cannot read the weights to start from", dir.display()))?;
+    let random = random_state_dict(&config, seed, &candle_core::Device::Cpu)?;
+    let mut tensors = loaded.tensors().clone();
+    for (name, t) in random.tensors() {
+        match tensors.get(name) {
+            Some(have) if have.dims() != t.dims() => {
+                bail!("{}: {name} has shape {:?}, the config needs {:?}", dir.display(), have.dims(), t.dims())
+            }
+            Some(_) => {}
+            None => {
+                tensors.insert(name.clone(), t.clone());
+            }
+        }
+    }
+    Ok((config, StateDict::from_tensors(dir.join("model.safetensors"), tensors)))
 }
 
 impl TrainArgs {
@@ -103,14 +154,22 @@ impl TrainArgs {
                     c.out.display()
                 );
             }
-            let config = match &c.config {
-                Some(p) => ModelConfig::from_file(p)?,
-                None => small_config(),
+            let (config, weights) = match (&c.init, &c.config) {
+                (Some(dir), _) => init_weights(dir, c.seed)?,
+                (None, Some(p)) => {
+                    let config = ModelConfig::from_file(p)?;
+                    let w = random_state_dict(&config, c.seed, &candle_core::Device::Cpu)?;
+                    (config, w)
+                }
+                (None, None) => {
+                    let config = small_config();
+                    let w = random_state_dict(&config, c.seed, &candle_core::Device::Cpu)?;
+                    (config, w)
+                }
             };
             if config.image_size.is_none() {
                 bail!("the config must give an image size (image_size, image_size_x)");
             }
-            let weights = random_state_dict(&config, c.seed, &candle_core::Device::Cpu)?;
             let options = TrainOptions {
                 total_steps: c.total_steps.unwrap_or(c.steps).max(1),
                 peak_lr: c.lr,
@@ -119,6 +178,9 @@ impl TrainArgs {
             };
             Trainer::new(config, &weights, options)?
         };
+        if let Some(o) = c.objective {
+            trainer.state.objective = o.into();
+        }
         if let (true, Some(total)) = (c.resume, c.total_steps) {
             trainer.state.options.total_steps = total.max(1);
         }
@@ -154,7 +216,12 @@ impl TrainArgs {
             from_step: start_step,
             to_step: start_step,
             recipe: format!(
-                "{}, {} in, {} targets, {data_name}{}",
+                "{}{}, {} in, {} targets, {data_name}{}",
+                match (trainer.state.objective, &c.init) {
+                    (Objective::Gaussians, None) => String::new(),
+                    (o, None) => format!("{}: ", o.name()),
+                    (o, Some(d)) => format!("{} from {}: ", o.name(), d.display()),
+                },
                 recipe_label(&recipe),
                 c.input_views,
                 c.target_views,
@@ -168,10 +235,11 @@ impl TrainArgs {
             hardware: hardware(),
         });
         eprintln!(
-            "training {} parameters ({resolution}, {} views in, {} targets) from step {start_step} for {} steps",
+            "training {} parameters ({resolution}, {} views in, {} targets, objective {}) from step {start_step} for {} steps",
             trainer.model.parameter_count(),
             c.input_views,
             c.target_views,
+            trainer.state.objective.name(),
             c.steps
         );
         let renderer = CpuDiffRenderer { settings: RenderSettings::WHITE };

@@ -8,6 +8,7 @@ pub mod gaussian_head;
 pub mod io;
 pub mod lact;
 pub mod layers;
+pub mod novel_view;
 pub mod prune;
 pub mod random_init;
 pub mod rays;
@@ -19,7 +20,7 @@ pub use config::{ModelConfig, NsPrecision, Schedule};
 pub use gaussian_head::GaussianTensors;
 pub use rays::ViewCamera;
 pub use stream::{MergePolicy, StreamSession};
-pub use tttlrm::{SceneViews, TttLrm};
+pub use tttlrm::{SceneViews, TttLrm, ViewOutputs};
 pub use weights::StateDict;
 
 #[cfg(test)]

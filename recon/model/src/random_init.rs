@@ -62,5 +62,10 @@ pub fn random_state_dict(cfg: &ModelConfig, seed: u64, device: &Device) -> Resul
         add(k("2.f.c_fc.weight"), &[cfg.mlp_inter_multi * d, d], Some(0.02), &mut rng)?;
         add(k("2.f.c_proj.weight"), &[d, cfg.mlp_inter_multi * d], Some(0.02), &mut rng)?;
     }
+    // The novel-view head from a stream of its own, so that the official tensors
+    // above are the same with or without it.
+    let mut head_rng = SplitMix64::new(seed ^ 0x4e56_5348_4541_4400);
+    add(super::novel_view::NORM_KEY.into(), &[d], None, &mut head_rng)?;
+    add(super::novel_view::PROJ_KEY.into(), &[3 * p * p, d], Some(0.02), &mut head_rng)?;
     Ok(StateDict::from_tensors(PathBuf::from(format!("<random seed {seed}>")), t))
 }

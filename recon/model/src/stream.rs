@@ -219,15 +219,30 @@ impl StreamSession {
         self.decode_tokens(&vt, &cams)
     }
 
-    fn decode_tokens(&self, vt: &Tensor, cams: &[ViewCamera]) -> Result<GaussianTensors> {
+    /// Renders `cameras` straight from the fast weights with the novel-view head,
+    /// at the session's image size: `[n, H, W, 3]` in [0, 1].
+    pub fn render_novel_views(&self, cameras: &[ViewCamera]) -> Result<Tensor> {
         let m = &self.model;
-        let u = cams.len();
+        let tokens = m.embed_rays(cameras, self.height, self.width)?;
+        let out = self.read_out(&tokens, cameras.len())?;
+        m.decode_novel_views(&out, cameras.len(), self.height, self.width)
+    }
+
+    fn decode_tokens(&self, vt: &Tensor, cams: &[ViewCamera]) -> Result<GaussianTensors> {
+        let query = self.read_out(vt, cams.len())?;
+        self.model.decode(&query, cams, self.height, self.width, &mut None)
+    }
+
+    /// Apply-only tokens of `u` views `[u*N, d]` through every block with the
+    /// current state: the last block's output for them.
+    fn read_out(&self, vt: &Tensor, u: usize) -> Result<Tensor> {
+        let m = &self.model;
         let n = self.tokens_per_view();
-        let query = match self.mode {
+        match self.mode {
             StreamMode::Causal => {
                 let ops = [TttOp { start: 0, end: u * n, update: false, apply: true }];
                 let mut states = self.states.clone();
-                m.run_blocks(vt.clone(), u, &mut states, &ops, &mut None)?
+                m.run_blocks(vt.clone(), u, &mut states, &ops, &mut None)
             }
             StreamMode::Replay => {
                 // The ar schedule over the cached chunks, then one apply over everything.
@@ -244,9 +259,8 @@ impl StreamSession {
                 all.push(vt);
                 let mut states = m.initial_states()?;
                 let x = m.run_blocks(Tensor::cat(&all, 0)?, total / n, &mut states, &ops, &mut None)?;
-                x.narrow(0, start, u * n)?
+                x.narrow(0, start, u * n)
             }
-        };
-        m.decode(&query, cams, self.height, self.width, &mut None)
+        }
     }
 }

@@ -213,3 +213,63 @@ training:
     let e = ModelConfig::from_value(&serde_json::to_value(v).unwrap()).unwrap_err();
     assert!(e.contains("points to nothing"), "{e}");
 }
+
+fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+    (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+}
+
+#[test]
+fn novel_views_are_apply_only_and_match_the_stream() {
+    let mut cfg = two_head_config();
+    cfg.miniupdate_views = 3;
+    let m = std::sync::Arc::new(model(cfg));
+    let images = Tensor::rand(0f32, 1.0, (3, 3, 8, 8), &Device::Cpu).unwrap();
+    let cams: Vec<ViewCamera> = (0..3).map(camera).collect();
+    let novel = [camera(5), camera(7)];
+    let scene = SceneViews { images: &images, cameras: &cams, virtual_cameras: &cams[..2], virtual_indices: &[0, 1] };
+    for schedule in [Schedule::Full, Schedule::Ar] {
+        let plain = m.forward(&scene, schedule, &mut None).unwrap();
+        let out = m.forward_views(&scene, &novel, schedule, &mut None).unwrap();
+        // Apply-only: the novel views change nothing the virtual views decode.
+        let g = out.gaussians.unwrap();
+        assert!(max_diff(&g.xyz, &plain.xyz) < 1e-6, "{schedule:?}");
+        assert!(max_diff(&g.features, &plain.features) < 1e-6, "{schedule:?}");
+        let nv = out.novel_views.unwrap();
+        assert_eq!(nv.dims(), &[2, 8, 8, 3]);
+        let v: Vec<f32> = nv.flatten_all().unwrap().to_vec1().unwrap();
+        assert!(v.iter().all(|x| (0.0..=1.0).contains(x)));
+        // Pretraining passes without virtual views decode no Gaussians and the same images.
+        let bare = SceneViews { images: &images, cameras: &cams, virtual_cameras: &[], virtual_indices: &[] };
+        let only = m.forward_views(&bare, &novel, schedule, &mut None).unwrap();
+        assert!(only.gaussians.is_none());
+        assert!(max_diff(&only.novel_views.unwrap(), &nv) < 1e-6, "{schedule:?}");
+    }
+    // One chunk of every view through a stream is the full schedule.
+    let mut s = super::stream::StreamSession::new(
+        m.clone(),
+        8,
+        8,
+        super::stream::MergePolicy::Regenerate,
+        super::stream::StreamMode::Causal,
+    )
+    .unwrap();
+    s.push(&images, &cams, &[]).unwrap();
+    let streamed = s.render_novel_views(&novel).unwrap();
+    let full = m.forward_views(&scene, &novel, Schedule::Full, &mut None).unwrap().novel_views.unwrap();
+    assert!(max_diff(&streamed, &full) < 1e-5);
+}
+
+#[test]
+fn a_model_without_the_head_says_so() {
+    let cfg = two_head_config();
+    let mut sd = random_state_dict(&cfg, 5, &Device::Cpu).unwrap().tensors().clone();
+    sd.retain(|k, _| !k.starts_with("novel_view."));
+    let sd = super::weights::StateDict::from_tensors("<no head>".into(), sd);
+    let m = TttLrm::from_state_dict(cfg, &sd, &Device::Cpu).unwrap();
+    assert!(m.novel_view.is_none());
+    let images = Tensor::rand(0f32, 1.0, (1, 3, 8, 8), &Device::Cpu).unwrap();
+    let cams = [camera(0)];
+    let scene = SceneViews { images: &images, cameras: &cams, virtual_cameras: &cams, virtual_indices: &[0] };
+    let err = m.forward_views(&scene, &[camera(1)], Schedule::Full, &mut None).err().unwrap().to_string();
+    assert!(err.contains("no novel-view head"), "{err}");
+}

@@ -8,6 +8,7 @@ use super::config::{ModelConfig, Schedule};
 use super::gaussian_head::{decode_gaussians, GaussianTensors};
 use super::lact::{apply, FastWeights, LactLayer, LactState};
 use super::layers::{layer_norm, linear};
+use super::novel_view::{ray_input, NovelViewHead};
 use super::rays::{posed_input, ViewCamera};
 use super::weights::{StateDict, WeightsError};
 
@@ -146,7 +147,17 @@ pub struct TttLrm {
     pub blocks: Vec<Block>,
     pub decoder_ln: Tensor,
     pub decoder: Tensor,
+    /// The direct novel-view head (TTT-LVSM pretraining), when the weights have one.
+    pub novel_view: Option<NovelViewHead>,
     pub device: Device,
+}
+
+/// What one pass returns: the virtual views' Gaussians and the novel views' images.
+pub struct ViewOutputs {
+    /// `None` when the pass had novel views and no virtual views.
+    pub gaussians: Option<GaussianTensors>,
+    /// `[n, H, W, 3]` in [0, 1], one per novel camera; `None` when none were asked for.
+    pub novel_views: Option<Tensor>,
 }
 
 impl TttLrm {
@@ -199,6 +210,7 @@ impl TttLrm {
             input_ln: sd.get("input_layernorm.weight", &[d])?,
             decoder_ln: sd.get("decoder.0.weight", &[d])?,
             decoder: sd.get("decoder.1.weight", &[c.gaussian_channels() * p * p, d])?,
+            novel_view: NovelViewHead::from_state_dict(sd, d, p)?,
             blocks,
             config,
             device: device.clone(),
@@ -283,30 +295,79 @@ impl TttLrm {
         schedule: Schedule,
         trace: &mut Trace<'_>,
     ) -> Result<GaussianTensors> {
+        match self.forward_views(scene, &[], schedule, trace)?.gaussians {
+            Some(g) => Ok(g),
+            None => candle_core::bail!("the forward pass decoded no Gaussians"),
+        }
+    }
+
+    /// Posed tokens of novel views: their rays, no colour, after the input LayerNorm.
+    pub fn embed_rays(&self, cameras: &[ViewCamera], height: usize, width: usize) -> Result<Tensor> {
+        let views = cameras.iter().map(|c| ray_input(c, height, width, &self.device)).collect::<Result<Vec<_>>>()?;
+        self.embed(&Tensor::stack(&views, 0)?, &mut None)
+    }
+
+    /// Decodes novel-view tokens `[n*N, d]` into images `[n, H, W, 3]`.
+    pub fn decode_novel_views(&self, tokens: &Tensor, views: usize, height: usize, width: usize) -> Result<Tensor> {
+        match &self.novel_view {
+            Some(head) => head.decode(tokens, views, height, width),
+            None => candle_core::bail!(
+                "this model has no novel-view head (its weights lack {})",
+                super::novel_view::NORM_KEY
+            ),
+        }
+    }
+
+    /// The forward pass with `novel_cameras` appended as apply-only ray tokens
+    /// after the virtual views; they read the same final fast weights and are
+    /// decoded by the novel-view head. Gaussians are decoded unless the pass has
+    /// novel views and no virtual views (novel-view pretraining).
+    pub fn forward_views(
+        &self,
+        scene: &SceneViews<'_>,
+        novel_cameras: &[ViewCamera],
+        schedule: Schedule,
+        trace: &mut Trace<'_>,
+    ) -> Result<ViewOutputs> {
         let _span = tracing::info_span!(
             "tttlrm_forward",
             views = scene.cameras.len(),
-            virtual_views = scene.virtual_cameras.len()
+            virtual_views = scene.virtual_cameras.len(),
+            novel_views = novel_cameras.len()
         )
         .entered();
         let (v, _, h, w) = scene.images.dims4()?;
         let u = scene.virtual_cameras.len();
+        let nv = novel_cameras.len();
         let p = self.config.patch;
         if h % p != 0 || w % p != 0 {
             candle_core::bail!("image size {h}x{w} is not a multiple of the patch size {p}");
+        }
+        if nv > 0 && self.novel_view.is_none() {
+            candle_core::bail!("this model has no novel-view head (its weights lack {})", super::novel_view::NORM_KEY);
         }
         let mut image_of: Vec<usize> = (0..v).collect();
         image_of.extend_from_slice(scene.virtual_indices);
         let cameras: Vec<ViewCamera> = scene.cameras.iter().chain(scene.virtual_cameras).copied().collect();
         let posed = self.posed(scene.images, &cameras, &image_of)?;
-        let x = self.embed(&posed, trace)?;
+        let mut x = self.embed(&posed, trace)?;
         record(trace, "tokens_ln", &x);
+        if nv > 0 {
+            x = Tensor::cat(&[&x, &self.embed_rays(novel_cameras, h, w)?], 0)?;
+        }
         let n = (h / p) * (w / p);
-        let ops = schedule_ops(schedule, v * n, (v + u) * n, n, self.config.miniupdate_views);
+        let ops = schedule_ops(schedule, v * n, (v + u + nv) * n, n, self.config.miniupdate_views);
         let mut states = self.initial_states()?;
-        let x = self.run_blocks(x, v + u, &mut states, &ops, trace)?;
-        let query = x.narrow(0, v * n, u * n)?;
-        record(trace, "query_tokens", &query);
-        self.decode(&query, scene.virtual_cameras, h, w, trace)
+        let x = self.run_blocks(x, v + u + nv, &mut states, &ops, trace)?;
+        let gaussians = if u > 0 || nv == 0 {
+            let query = x.narrow(0, v * n, u * n)?;
+            record(trace, "query_tokens", &query);
+            Some(self.decode(&query, scene.virtual_cameras, h, w, trace)?)
+        } else {
+            None
+        };
+        let novel_views =
+            if nv > 0 { Some(self.decode_novel_views(&x.narrow(0, (v + u) * n, nv * n)?, nv, h, w)?) } else { None };
+        Ok(ViewOutputs { gaussians, novel_views })
     }
 }

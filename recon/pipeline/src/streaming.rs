@@ -14,10 +14,12 @@ use std::time::Instant;
 use candle_core::Device;
 
 use crate::reconstruct::PipelineError;
+use image::Rgb32FImage;
 use ttt_datasets::prepare::PreparedScene;
 use ttt_model::config::Elastic;
 use ttt_model::stream::StreamMode;
 use ttt_model::{prune, MergePolicy, StreamSession, TttLrm, ViewCamera};
+use ttt_scene::camera::Camera;
 use ttt_scene::gaussians::GaussianSet;
 
 use crate::inputs::{images_tensor, ModelInputs};
@@ -58,6 +60,9 @@ pub struct ChunkStats {
     /// Mean held-out PSNR (dB) and SSIM, when there are held-out views.
     pub psnr: Option<f64>,
     pub ssim: Option<f64>,
+    /// The same for the novel-view decoder, when the model has it.
+    pub novel_psnr: Option<f64>,
+    pub novel_ssim: Option<f64>,
 }
 
 /// One chunk's result.
@@ -138,6 +143,72 @@ impl StreamRun {
         self.next..(self.next + k).min(total)
     }
 
+    /// The stats of this run with nothing new pushed (for results that are not chunks).
+    pub fn empty_stats(&self) -> ChunkStats {
+        ChunkStats {
+            chunk: self.chunks,
+            views: self.next,
+            total_views: self.prepared.inputs.len(),
+            gaussians: 0,
+            latency_s: 0.0,
+            state_bytes: self.session.state_bytes(),
+            policy: self.settings.policy,
+            psnr: None,
+            ssim: None,
+            novel_psnr: None,
+            novel_ssim: None,
+        }
+    }
+
+    /// Whether the model has the direct novel-view head (a third decoder).
+    pub fn has_novel_view(&self) -> bool {
+        self.model.novel_view.is_some()
+    }
+
+    /// The model's image size (width, height): novel views come out at it.
+    pub fn image_size(&self) -> (u32, u32) {
+        self.prepared.inputs.first().map_or((0, 0), |v| v.rgb.dimensions())
+    }
+
+    /// Renders `cameras` (original frame) straight from the fast weights with
+    /// the novel-view head, each fitted to the model's image size first (see
+    /// `fit_camera`); RGB images of that size in [0, 1].
+    pub fn render_novel_views(&self, cameras: &[Camera]) -> Result<Vec<Rgb32FImage>, PipelineError> {
+        if cameras.is_empty() {
+            return Ok(Vec::new());
+        }
+        let (w, h) = self.image_size();
+        let cams: Vec<ViewCamera> = cameras.iter().map(|c| self.prepared.view_camera(&fit_camera(c, w, h))).collect();
+        let images = self.session.render_novel_views(&cams)?;
+        (0..cams.len())
+            .map(|i| {
+                let data: Vec<f32> = images.get(i)?.flatten_all()?.to_vec1()?;
+                Ok(Rgb32FImage::from_raw(w, h, data).expect("the head returns H x W x 3"))
+            })
+            .collect()
+    }
+
+    /// Mean held-out PSNR and SSIM of the novel-view decoder; `None` without the head or held-out views.
+    pub fn score_novel_views(&self) -> Result<Option<(f64, f64)>, PipelineError> {
+        let tests = &self.prepared.tests;
+        if !self.has_novel_view() || tests.is_empty() {
+            return Ok(None);
+        }
+        let cams: Vec<Camera> = tests.iter().map(|v| v.camera).collect();
+        let renders = self.render_novel_views(&cams)?;
+        let (mut psnr, mut ssim) = (0.0, 0.0);
+        for (img, truth) in renders.iter().zip(tests) {
+            let (w, h) = truth.rgb.dimensions();
+            if img.dimensions() != (w, h) {
+                return Err(PipelineError::Options("held-out views are not at the model's image size".into()));
+            }
+            psnr += ttt_scene::metrics::psnr(img.as_raw(), truth.rgb.as_raw());
+            ssim += ttt_scene::metrics::ssim(img.as_raw(), truth.rgb.as_raw(), w as usize, h as usize);
+        }
+        let n = tests.len() as f64;
+        Ok(Some((psnr / n, ssim / n)))
+    }
+
     /// Pushes the next chunk and decodes; `None` when every view is in.
     pub fn step(&mut self) -> Result<Option<ChunkStep>, PipelineError> {
         if self.is_finished() {
@@ -162,17 +233,15 @@ impl StreamRun {
         };
         self.next = range.end;
         self.chunks += 1;
-        let stats = ChunkStats {
-            chunk: self.chunks,
-            views: self.next,
-            total_views: p.inputs.len(),
+        let mut stats = ChunkStats {
             gaussians: gaussians.len(),
             latency_s: start.elapsed().as_secs_f64(),
             state_bytes: report.state_bytes,
-            policy: self.settings.policy,
-            psnr: None,
-            ssim: None,
+            ..self.empty_stats()
         };
+        if let Some((psnr, ssim)) = self.score_novel_views()? {
+            (stats.novel_psnr, stats.novel_ssim) = (Some(psnr), Some(ssim));
+        }
         tracing::info!(
             chunk = stats.chunk,
             views = stats.views,
@@ -181,6 +250,24 @@ impl StreamRun {
             "chunk"
         );
         Ok(Some(ChunkStep { stats, gaussians }))
+    }
+}
+
+/// `cam` at `width` x `height`: the same pose and vertical field of view, the
+/// horizontal one following the new aspect, the principal point centred
+/// (for held-out views prepared at that size it is the camera itself).
+pub fn fit_camera(cam: &Camera, width: u32, height: u32) -> Camera {
+    if (cam.width, cam.height) == (width, height) {
+        return *cam;
+    }
+    let k = cam.intrinsics;
+    let fy = k.fy * height as f32 / cam.height.max(1) as f32;
+    let fx = fy * k.fx / k.fy;
+    Camera {
+        width,
+        height,
+        intrinsics: ttt_scene::camera::Intrinsics { fx, fy, cx: width as f32 / 2.0, cy: height as f32 / 2.0 },
+        ..*cam
     }
 }
 

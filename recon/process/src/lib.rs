@@ -10,9 +10,11 @@
 pub mod bundled;
 pub mod client;
 pub mod models;
+pub mod refine;
 pub mod stream;
 
 pub use client::StreamClient;
+pub use refine::{RefineRequest, RefineSnapshot, RefineStart};
 pub use stream::{spawn_stream, StreamCommand, StreamMsg, StreamOutcome, StreamScene, StreamWorker};
 
 /// Runs `work` on a new named thread.

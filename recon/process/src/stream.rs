@@ -10,14 +10,18 @@ use std::sync::mpsc::{channel, Receiver, Sender};
 use std::sync::Arc;
 
 use anyhow::Result;
+use ttt_datasets::prepare::PrepareOptions;
 use ttt_datasets::prepare::{PrepareError, PreparedScene, PreparedView};
+use ttt_datasets::Dataset;
 use ttt_model::stream::StreamMode;
 use ttt_model::TttLrm;
 use ttt_pipeline::reconstruct::ReconstructOptions;
 use ttt_pipeline::streaming::{ChunkStats, StreamRun, StreamSettings};
 use ttt_raster::Image;
 use ttt_scene::{Camera, GaussianSet};
-use ttt_train::held_out::{refine_on_inputs, render_and_score};
+use ttt_train::held_out::render_and_score;
+
+use crate::refine::{run_refine, RefineRequest, RefineSnapshot};
 
 use crate::models::ModelChoice;
 
@@ -30,8 +34,10 @@ pub enum StreamCommand {
     Restart { run: u64, settings: StreamSettings },
     /// New settings from the next chunk on (chunk size, merge policy, selective update).
     Apply(StreamSettings),
-    /// Refine the current Gaussians on the views streamed so far.
-    Refine { steps: usize, cancel: Arc<AtomicBool> },
+    /// Refine on the views streamed so far (see `crate::refine`).
+    Refine(RefineRequest),
+    /// Render this camera (original frame) with the novel-view head; answered by `NovelView`.
+    NovelView { camera: Camera },
 }
 
 /// The opened image set, for the thumbnail strip, frusta and comparisons.
@@ -44,6 +50,10 @@ pub struct StreamScene {
     pub model_selective: Option<f32>,
     /// One line: model, views, format, held-out views and the dataset's warnings.
     pub summary: String,
+    /// The model has the direct novel-view head (the "Novel view" decoder).
+    pub has_novel_view: bool,
+    /// The dataset has sparse points to refine from.
+    pub has_points: bool,
 }
 
 /// What a chunk (or a refine) produced.
@@ -71,8 +81,10 @@ pub enum StreamMsg {
     Restarted { run: u64 },
     /// A chunk was pushed, or a refine finished.
     Chunk { run: u64, outcome: Box<StreamOutcome> },
-    /// Refine progress.
-    RefineProgress { run: u64, step: usize, total: usize },
+    /// Refine progress; a snapshot of the scene (original frame) and its scores every few steps.
+    RefineProgress { run: u64, progress: Box<RefineSnapshot> },
+    /// A novel view rendered for `camera` (the model's image size).
+    NovelView { run: u64, camera: Camera, image: Image },
     /// A command failed; the stream stays open.
     Failed { run: u64, error: String },
 }
@@ -87,6 +99,7 @@ impl StreamMsg {
             | StreamMsg::Restarted { run }
             | StreamMsg::Chunk { run, .. }
             | StreamMsg::RefineProgress { run, .. }
+            | StreamMsg::NovelView { run, .. }
             | StreamMsg::Failed { run, .. } => *run,
         }
     }
@@ -137,9 +150,9 @@ pub fn spawn_stream<M: From<StreamMsg> + Send + 'static>(
         };
         let progress = |stage, fraction| send(StreamMsg::Progress { run, stage, fraction });
         match open(&input, &model, &progress, &cancel) {
-            Ok((model, prepared, scene)) => {
+            Ok((opened, scene)) => {
                 send(StreamMsg::Opened { run, scene: Box::new(scene) });
-                serve(model, prepared, settings, run, &cmd_rx, &send);
+                serve(opened, settings, run, &cmd_rx, &send);
             }
             Err(e) if cancel.load(Ordering::Relaxed) => tracing::info!("superseded while opening: {e:#}"),
             Err(e) => send(StreamMsg::OpenFailed { run, input, error: format!("{e:#}") }),
@@ -148,7 +161,14 @@ pub fn spawn_stream<M: From<StreamMsg> + Send + 'static>(
     StreamWorker { commands: cmd_tx, cancel_open }
 }
 
-type Opened = (Arc<TttLrm>, Arc<PreparedScene>, StreamScene);
+/// An opened set: the dataset and the options it was prepared with (a refine
+/// re-reads its views at another size), the model and the prepared views.
+struct Opened {
+    dataset: Dataset,
+    options: PrepareOptions,
+    model: Arc<TttLrm>,
+    prepared: Arc<PreparedScene>,
+}
 
 /// Reads the dataset, loads the model and prepares the views at the model's resolution.
 fn open(
@@ -156,7 +176,7 @@ fn open(
     choice: &ModelChoice,
     progress: &(dyn Fn(&'static str, f32) + Sync),
     cancel: &AtomicBool,
-) -> Result<Opened> {
+) -> Result<(Opened, StreamScene)> {
     progress("reading the dataset", 0.0);
     let dataset = ttt_datasets::open_dataset(input)?;
     progress("loading the model", 0.05);
@@ -184,20 +204,23 @@ fn open(
         prepared: prepared.clone(),
         model_selective: model.config.elastic.map(|e| e.lambda),
         summary,
+        has_novel_view: model.novel_view.is_some(),
+        has_points: !dataset.points.is_empty(),
     };
-    Ok((model, prepared, scene))
+    Ok((Opened { dataset, options: opts.prepare, model, prepared }, scene))
 }
 
 /// The command loop: runs until the client drops its sender.
 fn serve(
-    model: Arc<TttLrm>,
-    prepared: Arc<PreparedScene>,
+    opened: Opened,
     settings: StreamSettings,
     mut run: u64,
     rx: &Receiver<StreamCommand>,
     send: &dyn Fn(StreamMsg),
 ) {
-    let seed = ReconstructOptions::feed_forward(&model, true).prepare.seed;
+    let Opened { dataset, options, model, prepared } = opened;
+    let seed = options.seed;
+    let mut refine_views = None;
     let new_run = |settings| StreamRun::new(model.clone(), prepared.clone(), settings, StreamMode::Causal, Some(seed));
     let mut stream = new_run(settings);
     // The Gaussians on screen, in the normalised frame (refine starts from them).
@@ -240,33 +263,45 @@ fn serve(
                     Err(e) => fail(run, &e),
                 }
             }
-            StreamCommand::Refine { steps, cancel } => {
-                let Some((set, stats)) = &current else {
-                    fail(run, &"nothing to refine yet: push a chunk first");
-                    continue;
+            StreamCommand::Refine(req) => {
+                let views_done = current.as_ref().map_or(0, |c| c.1.views);
+                let mut on_step = |p: RefineSnapshot| {
+                    let scene = p.scene.as_ref().map(|s| prepared.transform.gaussians_to_original(s));
+                    send(StreamMsg::RefineProgress { run, progress: Box::new(RefineSnapshot { scene, ..p }) })
                 };
-                let progress = &mut |p: ttt_train::RefineProgress| {
-                    send(StreamMsg::RefineProgress { run, step: p.step, total: p.total })
-                };
-                match refine_on_inputs(
-                    set,
-                    &prepared.inputs[..stats.views],
-                    &prepared.transform,
-                    steps,
-                    progress,
-                    &cancel,
-                ) {
+                let set = current.as_ref().map(|c| &c.0);
+                match run_refine(&dataset, &options, &prepared, &mut refine_views, set, views_done, &req, &mut on_step)
+                {
                     Ok(r) => {
+                        let base =
+                            current.as_ref().map(|c| c.1).or_else(|| stream.as_ref().ok().map(|s| s.empty_stats()));
+                        let Some(stats) = base else {
+                            fail(run, &"the stream could not start");
+                            continue;
+                        };
                         let out = outcome(
                             &prepared,
                             &r.scene,
-                            ChunkStats { gaussians: r.scene.len(), ..*stats },
+                            ChunkStats { gaussians: r.scene.len(), ..stats },
                             Some((r.steps_done, r.cancelled)),
                         );
                         current = Some((r.scene, out.stats));
                         send(StreamMsg::Chunk { run, outcome: Box::new(out) });
                     }
                     Err(e) => fail(run, &format!("refine failed: {e:#}")),
+                }
+            }
+            StreamCommand::NovelView { camera } => {
+                let Ok(s) = &stream else { continue };
+                match s.render_novel_views(&[camera]) {
+                    Ok(mut images) => {
+                        let img = images.pop().expect("one camera, one image");
+                        let (w, h) = img.dimensions();
+                        let rgb: Vec<[f32; 3]> = img.pixels().map(|p| p.0).collect();
+                        let image = Image { width: w, height: h, alpha: vec![1.0; rgb.len()], rgb, depth: Vec::new() };
+                        send(StreamMsg::NovelView { run, camera, image });
+                    }
+                    Err(e) => fail(run, &format!("novel view: {e}")),
                 }
             }
         }

@@ -105,6 +105,21 @@ impl GaussianSet {
         normalize_quat(self.rotations[i])
     }
 
+    /// The same Gaussians with SH degree `degree` (at least the current one):
+    /// the new coefficients are zero, so every render is unchanged.
+    pub fn with_sh_degree(&self, degree: u32) -> GaussianSet {
+        if degree <= self.sh_degree {
+            return self.clone();
+        }
+        let (k, k2) = (self.coeffs_per_channel(), sh_coeff_count(degree));
+        let mut sh = Vec::with_capacity(self.len() * k2);
+        for i in 0..self.len() {
+            sh.extend_from_slice(self.sh_of(i));
+            sh.extend(std::iter::repeat_n([0.0f32; 3], k2 - k));
+        }
+        GaussianSet { sh_degree: degree, sh, ..self.clone() }
+    }
+
     /// Axis-aligned bounds of the centres, or `None` when empty.
     pub fn bounds(&self) -> Option<([f32; 3], [f32; 3])> {
         let mut it = self.means.iter().filter(|m| m.iter().all(|v| v.is_finite()));

@@ -113,6 +113,33 @@ impl Adam {
         Ok(sum.sqrt())
     }
 
+    /// Keeps rows `keep` of every tensor and its moments, then appends `new`
+    /// (one `[m, ...]` tensor per parameter, m rows each) with zero moments.
+    pub fn keep_and_append(&mut self, keep: &Tensor, new: Vec<Tensor>) -> Result<()> {
+        if new.len() != self.params.len() {
+            candle_core::bail!("{} new row tensors for {} parameters", new.len(), self.params.len());
+        }
+        for (p, rows) in self.params.iter_mut().zip(new) {
+            let zeros = rows.zeros_like()?;
+            p.var = Var::from_tensor(&Tensor::cat(&[&p.var.as_tensor().index_select(keep, 0)?, &rows], 0)?)?;
+            p.m = Tensor::cat(&[&p.m.index_select(keep, 0)?, &zeros], 0)?;
+            p.v = Tensor::cat(&[&p.v.index_select(keep, 0)?, &zeros], 0)?;
+        }
+        Ok(())
+    }
+
+    /// Replaces parameter `i`'s values and zeroes its moments (3DGS's opacity reset).
+    pub fn reset(&mut self, i: usize, values: &Tensor) -> Result<()> {
+        let p = &mut self.params[i];
+        if values.dims() != p.var.dims() {
+            candle_core::bail!("reset with shape {:?} for a parameter of shape {:?}", values.dims(), p.var.dims());
+        }
+        p.var = Var::from_tensor(values)?;
+        p.m = values.zeros_like()?;
+        p.v = values.zeros_like()?;
+        Ok(())
+    }
+
     /// Keeps rows `keep` (dimension 0) of every tensor and its moments.
     pub fn select_rows(&mut self, keep: &Tensor) -> Result<()> {
         for p in &mut self.params {

@@ -97,40 +97,113 @@ pub fn point_loss(xyz: &Tensor, t: &SurfaceTargets) -> Result<Tensor> {
     (err * &t.known)?.sum_all()? / count as f64
 }
 
-/// The loss of one sample: the model's Gaussians rendered at every target,
-/// averaged; virtual views are the input views (the official training setup).
+/// What a training step optimises.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Objective {
+    /// The Gaussians of the input views rendered at the targets (tttLRM).
+    #[default]
+    Gaussians,
+    /// The targets rendered directly by the novel-view head (TTT-LVSM
+    /// pretraining): no virtual views, no rasterizer.
+    NovelView,
+    /// Both losses, summed, from one pass (the novel-view tokens are apply-only
+    /// so they do not change the Gaussians): fine-tuning that keeps the head usable.
+    Both,
+}
+
+impl Objective {
+    /// The name on the command line and in the model card.
+    pub fn name(self) -> &'static str {
+        match self {
+            Objective::Gaussians => "gaussians",
+            Objective::NovelView => "novel-view",
+            Objective::Both => "gaussians + novel-view",
+        }
+    }
+}
+
+/// The loss of one sample for `objective`: the model's Gaussians rendered at
+/// every target and/or the targets rendered by the novel-view head, averaged
+/// over targets; virtual views are the input views (the official training
+/// setup). Also returns the images the loss compared (Gaussian renders when
+/// there are any, else the novel views), `[H, W, 3]` each.
 pub fn sample_loss(
     model: &TttLrm,
     sample: &TrainSample,
     schedule: Schedule,
     renderer: &dyn DifferentiableRenderer,
     weights: &LossWeights,
+    objective: Objective,
 ) -> Result<(Tensor, Vec<Tensor>)> {
+    if sample.targets.is_empty() {
+        candle_core::bail!("a training sample needs target views");
+    }
     let v = sample.cameras.len();
-    let virtual_indices: Vec<usize> = (0..v).collect();
+    let gaussians_wanted = objective != Objective::NovelView;
+    let virtual_indices: Vec<usize> = if gaussians_wanted { (0..v).collect() } else { Vec::new() };
+    let virtual_cameras: &[ViewCamera] = if gaussians_wanted { &sample.cameras } else { &[] };
+    let novel: Vec<ViewCamera> = if objective == Objective::Gaussians {
+        Vec::new()
+    } else {
+        let (_, _, h, w) = sample.images.dims4()?;
+        for (cam, _) in &sample.targets {
+            if (cam.height as usize, cam.width as usize) != (h, w) {
+                candle_core::bail!(
+                    "novel-view targets must have the input size {h}x{w}, a target is {}x{}",
+                    cam.height,
+                    cam.width
+                );
+            }
+        }
+        sample.targets.iter().map(|(cam, _)| ViewCamera::from_camera(cam)).collect()
+    };
     let scene = SceneViews {
         images: &sample.images,
         cameras: &sample.cameras,
-        virtual_cameras: &sample.cameras,
+        virtual_cameras,
         virtual_indices: &virtual_indices,
     };
-    let gaussians = model.forward(&scene, schedule, &mut None)?;
-    let packed = packed_gaussians(&gaussians)?;
+    let out = model.forward_views(&scene, &novel, schedule, &mut None)?;
+    let mean_over_targets = |images: &[Tensor]| -> Result<Tensor> {
+        let mut total: Option<Tensor> = None;
+        for (img, (_, target)) in images.iter().zip(&sample.targets) {
+            let l = weighted(img, target, weights)?;
+            total = Some(match total {
+                None => l,
+                Some(t) => (t + l)?,
+            });
+        }
+        total.expect("targets checked non-empty") / sample.targets.len() as f64
+    };
     let mut total: Option<Tensor> = None;
-    let mut renders = Vec::with_capacity(sample.targets.len());
-    for (cam, target) in &sample.targets {
-        let img = renderer.render(&packed, cam, model.config.sh_degree)?;
-        let l = weighted(&img, target, weights)?;
+    let mut renders = Vec::new();
+    if let Some(gaussians) = &out.gaussians {
+        let packed = packed_gaussians(gaussians)?;
+        renders = sample
+            .targets
+            .iter()
+            .map(|(cam, _)| renderer.render(&packed, cam, model.config.sh_degree))
+            .collect::<Result<Vec<_>>>()?;
+        let mut l = mean_over_targets(&renders)?;
+        if let (Some(targets), true) = (&sample.points, weights.points > 0.0) {
+            l = (l + (point_loss(&gaussians.xyz, targets)? * weights.points as f64)?)?;
+        }
+        total = Some(l);
+    }
+    if let Some(images) = &out.novel_views {
+        let images: Vec<Tensor> = (0..novel.len()).map(|i| images.get(i)).collect::<Result<_>>()?;
+        let l = mean_over_targets(&images)?;
         total = Some(match total {
             None => l,
             Some(t) => (t + l)?,
         });
-        renders.push(img);
+        if renders.is_empty() {
+            renders = images;
+        }
     }
-    let total = total.ok_or_else(|| candle_core::Error::Msg("a training sample needs target views".into()))?;
-    let mut total = (total / sample.targets.len() as f64)?;
-    if let (Some(targets), true) = (&sample.points, weights.points > 0.0) {
-        total = (total + (point_loss(&gaussians.xyz, targets)? * weights.points as f64)?)?;
+    match total {
+        Some(t) => Ok((t, renders)),
+        None => candle_core::bail!("the objective produced no loss"),
     }
-    Ok((total, renders))
 }

@@ -1,8 +1,11 @@
 //! Test-time refinement: Adam on the Gaussian parameters against posed
 //! images for a number of steps (the paper's post-optimisation), with
-//! per-parameter learning rates, opacity pruning, progress and cancellation.
+//! per-parameter learning rates, 3DGS's adaptive density control
+//! (`crate::densify`), an SH degree that grows during the run, opacity
+//! pruning, progress with periodic snapshots of the scene, and cancellation.
 
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 use candle_core::{Device, Result, Tensor, Var, D};
@@ -10,7 +13,9 @@ use candle_core::{Device, Result, Tensor, Var, D};
 pub use ttt_raster::diff::DifferentiableRenderer;
 
 use super::adam::Adam;
+use super::densify::{densify, reset_opacity, DensifyOptions};
 use super::losses::{weighted, LossWeights};
+use ttt_raster::diff::ScreenGradients;
 use ttt_scene::camera::Camera;
 use ttt_scene::demo::SplitMix64;
 use ttt_scene::gaussians::GaussianSet;
@@ -59,8 +64,20 @@ pub struct RefineOptions {
     /// Remove Gaussians below `prune_opacity` every this many steps (0: never).
     pub prune_every: usize,
     pub prune_opacity: f32,
-    /// Seed of the view order.
+    /// Seed of the view order (and of the split samples).
     pub seed: u64,
+    /// Spread of the cameras (what the centre rate and the densification's sizes are relative to).
+    pub extent: f64,
+    /// Clone, split, prune and reset as 3DGS does; `None` keeps the count (but for `prune_every`).
+    pub densify: Option<DensifyOptions>,
+    /// Raise the SH degree used in the renders by one every this many steps,
+    /// from 0 to the scene's degree (3DGS: 1000); 0 uses the scene's degree throughout.
+    pub sh_degree_every: usize,
+    /// Progress carries a copy of the scene every this many steps (0: never).
+    pub snapshot_every: usize,
+    /// The centres' learning rate decays exponentially to this fraction of
+    /// `lr.means` by the last step (3DGS: 0.01); 1 keeps it constant.
+    pub means_lr_final: f64,
 }
 
 impl RefineOptions {
@@ -73,17 +90,38 @@ impl RefineOptions {
             prune_every: 100,
             prune_opacity: 0.005,
             seed: 0,
+            extent,
+            densify: None,
+            sh_degree_every: 0,
+            snapshot_every: 0,
+            means_lr_final: 1.0,
+        }
+    }
+
+    /// The full 3DGS recipe for `steps` steps: densification on (it prunes by
+    /// itself), the SH degree growing over the first half of the run.
+    pub fn densifying(steps: usize, extent: f64) -> Self {
+        Self {
+            densify: Some(DensifyOptions::for_steps(steps)),
+            prune_every: 0,
+            sh_degree_every: (steps / 6).clamp(1, 1000),
+            means_lr_final: 0.01,
+            ..Self::new(steps, extent)
         }
     }
 }
 
 /// Progress after a step.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct RefineProgress {
     pub step: usize,
     pub total: usize,
     pub loss: f32,
     pub gaussians: usize,
+    /// Seconds since the start.
+    pub seconds: f64,
+    /// The scene after this step, every `snapshot_every` steps.
+    pub scene: Option<GaussianSet>,
 }
 
 /// What refinement produced.
@@ -133,13 +171,23 @@ pub fn refine(
         .collect::<Result<Vec<_>>>()?;
     let mut adam = Adam::new(params)?;
     let mut rng = SplitMix64::new(opts.seed);
+    let mut split_rng = SplitMix64::new(opts.seed ^ 0x5EED_5711);
     let mut order: Vec<usize> = Vec::new();
     let mut losses = Vec::with_capacity(opts.steps);
     let mut cancelled = false;
+    let mut screen = opts.densify.map(|_| Arc::new(ScreenGradients::new(init.len())));
+    let mut active_degree = if opts.sh_degree_every > 0 { 0 } else { degree };
+    let current = |adam: &Adam| -> Result<GaussianSet> {
+        let tensors: Vec<&Tensor> = adam.params.iter().map(|p| p.var.as_tensor()).collect();
+        ttt_raster::packed::unpack(&Tensor::cat(&tensors, 1)?, degree)
+    };
     for step in 0..opts.steps {
         if cancel.load(Ordering::Relaxed) {
             cancelled = true;
             break;
+        }
+        if opts.sh_degree_every > 0 && step > 0 && step.is_multiple_of(opts.sh_degree_every) {
+            active_degree = (active_degree + 1).min(degree);
         }
         // A fresh shuffled pass over the views whenever the last one is used up.
         if order.is_empty() {
@@ -149,23 +197,46 @@ pub fn refine(
             }
         }
         let view = &views[order.pop().unwrap_or(0)];
+        let t = step as f64 / opts.steps.saturating_sub(1).max(1) as f64;
+        adam.params[0].lr = opts.lr.means * opts.means_lr_final.max(1e-12).powf(t);
         let tensors: Vec<&Tensor> = adam.params.iter().map(|p| p.var.as_tensor()).collect();
         let packed = Tensor::cat(&tensors, 1)?;
-        let image = renderer.render(&packed, &view.camera, degree)?;
+        let image = renderer.render_tracked(&packed, &view.camera, degree, active_degree, screen.clone())?;
         let loss = weighted(&image, &view.image, &opts.loss)?;
         let grads = loss.backward()?;
         adam.step(&grads)?;
         let value = loss.to_scalar::<f32>()?;
         losses.push(value);
-        if opts.prune_every > 0 && (step + 1) % opts.prune_every == 0 && step + 1 < opts.steps {
+        let done = step + 1;
+        if opts.prune_every > 0 && done.is_multiple_of(opts.prune_every) && done < opts.steps {
             prune(&mut adam, opts.prune_opacity)?;
+        }
+        if let (Some(d), Some(acc)) = (&opts.densify, &screen) {
+            if d.densifies_at(done) && done < opts.steps {
+                let (sums, counts) = acc.snapshot();
+                // Oversized Gaussians are pruned once opacities have been reset (3DGS).
+                let prune_large = d.reset_every > 0 && done > d.reset_every;
+                let r = densify(&mut adam, &sums, &counts, opts.extent as f32, d, prune_large, &mut split_rng)?;
+                tracing::debug!(step = done, ?r, "densified");
+                screen = Some(Arc::new(ScreenGradients::new(r.after)));
+            }
+            if d.resets_at(done) && done < opts.steps {
+                reset_opacity(&mut adam, 0.01)?;
+            }
         }
         let n = adam.params[0].var.as_tensor().dim(0)?;
         tracing::debug!(step, loss = value, gaussians = n, "refine step");
-        progress(RefineProgress { step: step + 1, total: opts.steps, loss: value, gaussians: n });
+        let snapshot = opts.snapshot_every > 0 && (done.is_multiple_of(opts.snapshot_every) || done == opts.steps);
+        progress(RefineProgress {
+            step: done,
+            total: opts.steps,
+            loss: value,
+            gaussians: n,
+            seconds: start.elapsed().as_secs_f64(),
+            scene: if snapshot { Some(current(&adam)?) } else { None },
+        });
     }
-    let tensors: Vec<&Tensor> = adam.params.iter().map(|p| p.var.as_tensor()).collect();
-    let scene = ttt_raster::packed::unpack(&Tensor::cat(&tensors, 1)?, degree)?;
+    let scene = current(&adam)?;
     let seconds = start.elapsed().as_secs_f64();
     tracing::info!(steps = losses.len(), seconds, gaussians = scene.len(), "refined");
     Ok(RefineResult { scene, steps_done: losses.len(), cancelled, seconds, losses })

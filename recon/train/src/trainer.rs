@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use super::adam::Adam;
 use super::losses::LossWeights;
-use super::lrm::{sample_loss, TrainSample, TrainableModel};
+use super::lrm::{sample_loss, Objective, TrainSample, TrainableModel};
 use super::refine::DifferentiableRenderer;
 use ttt_model::{ModelConfig, Schedule, StateDict};
 
@@ -92,6 +92,9 @@ pub struct TrainState {
     /// The runs that made this checkpoint.
     #[serde(default)]
     pub runs: Vec<RunRecord>,
+    /// What the steps optimise (checkpoints from before the choice: Gaussians).
+    #[serde(default)]
+    pub objective: Objective,
 }
 
 /// A model being trained.
@@ -111,7 +114,14 @@ impl Trainer {
         opt.weight_decay = options.weight_decay;
         Ok(Self {
             model,
-            state: TrainState { step: 0, options, history: Vec::new(), seconds: 0.0, runs: Vec::new() },
+            state: TrainState {
+                step: 0,
+                options,
+                history: Vec::new(),
+                seconds: 0.0,
+                runs: Vec::new(),
+                objective: Objective::Gaussians,
+            },
             names,
             opt,
         })
@@ -187,7 +197,7 @@ impl Trainer {
             let step = self.state.step;
             let sample = next_sample(step)?;
             let model = self.model.model()?;
-            let (l, renders) = sample_loss(&model, &sample, schedule(step), renderer, loss)?;
+            let (l, renders) = sample_loss(&model, &sample, schedule(step), renderer, loss, self.state.objective)?;
             let grads = l.backward()?;
             let norm = self.opt.grad_norm(&grads)?;
             let clip = if norm > self.state.options.clip_norm && norm.is_finite() {

@@ -3,17 +3,56 @@
 //! takes the `[N, 11 + 3K]` packed Gaussians of `crate::packed`
 //! and returns the `[H, W, 3]` image over the background.
 
+use std::sync::{Arc, Mutex};
+
 use crate::packed::{pack_floats, packed_width, unpack_floats};
 use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
 use ttt_scene::Camera;
 
 use crate::RenderSettings;
 
+/// Per-Gaussian sums of the screen-space mean gradient norm (NDC units) and
+/// the number of backward passes that saw each Gaussian: what 3DGS densifies by.
+#[derive(Debug, Default)]
+pub struct ScreenGradients {
+    stats: Mutex<(Vec<f32>, Vec<u32>)>,
+}
+
+impl ScreenGradients {
+    /// Zeroed statistics for `n` Gaussians.
+    pub fn new(n: usize) -> Self {
+        Self { stats: Mutex::new((vec![0.0; n], vec![0; n])) }
+    }
+
+    /// The sums and counts so far.
+    pub fn snapshot(&self) -> (Vec<f32>, Vec<u32>) {
+        self.stats.lock().map(|s| s.clone()).unwrap_or_else(|e| e.into_inner().clone())
+    }
+
+    fn add(&self, screen: &[Option<f32>]) {
+        let mut guard = self.stats.lock().unwrap_or_else(|e| e.into_inner());
+        let (sum, count) = &mut *guard;
+        if sum.len() != screen.len() {
+            // The set changed size without new statistics: start them over.
+            *sum = vec![0.0; screen.len()];
+            *count = vec![0; screen.len()];
+        }
+        for (i, g) in screen.iter().enumerate() {
+            if let Some(g) = g {
+                sum[i] += g;
+                count[i] += 1;
+            }
+        }
+    }
+}
+
 /// The rasterizer of one camera as a candle op.
 pub struct RasterizeOp {
     pub camera: Camera,
     pub settings: RenderSettings,
     pub sh_degree: u32,
+    /// Where the backward adds the screen-space gradients, when densifying.
+    pub screen: Option<Arc<ScreenGradients>>,
 }
 
 impl RasterizeOp {
@@ -53,7 +92,10 @@ impl CustomOp1 for RasterizeOp {
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
         let set = self.scene(&floats(arg)?);
         let d_rgb: Vec<[f32; 3]> = floats(grad_res)?.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-        let grads = crate::cpu::backward::gradients(&set, &self.camera, &self.settings, &d_rgb);
+        let (grads, screen) = crate::cpu::backward::gradients_and_screen(&set, &self.camera, &self.settings, &d_rgb);
+        if let Some(acc) = &self.screen {
+            acc.add(&screen);
+        }
         Ok(Some(Tensor::from_vec(pack_floats(&grads), arg.dims(), arg.device())?))
     }
 }
@@ -62,11 +104,22 @@ impl CustomOp1 for RasterizeOp {
 /// `[H, W, 3]` image and propagates gradients back to them.
 pub trait DifferentiableRenderer: Sync {
     fn render(&self, packed: &Tensor, camera: &Camera, sh_degree: u32) -> Result<Tensor>;
+
+    /// `render` with SH evaluated to at most `degree_cap`; the backward adds
+    /// each Gaussian's screen-space mean gradient to `screen` when given.
+    fn render_tracked(
+        &self,
+        packed: &Tensor,
+        camera: &Camera,
+        sh_degree: u32,
+        degree_cap: u32,
+        screen: Option<Arc<ScreenGradients>>,
+    ) -> Result<Tensor>;
 }
 
 /// Renders packed Gaussians `[N, 11 + 3K]` to `[H, W, 3]`, differentiably.
 pub fn render_packed(params: &Tensor, camera: &Camera, settings: &RenderSettings, sh_degree: u32) -> Result<Tensor> {
-    params.contiguous()?.apply_op1(RasterizeOp { camera: *camera, settings: *settings, sh_degree })
+    params.contiguous()?.apply_op1(RasterizeOp { camera: *camera, settings: *settings, sh_degree, screen: None })
 }
 
 /// The CPU rasterizer for `ttt_train::refine`.
@@ -77,6 +130,18 @@ pub struct CpuDiffRenderer {
 impl DifferentiableRenderer for CpuDiffRenderer {
     fn render(&self, packed: &Tensor, camera: &Camera, sh_degree: u32) -> Result<Tensor> {
         render_packed(packed, camera, &self.settings, sh_degree)
+    }
+
+    fn render_tracked(
+        &self,
+        packed: &Tensor,
+        camera: &Camera,
+        sh_degree: u32,
+        degree_cap: u32,
+        screen: Option<Arc<ScreenGradients>>,
+    ) -> Result<Tensor> {
+        let settings = RenderSettings { sh_degree_cap: degree_cap.min(self.settings.sh_degree_cap), ..self.settings };
+        packed.contiguous()?.apply_op1(RasterizeOp { camera: *camera, settings, sh_degree, screen })
     }
 }
 

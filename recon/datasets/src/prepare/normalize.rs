@@ -83,6 +83,17 @@ impl SceneTransform {
         };
         similarity.apply(set)
     }
+
+    /// Gaussians of the original world in the normalised frame (the inverse of `gaussians_to_original`).
+    pub fn gaussians_to_normalized(&self, set: &GaussianSet) -> GaussianSet {
+        let inv = DQuat::from_mat3(&DMat3::from_mat4(self.frame)).normalize().inverse();
+        let similarity = Similarity {
+            rotation: inv,
+            scale: 1.0 / self.scale,
+            translation: -(inv * self.frame.w_axis.truncate()) / self.scale,
+        };
+        similarity.apply(set)
+    }
 }
 
 #[cfg(test)]
@@ -125,6 +136,29 @@ mod tests {
             assert!((a - b).length() < 1e-4, "{a} {b}");
             assert!((t.point_to_original(pn) - p.as_dvec3()).length() < 1e-9);
         }
+    }
+
+    #[test]
+    fn gaussians_round_trip_through_the_normalised_frame() {
+        let t = SceneTransform::fit(&cams(), Normalization::MeanCamera);
+        let set = ttt_scene::demo::demo_scene(30);
+        let back = t.gaussians_to_original(&t.gaussians_to_normalized(&set));
+        for i in 0..set.len() {
+            for k in 0..3 {
+                assert!((back.means[i][k] - set.means[i][k]).abs() < 1e-4);
+                assert!((back.log_scales[i][k] - set.log_scales[i][k]).abs() < 1e-5);
+            }
+        }
+        let p = DVec3::new(0.4, -1.0, 2.0);
+        let one = GaussianSet { means: vec![p.as_vec3().to_array()], ..set.clone() };
+        let n = t.gaussians_to_normalized(&GaussianSet {
+            log_scales: vec![[0.0; 3]],
+            rotations: vec![[1.0, 0.0, 0.0, 0.0]],
+            opacity_logits: vec![0.0],
+            sh: one.sh[..one.coeffs_per_channel()].to_vec(),
+            ..one
+        });
+        assert!((DVec3::from(n.means[0].map(|v| v as f64)) - t.point_to_normalized(p)).length() < 1e-5);
     }
 
     #[test]

@@ -46,8 +46,24 @@ pub fn render_backward(
 
 /// dL/d(parameters) only (the backward of a forward already done).
 pub fn gradients(set: &GaussianSet, camera: &Camera, settings: &RenderSettings, d_rgb: &[[f32; 3]]) -> GaussianSet {
+    gradients_and_screen(set, camera, settings, d_rgb).0
+}
+
+/// `gradients`, and per Gaussian the norm of dL/d(projected mean) in NDC units
+/// (pixels times half the image size, the quantity 3DGS densifies by), `None`
+/// for Gaussians this camera does not see.
+pub fn gradients_and_screen(
+    set: &GaussianSet,
+    camera: &Camera,
+    settings: &RenderSettings,
+    d_rgb: &[[f32; 3]],
+) -> (GaussianSet, Vec<Option<f32>>) {
     let splats = super::project_gaussians(set, camera, settings.sh_degree_cap);
-    gradients_of(set, &splats, camera, settings, d_rgb)
+    let splat_grads = rasterize_backward(&splats, camera.width, camera.height, settings.background, d_rgb);
+    let (hw, hh) = (0.5 * camera.width as f32, 0.5 * camera.height as f32);
+    let screen =
+        splats.iter().zip(&splat_grads).map(|(s, g)| s.map(|_| (g.mean[0] * hw).hypot(g.mean[1] * hh))).collect();
+    (project_backward(set, camera, settings.sh_degree_cap, &splats, &splat_grads), screen)
 }
 
 fn gradients_of(

@@ -124,3 +124,38 @@ fn rendered_image_is_the_forward_image() {
     assert_eq!(img, crate::cpu::render(&set, &cam, &settings));
     assert!(grads.means.iter().flatten().all(|v| *v == 0.0));
 }
+
+#[test]
+fn screen_gradient_is_the_projected_mean_gradient_in_ndc() {
+    // One axis-aligned Gaussian on the optical axis: moving it parallel to the
+    // image plane translates its splat (the covariance changes to second order
+    // only), so the NDC gradient is the pixel-space finite difference times
+    // half the image size.
+    let settings = RenderSettings { background: [1.0; 3], sh_degree_cap: 0 };
+    let cam = Camera::look_at(40, 32, 0.9, glam::Vec3::new(0.0, 0.0, -4.0), glam::Vec3::ZERO, glam::Vec3::NEG_Y);
+    let mut set = GaussianSet::empty(0);
+    set.push([0.0, 0.0, 0.0], [-1.9, -2.1, -2.0], [1.0, 0.0, 0.0, 0.0], 0.5, &[[0.8, -0.3, 0.2]]);
+    let mut r = SplitMix64::new(7);
+    let w: Vec<[f32; 3]> = (0..40 * 32).map(|_| [0, 1, 2].map(|_| uniform(&mut r, -1.0, 1.0))).collect();
+    let (_, screen) = gradients_and_screen(&set, &cam, &settings, &w);
+    let got = screen[0].expect("the Gaussian is in view") as f64;
+    // World x and y are the camera's x and -y at this pose; u moves by fx * dx / z pixels.
+    let z = 4.0f64;
+    let fx = cam.intrinsics.fx as f64;
+    let fy = cam.intrinsics.fy as f64;
+    let h = 1e-3f32;
+    let diff = |axis: usize| {
+        let (mut a, mut b) = (set.clone(), set.clone());
+        a.means[0][axis] += h;
+        b.means[0][axis] -= h;
+        (loss(&a, &cam, &w, &settings) - loss(&b, &cam, &w, &settings)) / (2.0 * h as f64)
+    };
+    let du = diff(0) * z / fx * 20.0;
+    let dv = diff(1) * z / fy * 16.0;
+    let want = du.hypot(dv);
+    assert!((got - want).abs() <= 0.02 * want, "screen gradient {got} vs finite differences {want}");
+    // A camera that does not see it reports None.
+    let away =
+        Camera::look_at(40, 32, 0.9, glam::Vec3::new(0.0, 0.0, 4.0), glam::Vec3::new(0.0, 0.0, 8.0), glam::Vec3::NEG_Y);
+    assert_eq!(gradients_and_screen(&set, &away, &settings, &w).1, vec![None]);
+}

@@ -1,0 +1,153 @@
+//! The workbench's Refine on the stream worker: the views streamed so far,
+//! re-read at the dataset's own resolution (capped), optimised with 3DGS's
+//! density control and a growing SH degree from the streamed Gaussians or
+//! from the dataset's sparse points; a copy of the scene and its held-out
+//! scores every few steps, so the viewport and the plot follow the run.
+
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use anyhow::{bail, Result};
+use ttt_datasets::prepare::{prepare, PrepareOptions, PreparedScene, PreparedView};
+use ttt_datasets::Dataset;
+use ttt_scene::{Camera, GaussianSet, Resolution};
+use ttt_train::held_out::{camera_extent, refine_on_white, refine_targets, render_and_score};
+use ttt_train::init::gaussians_from_points;
+use ttt_train::{RefineOptions, RefineResult};
+
+/// Steps between the snapshots a refine sends to the window.
+pub const SNAPSHOT_EVERY: usize = 25;
+
+/// The SH degree the workbench refines with (grown from 0 during the run).
+pub const REFINE_SH_DEGREE: u32 = 3;
+
+/// What a refine starts from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum RefineStart {
+    /// The Gaussians on screen.
+    #[default]
+    Streamed,
+    /// The dataset's sparse points (COLMAP), as 3DGS starts.
+    SparsePoints,
+}
+
+/// One Refine press.
+#[derive(Clone, Debug)]
+pub struct RefineRequest {
+    pub steps: usize,
+    /// Longest image side to optimise at (the dataset's own size when smaller).
+    pub max_size: u32,
+    pub start: RefineStart,
+    /// Set to stop after the current step; the steps done are kept.
+    pub cancel: Arc<AtomicBool>,
+}
+
+/// A snapshot during a refine: the scene (normalised frame) and its held-out scores.
+#[derive(Clone, Debug)]
+pub struct RefineSnapshot {
+    pub step: usize,
+    pub total: usize,
+    /// Seconds of optimisation so far (scoring left out).
+    pub seconds: f64,
+    pub gaussians: usize,
+    pub scene: Option<GaussianSet>,
+    pub psnr: Option<f64>,
+    pub ssim: Option<f64>,
+}
+
+/// The image size of a refine: the first frame's, scaled down to `max_size` on its long side.
+pub fn refine_resolution(first: &Camera, max_size: u32) -> Resolution {
+    let (w, h) = (first.width.max(1), first.height.max(1));
+    let s = (max_size.max(8) as f64 / w.max(h) as f64).min(1.0);
+    Resolution::new(((w as f64 * s).round() as u32).max(1), ((h as f64 * s).round() as u32).max(1))
+}
+
+/// Input views prepared at a refine resolution, kept between presses.
+pub(crate) struct RefineViews {
+    resolution: Resolution,
+    inputs: Vec<PreparedView>,
+}
+
+/// Runs one refine; `snapshot` gets the progress every step (with a scene and
+/// scores every `SNAPSHOT_EVERY` steps). Returns the result in the normalised frame.
+pub(crate) fn run_refine(
+    dataset: &Dataset,
+    base: &PrepareOptions,
+    prepared: &PreparedScene,
+    cache: &mut Option<RefineViews>,
+    current: Option<&GaussianSet>,
+    views_done: usize,
+    req: &RefineRequest,
+    snapshot: &mut dyn FnMut(RefineSnapshot),
+) -> Result<RefineResult> {
+    let first = dataset.frames.first().map(|f| f.camera).ok_or_else(|| anyhow::anyhow!("the dataset has no frames"))?;
+    let resolution = refine_resolution(&first, req.max_size);
+    if cache.as_ref().is_none_or(|c| c.resolution != resolution) {
+        // The same selection as the stream's (same options but the size), so input i is the same frame.
+        let opts = PrepareOptions { resolution, ..base.clone() };
+        let hi = prepare(dataset, &opts, &|_, _| {})?;
+        *cache = Some(RefineViews { resolution, inputs: hi.inputs });
+    }
+    let inputs = &cache.as_ref().expect("filled above").inputs;
+    let n = if views_done == 0 { inputs.len() } else { views_done.min(inputs.len()) };
+    let init = match req.start {
+        RefineStart::Streamed => match current {
+            Some(set) => prepared.transform.gaussians_to_original(set),
+            None => bail!("nothing to refine yet: push a chunk first, or start from the sparse points"),
+        },
+        RefineStart::SparsePoints => {
+            if dataset.points.is_empty() {
+                bail!(
+                    "this dataset has no sparse points (only COLMAP models carry them): refine the streamed Gaussians"
+                );
+            }
+            gaussians_from_points(&dataset.points, REFINE_SH_DEGREE)
+        }
+    }
+    .with_sh_degree(REFINE_SH_DEGREE);
+    // The original frame, as `ttt-studio refine`: the learning rates follow the cameras' own extent.
+    let targets = refine_targets(&inputs[..n], None)?;
+    let opts = RefineOptions {
+        snapshot_every: SNAPSHOT_EVERY,
+        ..RefineOptions::densifying(req.steps, camera_extent(&targets))
+    };
+    let tests: Vec<(Camera, &PreparedView)> =
+        prepared.tests.iter().map(|v| (prepared.transform.camera_to_normalized(&v.camera), v)).collect();
+    let mut scoring = 0.0f64;
+    let result = refine_on_white(
+        &init,
+        &targets,
+        &opts,
+        &mut |p| {
+            let t = std::time::Instant::now();
+            let scene = p.scene.map(|s| prepared.transform.gaussians_to_normalized(&s));
+            let scores = scene.as_ref().map(|s| render_and_score(s, &tests));
+            scoring += t.elapsed().as_secs_f64();
+            snapshot(RefineSnapshot {
+                step: p.step,
+                total: p.total,
+                seconds: p.seconds - scoring,
+                gaussians: p.gaussians,
+                psnr: scores.as_ref().and_then(|s| s.psnr),
+                ssim: scores.as_ref().and_then(|s| s.ssim),
+                scene,
+            })
+        },
+        &req.cancel,
+    )?;
+    Ok(RefineResult { scene: prepared.transform.gaussians_to_normalized(&result.scene), ..result })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn refine_resolution_caps_the_long_side_only() {
+        let k = ttt_scene::camera::Intrinsics { fx: 100.0, fy: 100.0, cx: 50.0, cy: 50.0 };
+        let cam = |w, h| Camera::new(w, h, k, Default::default());
+        assert_eq!(refine_resolution(&cam(1000, 658), 512), Resolution::new(512, 337));
+        assert_eq!(refine_resolution(&cam(300, 200), 512), Resolution::new(300, 200));
+        assert_eq!(refine_resolution(&cam(400, 800), 200), Resolution::new(100, 200));
+    }
+}
