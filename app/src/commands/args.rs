@@ -101,6 +101,41 @@ pub struct RefineArgs {
     /// Keep the Gaussian count fixed (no 3DGS cloning, splitting and opacity resets; --prune-every still prunes).
     #[arg(long)]
     pub no_densify: bool,
+    /// Densify every this many steps (default: scaled to --steps).
+    #[arg(long)]
+    pub densify_every: Option<usize>,
+    /// Last densifying step, as a fraction of --steps (default 0.6).
+    #[arg(long)]
+    pub densify_until: Option<f64>,
+    /// Mean screen-space gradient (NDC) above which Gaussians are cloned or split (default 0.0002).
+    #[arg(long)]
+    pub grad_threshold: Option<f32>,
+    /// Most Gaussians densification may grow to.
+    #[arg(long)]
+    pub max_gaussians: Option<usize>,
+}
+
+impl RefineArgs {
+    /// The density control of these options for a run of `steps` steps; `None` with --no-densify.
+    pub fn densify(&self) -> Option<ttt_train::densify::DensifyOptions> {
+        if self.no_densify {
+            return None;
+        }
+        let mut d = ttt_train::densify::DensifyOptions::for_steps(self.steps);
+        if let Some(e) = self.densify_every {
+            d.every = e.max(1);
+        }
+        if let Some(u) = self.densify_until {
+            d.until = (u.clamp(0.0, 1.0) * self.steps as f64).round() as usize;
+        }
+        if let Some(g) = self.grad_threshold {
+            d.grad_threshold = g;
+        }
+        if let Some(m) = self.max_gaussians {
+            d.max_gaussians = m;
+        }
+        Some(d)
+    }
 }
 
 /// Dataset and model options shared by `reconstruct` and `eval`.

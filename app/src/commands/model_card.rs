@@ -79,6 +79,7 @@ pub(crate) fn write_card(dir: &Path, t: &Trainer) -> Result<()> {
          rendered on white by the project's CPU rasterizer. Inputs are views spread along each trajectory, targets the others.\n\
          - Loss: L2 on the target renders; runs whose recipe says \"point loss W\" add W times the point loss (`recon/train/src/lrm.rs`: the L1 error of the log distance of each input pixel's Gaussian to the surface it sees, from the generator's exact geometry; an auxiliary signal that is not in the paper). Optimiser: AdamW (peak lr {}, {} warm-up steps, cosine to {}x over {} steps, \
          weight decay {}, global-norm clip {}). Schedules: `mixed` alternates `full` steps and `ar` steps, which cycle through 4 and 8 input views in 4-view chunks. Runs whose recipe reads plain `mixed` (every run to step 11200) used an earlier recipe in which every `ar` step took all 8 input views, so `ar` never trained with 4.\n\
+         - Novel-view head (TTT-LVSM, the paper's pretraining; `recon/model/src/novel_view.rs`): target views enter as          their rays alone, apply-only, and a linear head makes each token's patch of RGB. Runs whose recipe starts with          `novel-view` trained only it (L2 against the target images, no rasterizer); `gaussians + novel-view` runs sum both losses.\n\
          - Continue training: `ttt-studio train --out assets/models/tttlrm-small --resume --steps N --point-loss 0.01` from the source tree (appends a row below; `--total-steps` sets a new cosine length).\n\n\
          ## Runs\n\n| from step | to step | recipe | wall | hardware | train PSNR (last 50 steps) |\n| ---: | ---: | --- | ---: | --- | ---: |\n",
         cfg.d, cfg.n_layer, cfg.attn_head_dim, cfg.lact_head_dim, cfg.lact_inter_multi, cfg.patch, cfg.sh_degree, w, h,
@@ -132,6 +133,12 @@ fn score_and_append(dir: &Path, scenes: usize, refine_steps: usize, real: Option
             s.refined.0, s.refined.1
         ));
     }
+    if let Some((p, q)) = s.novel_feed_forward {
+        text.push_str(&format!("| novel-view head, feed-forward (full) | {p:.2} dB | {q:.4} |\n"));
+    }
+    if let Some((p, q)) = s.novel_streaming {
+        text.push_str(&format!("| novel-view head, streaming, 4-view chunks | {p:.2} dB | {q:.4} |\n"));
+    }
     if let Some(real) = real {
         let ds = super::support::open(real)?;
         let resolution = model.config.resolution();
@@ -139,13 +146,29 @@ fn score_and_append(dir: &Path, scenes: usize, refine_steps: usize, real: Option
         let rec = ttt_pipeline::reconstruct::reconstruct(&model, &ds, &opts, &|_| {})?;
         let scores = super::support::score(&rec.scene, &rec.prepared.tests, None)?;
         text.push_str(&format!(
-            "\n{}: {} inputs, held-out every 8th frame ({} views) at {resolution}: feed-forward PSNR {:.2} dB, SSIM {:.4}.\n",
+            "\n{}: {} inputs, held-out every 8th frame ({} views) at {resolution}: feed-forward PSNR {:.2} dB, SSIM {:.4}",
             real.display(),
             rec.prepared.inputs.len(),
             scores.len(),
             super::support::mean(&scores, |v| v.psnr),
             super::support::mean(&scores, |v| v.ssim)
         ));
+        if model.novel_view.is_some() {
+            let settings = ttt_pipeline::streaming::StreamSettings { streaming: false, ..Default::default() };
+            let prepared = std::sync::Arc::new(rec.prepared.clone());
+            let mut run = ttt_pipeline::streaming::StreamRun::new(
+                model.clone(),
+                prepared,
+                settings,
+                ttt_model::stream::StreamMode::Causal,
+                None,
+            )?;
+            while run.step()?.is_some() {}
+            if let Some((p, q)) = run.score_novel_views()? {
+                text.push_str(&format!("; novel-view head feed-forward PSNR {p:.2} dB, SSIM {q:.4}"));
+            }
+        }
+        text.push_str(".\n");
     }
     text.push_str(&format!("\n(Scored by `ttt-studio model-card` in {:.0} s.)\n", start.elapsed().as_secs_f64()));
     eprint!("{text}");

@@ -79,7 +79,7 @@ fn model_resolution(args: &ModelArgs, model: &TttLrm) -> Result<Resolution> {
 
 /// The `--refine N` step of `reconstruct` and `eval`.
 pub(crate) fn refine_settings(args: &ModelArgs) -> RefineSettings {
-    RefineSettings { steps: args.refine, prune_every: 100, lr_scale: 1.0, seed: args.seed, densify: false }
+    RefineSettings { steps: args.refine, prune_every: 100, lr_scale: 1.0, seed: args.seed, densify: None }
 }
 
 /// A reconstruction and its timings, for `reconstruct` and `eval`.

@@ -105,7 +105,7 @@ impl RefineCommandArgs {
             prune_every: self.refine.prune_every,
             lr_scale: self.refine.lr_scale,
             seed: 0,
-            densify: !self.refine.no_densify,
+            densify: self.refine.densify(),
         };
         // The held-out curve: scored on the snapshots, the scoring time left out of the seconds.
         let mut curve = vec![serde_json::json!({"step": 0, "seconds": 0.0, "gaussians": init.len(),
@@ -145,7 +145,7 @@ impl RefineCommandArgs {
                 "mean": {"psnr_before": p0, "psnr_after": p1, "ssim_before": s0, "ssim_after": s1},
                 "losses": result.losses,
                 "curve": curve,
-                "densify": settings.densify,
+                "densify": settings.densify.map(|d| serde_json::json!({"from": d.from, "until": d.until, "every": d.every, "grad_threshold": d.grad_threshold, "max_gaussians": d.max_gaussians, "reset_every": d.reset_every})),
                 "sh_degree": self.sh_degree,
                 "timings": {"refine_s": result.seconds - scoring, "scoring_s": scoring, "steps_per_s": result.steps_done as f64 / result.seconds.max(1e-9), "total_s": total.elapsed().as_secs_f64()},
             });

@@ -97,8 +97,8 @@ pub struct RefineSettings {
     pub prune_every: usize,
     pub lr_scale: f64,
     pub seed: u64,
-    /// 3DGS density control and a growing SH degree.
-    pub densify: bool,
+    /// 3DGS density control (and a growing SH degree); `None` keeps the count.
+    pub densify: Option<ttt_train::densify::DensifyOptions>,
 }
 
 /// Refines `init` against `views` (original world frame) on white with a progress bar.
@@ -119,14 +119,16 @@ pub fn refine_watched(
     }
     let targets = refine_targets(views, None)?;
     let extent = camera_extent(&targets);
-    let mut opts =
-        if s.densify { RefineOptions::densifying(s.steps, extent) } else { RefineOptions::new(s.steps, extent) };
+    let mut opts = match s.densify {
+        Some(d) => RefineOptions { densify: Some(d), ..RefineOptions::densifying(s.steps, extent) },
+        None => RefineOptions::new(s.steps, extent),
+    };
     opts.snapshot_every = snapshot_every;
     let lr = &mut opts.lr;
     for v in [&mut lr.means, &mut lr.log_scales, &mut lr.rotations, &mut lr.opacity, &mut lr.sh_dc, &mut lr.sh_rest] {
         *v *= s.lr_scale;
     }
-    if !s.densify {
+    if s.densify.is_none() {
         opts.prune_every = s.prune_every;
     }
     opts.seed = s.seed;

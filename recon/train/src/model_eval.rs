@@ -1,6 +1,7 @@
 //! Scores a model on the fixed procedural test set (scenes the training never
 //! draws: seed 77) and on a real dataset, for the model card: feed-forward,
-//! streaming with regenerate and with Predict&Merge, and feed-forward + refine.
+//! streaming with regenerate and with Predict&Merge, and feed-forward + refine;
+//! and, for a model with the novel-view head, that decoder feed-forward and streamed.
 
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -24,6 +25,9 @@ pub struct Scores {
     pub regenerate: (f64, f64),
     pub predict_merge: (f64, f64),
     pub refined: (f64, f64),
+    /// The novel-view head's renders after the feed-forward pass and after the regenerate stream.
+    pub novel_feed_forward: Option<(f64, f64)>,
+    pub novel_streaming: Option<(f64, f64)>,
 }
 
 fn score(set: &GaussianSet, targets: &[(ttt_scene::Camera, &PreparedView)]) -> (f64, f64) {
@@ -49,7 +53,7 @@ pub fn score_scene(
     let tg: Vec<(ttt_scene::Camera, &PreparedView)> =
         prepared.tests.iter().map(|v| (prepared.transform.camera_to_normalized(&v.camera), v)).collect();
     let chunk = model.config.miniupdate_views.max(1);
-    let run = |streaming: bool, policy: MergePolicy| -> Result<GaussianSet> {
+    let run = |streaming: bool, policy: MergePolicy| -> Result<(GaussianSet, Option<(f64, f64)>)> {
         // No pruning: the model card scores every Gaussian the model makes.
         let settings = StreamSettings { chunk, policy, streaming, selective: None };
         let mut stream = StreamRun::new(model.clone(), prepared.clone(), settings, StreamMode::Causal, None)?;
@@ -57,13 +61,15 @@ pub fn score_scene(
         while let Some(step) = stream.step()? {
             last = Some(step.gaussians);
         }
-        Ok(last.unwrap_or_default())
+        Ok((last.unwrap_or_default(), stream.score_novel_views()?))
     };
     // Feed-forward: every view in one chunk of a Causal session, exactly the `full` schedule.
-    let ff = run(false, MergePolicy::Regenerate)?;
-    let mut s = Scores { feed_forward: score(&ff, &tg), ..Default::default() };
-    s.regenerate = score(&run(true, MergePolicy::Regenerate)?, &tg);
-    s.predict_merge = score(&run(true, MergePolicy::PredictMerge)?, &tg);
+    let (ff, novel_ff) = run(false, MergePolicy::Regenerate)?;
+    let mut s = Scores { feed_forward: score(&ff, &tg), novel_feed_forward: novel_ff, ..Default::default() };
+    let (regen, novel_stream) = run(true, MergePolicy::Regenerate)?;
+    s.regenerate = score(&regen, &tg);
+    s.novel_streaming = novel_stream;
+    s.predict_merge = score(&run(true, MergePolicy::PredictMerge)?.0, &tg);
     if refine_steps > 0 {
         let r = crate::held_out::refine_on_inputs(
             &ff,
@@ -94,6 +100,13 @@ pub fn procedural_test_set(model: &Arc<TttLrm>, scenes: usize, refine_steps: usi
         ] {
             t.0 += v.0 / scenes as f64;
             t.1 += v.1 / scenes as f64;
+        }
+        for (t, v) in [(&mut total.novel_feed_forward, s.novel_feed_forward), (&mut total.novel_streaming, s.novel_streaming)] {
+            if let Some(v) = v {
+                let t = t.get_or_insert((0.0, 0.0));
+                t.0 += v.0 / scenes as f64;
+                t.1 += v.1 / scenes as f64;
+            }
         }
     }
     Ok(total)
