@@ -74,3 +74,49 @@ fn refining_colmap_points_raises_held_out_psnr() {
     assert_eq!(stopped.steps_done, 3);
     assert_ne!(stopped.scene, init);
 }
+
+/// The 3DGS recipe (densification, a growing SH degree, a decaying centre
+/// rate) on the same points and views: the set grows, snapshots come every
+/// `snapshot_every` steps, and after the same steps it scores above the
+/// fixed-count refine (at this size: 15.7 against 15.3 dB when written).
+#[test]
+fn densifying_refine_grows_the_set_and_beats_the_fixed_count() {
+    let Some(root) = shared_data("colmap-figurine") else { return };
+    let ds = open_dataset(&root).unwrap();
+    let opts = PrepareOptions { resolution: Resolution::new(96, 64), ..PrepareOptions::default() };
+    let prepared = prepare(&ds, &opts, &|_, _| {}).unwrap();
+    let init = gaussians_from_points(&ds.points, 3);
+    let views: Vec<RefineView> = prepared
+        .inputs
+        .iter()
+        .map(|v| RefineView {
+            camera: v.camera,
+            image: ttt_pipeline::hwc_tensor(&v.rgb, &candle_core::Device::Cpu).unwrap(),
+        })
+        .collect();
+    let renderer = CpuDiffRenderer { settings: RenderSettings::WHITE };
+    let steps = 300;
+    let extent = ttt_train::held_out::camera_extent(&views);
+    let cancel = AtomicBool::new(false);
+    let mut snapshots = Vec::new();
+    let dense_opts = RefineOptions { snapshot_every: 100, ..RefineOptions::densifying(steps, extent) };
+    let dense = refine(
+        &init,
+        &views,
+        &renderer,
+        &dense_opts,
+        &mut |p| {
+            if let Some(s) = &p.scene {
+                snapshots.push((p.step, s.len()));
+            }
+        },
+        &cancel,
+    )
+    .unwrap();
+    let fixed = refine(&init, &views, &renderer, &RefineOptions::new(steps, extent), &mut |_| {}, &cancel).unwrap();
+    assert_eq!(snapshots.iter().map(|s| s.0).collect::<Vec<_>>(), [100, 200, 300]);
+    assert!(dense.scene.len() > 2 * init.len(), "densification grows the set: {} -> {}", init.len(), dense.scene.len());
+    let (d, f) = (mean_psnr(&dense.scene, &prepared.tests), mean_psnr(&fixed.scene, &prepared.tests));
+    eprintln!("held-out PSNR after {steps} steps: densifying {d:.2} dB, fixed count {f:.2} dB");
+    assert!(d > f, "densification must pay off: {d:.2} vs {f:.2} dB");
+}

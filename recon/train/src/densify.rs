@@ -39,19 +39,23 @@ pub struct DensifyOptions {
 }
 
 impl DensifyOptions {
-    /// 3DGS's schedule (densify from 500 to 15000 of 30000 steps, every 100,
-    /// reset every 3000) compressed to a run of `steps` steps.
+    /// 3DGS's schedule (densify every 100 steps from 500 to 15000 of 30000,
+    /// reset opacities every 3000) fitted to a run of `steps` steps: densify
+    /// every `steps / 6` (25 to 100) steps over the first half, and reset only
+    /// in runs of 3000 steps or more. Short runs cannot afford resets: on the
+    /// real capture in `../shared/data` each one dropped the held-out PSNR
+    /// to about 5 dB and 200 steps did not win it back (docs/benchmarks.md).
     pub fn for_steps(steps: usize) -> Self {
-        let frac = |f: f64| ((steps as f64 * f).round() as usize).max(1);
+        let every = (steps / 6).clamp(25, 100);
         Self {
-            from: frac(0.05).max(50),
-            until: frac(0.6),
-            every: frac(0.01).clamp(25, 100),
+            from: every,
+            until: steps / 2,
+            every,
             grad_threshold: 2e-4,
             percent_dense: 0.01,
             min_opacity: 0.005,
             max_scale: 0.1,
-            reset_every: if steps >= 1500 { frac(0.2) } else { 0 },
+            reset_every: if steps >= 3000 { steps / 10 } else { 0 },
             max_gaussians: 400_000,
         }
     }
@@ -267,8 +271,13 @@ mod tests {
     #[test]
     fn schedule_scales_with_the_run() {
         let o = DensifyOptions::for_steps(2000);
-        assert_eq!((o.from, o.until, o.every, o.reset_every), (100, 1200, 25, 400));
-        assert!(o.densifies_at(100) && !o.densifies_at(110) && !o.densifies_at(1225));
-        assert!(o.resets_at(400) && !o.resets_at(1600));
+        assert_eq!((o.from, o.until, o.every, o.reset_every), (100, 1000, 100, 0));
+        assert!(o.densifies_at(100) && !o.densifies_at(110) && o.densifies_at(1000) && !o.densifies_at(1100));
+        assert!(!o.resets_at(400));
+        let short = DensifyOptions::for_steps(300);
+        assert_eq!((short.from, short.until, short.every), (50, 150, 50));
+        let long = DensifyOptions::for_steps(30_000);
+        assert_eq!((long.from, long.until, long.every, long.reset_every), (100, 15_000, 100, 3000));
+        assert!(long.resets_at(3000) && long.resets_at(15_000) && !long.resets_at(18_000));
     }
 }

@@ -101,7 +101,9 @@ pub fn procedural_test_set(model: &Arc<TttLrm>, scenes: usize, refine_steps: usi
             t.0 += v.0 / scenes as f64;
             t.1 += v.1 / scenes as f64;
         }
-        for (t, v) in [(&mut total.novel_feed_forward, s.novel_feed_forward), (&mut total.novel_streaming, s.novel_streaming)] {
+        for (t, v) in
+            [(&mut total.novel_feed_forward, s.novel_feed_forward), (&mut total.novel_streaming, s.novel_streaming)]
+        {
             if let Some(v) = v {
                 let t = t.get_or_insert((0.0, 0.0));
                 t.0 += v.0 / scenes as f64;

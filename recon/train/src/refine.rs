@@ -99,9 +99,20 @@ impl RefineOptions {
     }
 
     /// The full 3DGS recipe for `steps` steps: densification on (it prunes by
-    /// itself), the SH degree growing over the first half of the run.
+    /// itself), the SH degree growing over the first half of the run, and, in
+    /// runs under 3000 steps, twice 3DGS's learning rates (tuned for 30000
+    /// steps; on the real capture twice them gained 0.8 dB in 600 steps).
     pub fn densifying(steps: usize, extent: f64) -> Self {
+        let mut lr = LearningRates::for_extent(extent);
+        if steps < 3000 {
+            for v in
+                [&mut lr.means, &mut lr.log_scales, &mut lr.rotations, &mut lr.opacity, &mut lr.sh_dc, &mut lr.sh_rest]
+            {
+                *v *= 2.0;
+            }
+        }
         Self {
+            lr,
             densify: Some(DensifyOptions::for_steps(steps)),
             prune_every: 0,
             sh_degree_every: (steps / 6).clamp(1, 1000),
