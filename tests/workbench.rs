@@ -196,11 +196,15 @@ fn refine_reports_progress_and_cancels_and_snapping_looks_through_a_view() {
     click(&mut h, "Play");
     wait_idle(&mut h);
     let before = h.state().workbench().series().points.last().copied().unwrap();
-    h.state_mut().workbench_mut().refine_steps = 8;
+    h.state_mut().workbench_mut().refine_steps = 30;
     click(&mut h, "Refine");
     wait_idle(&mut h);
     let (refined, steps) = h.state().workbench().series().refined.expect("refine reports its scores");
-    assert_eq!(steps, 8);
+    assert_eq!(steps, 30);
+    // The held-out curve: a point every 25 steps and one at the end, plotted in the Chunks panel.
+    let curve: Vec<usize> = h.state().workbench().series().refine_curve.iter().map(|p| p.step).collect();
+    assert_eq!(curve, [25, 30]);
+    assert!(h.query_by_label_contains("refine: held-out PSNR").is_some(), "the refine curve is plotted");
     let (p0, p1) = (before.psnr.unwrap(), refined.psnr.expect("refine scores the held-out views"));
     eprintln!("held-out PSNR {p0:.2} -> {p1:.2} dB after {steps} refine steps");
     assert!(p1 > p0, "refine must raise the held-out PSNR: {p0:.2} -> {p1:.2} dB");

@@ -26,6 +26,8 @@ pub struct StudioOptions {
     pub play: bool,
     /// Hide wall-clock numbers: frame time and chunk latency (for deterministic snapshots).
     pub hide_frame_time: bool,
+    /// The model to stream with (the bundled one by default).
+    pub model: Option<ttt_process::models::ModelChoice>,
 }
 
 /// The ttt-studio viewer application.
@@ -71,6 +73,9 @@ impl StudioApp {
         };
         if let Some((scene, name)) = options.scene {
             app.set_scene(scene, name);
+        }
+        if let Some(model) = options.model {
+            app.workbench.model = model;
         }
         if let Some(path) = options.open {
             app.open(path);

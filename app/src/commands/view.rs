@@ -16,6 +16,12 @@ pub struct ViewArgs {
     /// Start streaming the image set as soon as it is open (as if Play were pressed).
     #[arg(long)]
     pub play: bool,
+    /// Stream with this checkpoint (.safetensors or official .pt) instead of the bundled model.
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// Its config (default: config.json or config.yaml beside it).
+    #[arg(long, requires = "checkpoint")]
+    pub config: Option<PathBuf>,
 }
 
 impl ViewArgs {
@@ -41,7 +47,10 @@ impl ViewArgs {
                 }
             },
         };
-        let opts = StudioOptions { open, play: self.play, ..Default::default() };
+        let model = self
+            .checkpoint
+            .map(|weights| ttt_process::models::ModelChoice::Checkpoint { weights, config: self.config });
+        let opts = StudioOptions { open, play: self.play, model, ..Default::default() };
         eframe::run_native("ttt-studio", options, Box::new(|cc| Ok(Box::new(StudioApp::new(cc, opts)))))
             .map_err(|e| anyhow::anyhow!("could not open the window: {e}"))
     }
