@@ -162,3 +162,47 @@ fn procedural_samples_know_the_surface_each_input_pixel_sees() {
     let far = ((&on - &t.origins).unwrap() * 2.0).unwrap().add(&t.origins).unwrap();
     assert!((loss(&far) - 2f32.ln()).abs() < 1e-3, "twice as far is ln 2 off: {}", loss(&far));
 }
+
+/// A head added to a trained checkpoint and trained alone (`train --resume
+/// --train-only novel_view.`): the head learns, every other weight stays
+/// bit-identical, and the run resumes with its choice of trainable weights.
+#[test]
+fn a_head_added_on_resume_trains_alone() {
+    let dir = std::env::temp_dir().join(format!("ttt-train-head-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let config = tiny_config();
+    let mut weights = random_state_dict(&config, 6, &candle_core::Device::Cpu).unwrap().tensors().clone();
+    weights.retain(|k, _| !k.starts_with("novel_view."));
+    let weights = ttt_model::StateDict::from_tensors("<no head>".into(), weights);
+    let options = TrainOptions { total_steps: 20, peak_lr: 3e-3, warmup_steps: 2, ..TrainOptions::default() };
+    let renderer = CpuDiffRenderer { settings: RenderSettings::WHITE };
+    let loss = LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0, points: 0.0 };
+    let data = TrainData::Procedural { seed: 9 };
+    let mut sample = |_step: usize| data.sample(0, 4, 2, ttt_scene::Resolution::new(24, 16), 8);
+    let cancel = AtomicBool::new(false);
+    // A checkpoint without the head, as the bundled model was.
+    let mut base = Trainer::new(config.clone(), &weights, options).unwrap();
+    base.train(2, &mut |_| Schedule::Full, &mut sample, &renderer, &loss, &mut |_| {}, &cancel).unwrap();
+    base.save(&dir).unwrap();
+    let before = base.model.state_dict();
+
+    let fill = random_state_dict(&config, 0, &candle_core::Device::Cpu).unwrap();
+    let mut t = Trainer::resume_with(&dir, Some(vec!["novel_view.".into()]), Some(&fill)).unwrap();
+    assert_eq!(t.model.vars.keys().collect::<Vec<_>>(), ["novel_view.0.weight", "novel_view.1.weight"]);
+    t.state.objective = Objective::NovelView;
+    t.train(12, &mut |_| Schedule::Full, &mut sample, &renderer, &loss, &mut |_| {}, &cancel).unwrap();
+    let after = t.model.state_dict();
+    for (name, w) in before.tensors() {
+        let a: Vec<f32> = w.flatten_all().unwrap().to_vec1().unwrap();
+        let b: Vec<f32> = after.tensors()[name].flatten_all().unwrap().to_vec1().unwrap();
+        assert_eq!(a, b, "{name} must stay fixed");
+    }
+    let head0: Vec<f32> = fill.tensors()["novel_view.1.weight"].flatten_all().unwrap().to_vec1().unwrap();
+    let head1: Vec<f32> = after.tensors()["novel_view.1.weight"].flatten_all().unwrap().to_vec1().unwrap();
+    assert_ne!(head0, head1, "the head trains");
+    t.save(&dir).unwrap();
+    let again = Trainer::resume(&dir).unwrap();
+    assert_eq!(again.state.trainable, Some(vec!["novel_view.".to_string()]));
+    assert_eq!(again.model.vars.len(), 2);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

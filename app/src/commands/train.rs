@@ -79,9 +79,9 @@ pub struct TrainArgs {
     pub save_every: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Peak learning rate of a new run.
-    #[arg(long, default_value_t = 4e-4)]
-    pub lr: f64,
+    /// Peak learning rate (default 4e-4 for a new run; on --resume it replaces the checkpoint's).
+    #[arg(long)]
+    pub lr: Option<f64>,
     /// Length of the cosine schedule (default: --steps for a new run; kept on --resume unless given).
     #[arg(long)]
     pub total_steps: Option<usize>,
@@ -99,6 +99,11 @@ pub struct TrainArgs {
     /// not trained with) start from the seeded random init; a fresh optimiser.
     #[arg(long, conflicts_with_all = ["resume", "config"])]
     pub init: Option<PathBuf>,
+    /// Train only the weights whose names start with this (repeatable; e.g.
+    /// `novel_view.` to fit the novel-view head to a fixed backbone); a new run only.
+    /// On --resume, tensors the checkpoint lacks (a head it never had) start from the seeded random init.
+    #[arg(long)]
+    pub train_only: Vec<String>,
 }
 
 /// The training objective.
@@ -145,8 +150,17 @@ impl TrainArgs {
     /// Trains for `--steps` steps, saving every `--save-every`.
     pub fn run(self) -> Result<()> {
         let c = &self;
+        let trainable = (!c.train_only.is_empty()).then(|| c.train_only.clone());
         let mut trainer = if c.resume {
-            Trainer::resume(&c.out).with_context(|| format!("{}: cannot resume", c.out.display()))?
+            let config = ModelConfig::from_file(&c.out.join("config.json"))
+                .with_context(|| format!("{}: cannot resume", c.out.display()))?;
+            let fill = random_state_dict(&config, c.seed, &candle_core::Device::Cpu)?;
+            let mut t = Trainer::resume_with(&c.out, trainable.clone(), Some(&fill))
+                .with_context(|| format!("{}: cannot resume", c.out.display()))?;
+            if let Some(lr) = c.lr {
+                t.set_peak_lr(lr);
+            }
+            t
         } else {
             if c.out.join("model.safetensors").exists() {
                 bail!(
@@ -172,11 +186,11 @@ impl TrainArgs {
             }
             let options = TrainOptions {
                 total_steps: c.total_steps.unwrap_or(c.steps).max(1),
-                peak_lr: c.lr,
+                peak_lr: c.lr.unwrap_or(4e-4),
                 seed: c.seed,
                 ..TrainOptions::default()
             };
-            Trainer::new(config, &weights, options)?
+            Trainer::new_partial(config, &weights, options, trainable)?
         };
         if let Some(o) = c.objective {
             trainer.state.objective = o.into();
@@ -221,7 +235,11 @@ impl TrainArgs {
                     (Objective::Gaussians, None) => String::new(),
                     (o, None) => format!("{}: ", o.name()),
                     (o, Some(d)) => format!("{} from {}: ", o.name(), d.display()),
-                },
+                } + &trainer
+                    .state
+                    .trainable
+                    .as_ref()
+                    .map_or(String::new(), |p| format!("only {} trained, ", p.join(" "))),
                 recipe_label(&recipe),
                 c.input_views,
                 c.target_views,

@@ -12,24 +12,54 @@ use super::refine::DifferentiableRenderer;
 use ttt_model::{GaussianTensors, ModelConfig, NsPrecision, SceneViews, Schedule, StateDict, TttLrm, ViewCamera};
 use ttt_scene::camera::Camera;
 
-/// The model's weights as optimisable variables, by official key name.
+/// The model's weights by official key name: optimisable variables, and the
+/// frozen rest (a run that trains one head on a fixed backbone).
 pub struct TrainableModel {
     pub config: ModelConfig,
     pub vars: BTreeMap<String, Var>,
+    /// Weights kept fixed: plain tensors, so autograd stops at them.
+    pub frozen: BTreeMap<String, Tensor>,
 }
 
 impl TrainableModel {
     /// Variables initialised from a state dict (random or loaded).
-    pub fn from_state_dict(mut config: ModelConfig, sd: &StateDict) -> Result<Self> {
+    pub fn from_state_dict(config: ModelConfig, sd: &StateDict) -> Result<Self> {
+        Self::from_state_dict_partial(config, sd, None)
+    }
+
+    /// Like `from_state_dict`, with only the tensors whose names start with one
+    /// of `trainable` optimised (all when `None`).
+    pub fn from_state_dict_partial(
+        mut config: ModelConfig,
+        sd: &StateDict,
+        trainable: Option<&[String]>,
+    ) -> Result<Self> {
         // Training runs in float32: the bf16 emulation rounds values, which has no gradient.
         config.ns_precision = NsPrecision::F32;
-        let vars = sd.tensors().iter().map(|(k, t)| Ok((k.clone(), Var::from_tensor(t)?))).collect::<Result<_>>()?;
-        Ok(Self { config, vars })
+        let trains = |k: &str| trainable.is_none_or(|p| p.iter().any(|p| k.starts_with(p.as_str())));
+        let mut vars = BTreeMap::new();
+        let mut frozen = BTreeMap::new();
+        for (k, t) in sd.tensors() {
+            if trains(k) {
+                vars.insert(k.clone(), Var::from_tensor(t)?);
+            } else {
+                frozen.insert(k.clone(), t.clone());
+            }
+        }
+        if vars.is_empty() {
+            candle_core::bail!("no weight name starts with {:?}: nothing to train", trainable.unwrap_or_default());
+        }
+        Ok(Self { config, vars, frozen })
     }
 
     /// The current weights as a state dict (sharing the variables' storage).
     pub fn state_dict(&self) -> StateDict {
-        let tensors = self.vars.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
+        let tensors = self
+            .vars
+            .iter()
+            .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+            .chain(self.frozen.iter().map(|(k, t)| (k.clone(), t.clone())))
+            .collect();
         StateDict::from_tensors(PathBuf::from("<training>"), tensors)
     }
 
@@ -39,15 +69,15 @@ impl TrainableModel {
             .map_err(|e| candle_core::Error::Msg(e.to_string()))
     }
 
-    /// Number of scalar weights.
+    /// Number of scalar weights (trained and frozen).
     pub fn parameter_count(&self) -> usize {
-        self.vars.values().map(|v| v.elem_count()).sum()
+        self.vars.values().map(|v| v.elem_count()).sum::<usize>()
+            + self.frozen.values().map(|t| t.elem_count()).sum::<usize>()
     }
 
     /// Writes the weights as `.safetensors` with the official key names.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let tensors: std::collections::HashMap<String, Tensor> =
-            self.vars.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
+        let tensors: std::collections::HashMap<String, Tensor> = self.state_dict().tensors().clone();
         let tmp = path.with_extension("safetensors.tmp");
         candle_core::safetensors::save(&tensors, &tmp)?;
         std::fs::rename(&tmp, path)?;

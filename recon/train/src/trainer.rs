@@ -95,6 +95,9 @@ pub struct TrainState {
     /// What the steps optimise (checkpoints from before the choice: Gaussians).
     #[serde(default)]
     pub objective: Objective,
+    /// Name prefixes of the weights being trained; the others stay fixed (all trained when `None`).
+    #[serde(default)]
+    pub trainable: Option<Vec<String>>,
 }
 
 /// A model being trained.
@@ -108,7 +111,17 @@ pub struct Trainer {
 impl Trainer {
     /// A fresh run from initial weights.
     pub fn new(config: ModelConfig, weights: &StateDict, options: TrainOptions) -> Result<Self> {
-        let model = TrainableModel::from_state_dict(config, weights)?;
+        Self::new_partial(config, weights, options, None)
+    }
+
+    /// A fresh run that trains only the weights whose names start with one of `trainable`.
+    pub fn new_partial(
+        config: ModelConfig,
+        weights: &StateDict,
+        options: TrainOptions,
+        trainable: Option<Vec<String>>,
+    ) -> Result<Self> {
+        let model = TrainableModel::from_state_dict_partial(config, weights, trainable.as_deref())?;
         let names: Vec<String> = model.vars.keys().cloned().collect();
         let mut opt = Adam::new(model.vars.values().map(|v| (v.clone(), options.peak_lr)).collect())?;
         opt.weight_decay = options.weight_decay;
@@ -121,6 +134,7 @@ impl Trainer {
                 seconds: 0.0,
                 runs: Vec::new(),
                 objective: Objective::Gaussians,
+                trainable,
             },
             names,
             opt,
@@ -129,25 +143,56 @@ impl Trainer {
 
     /// Resumes from a checkpoint folder written by `save`.
     pub fn resume(dir: &Path) -> Result<Self> {
+        Self::resume_with(dir, None, None)
+    }
+
+    /// Resumes, optionally training only the weights under the name prefixes
+    /// `trainable` from now on, with tensors the checkpoint lacks taken from
+    /// `fill` (a head added to a trained model); they start with zero moments.
+    pub fn resume_with(dir: &Path, trainable: Option<Vec<String>>, fill: Option<&StateDict>) -> Result<Self> {
         let err = |m: String| candle_core::Error::Msg(format!("{}: {m}", dir.display()));
         let config = ModelConfig::from_file(&dir.join("config.json")).map_err(|e| err(e.to_string()))?;
-        let weights = StateDict::load(&dir.join("model.safetensors"), &Device::Cpu).map_err(|e| err(e.to_string()))?;
+        let loaded = StateDict::load(&dir.join("model.safetensors"), &Device::Cpu).map_err(|e| err(e.to_string()))?;
+        let mut tensors = loaded.tensors().clone();
+        let mut added = Vec::new();
+        for (name, t) in fill.map(|f| f.tensors().iter()).into_iter().flatten() {
+            if !tensors.contains_key(name) {
+                tensors.insert(name.clone(), t.clone());
+                added.push(name.clone());
+            }
+        }
+        let weights = StateDict::from_tensors(dir.join("model.safetensors"), tensors);
         let text =
             std::fs::read_to_string(dir.join("train_state.json")).map_err(|e| err(format!("train_state.json: {e}")))?;
-        let state: TrainState = serde_json::from_str(&text).map_err(|e| err(format!("train_state.json: {e}")))?;
-        let mut t = Self::new(config, &weights, state.options.clone())?;
+        let mut state: TrainState = serde_json::from_str(&text).map_err(|e| err(format!("train_state.json: {e}")))?;
+        if trainable.is_some() {
+            state.trainable = trainable;
+        }
+        let mut t = Self::new_partial(config, &weights, state.options.clone(), state.trainable.clone())?;
         let moments = candle_core::safetensors::load(dir.join("optimizer.safetensors"), &Device::Cpu)?;
         let pairs = t
             .names
             .iter()
             .map(|n| match (moments.get(&format!("m.{n}")), moments.get(&format!("v.{n}"))) {
                 (Some(m), Some(v)) => Ok((m.clone(), v.clone())),
+                _ if added.contains(n) => {
+                    let zeros = t.model.vars[n].zeros_like()?;
+                    Ok((zeros.clone(), zeros))
+                }
                 _ => Err(err(format!("optimizer.safetensors lacks the moments of {n}"))),
             })
             .collect::<Result<Vec<_>>>()?;
         t.opt.restore(state.step, pairs)?;
         t.state = state;
         Ok(t)
+    }
+
+    /// Changes the peak learning rate of the schedule from the next step on.
+    pub fn set_peak_lr(&mut self, lr: f64) {
+        self.state.options.peak_lr = lr;
+        for p in &mut self.opt.params {
+            p.lr = lr;
+        }
     }
 
     /// Writes weights, config, optimiser moments and state into `dir` (each file atomically).
