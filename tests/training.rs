@@ -204,5 +204,9 @@ fn a_head_added_on_resume_trains_alone() {
     let again = Trainer::resume(&dir).unwrap();
     assert_eq!(again.state.trainable, Some(vec!["novel_view.".to_string()]));
     assert_eq!(again.model.vars.len(), 2);
+    // Training everything again later finds every weight's moments (the frozen ones carried over).
+    let all = Trainer::resume_with(&dir, Some(Vec::new()), None).unwrap();
+    assert_eq!(all.state.trainable, None);
+    assert_eq!(all.model.vars.len(), before.tensors().len() + 2);
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -104,6 +104,9 @@ pub struct TrainArgs {
     /// On --resume, tensors the checkpoint lacks (a head it never had) start from the seeded random init.
     #[arg(long)]
     pub train_only: Vec<String>,
+    /// On --resume, train every weight again (after a --train-only run).
+    #[arg(long, conflicts_with = "train_only", requires = "resume")]
+    pub train_all: bool,
 }
 
 /// The training objective.
@@ -152,10 +155,11 @@ impl TrainArgs {
         let c = &self;
         let trainable = (!c.train_only.is_empty()).then(|| c.train_only.clone());
         let mut trainer = if c.resume {
+            let trainable = if c.train_all { Some(Vec::new()) } else { trainable.clone() };
             let config = ModelConfig::from_file(&c.out.join("config.json"))
                 .with_context(|| format!("{}: cannot resume", c.out.display()))?;
             let fill = random_state_dict(&config, c.seed, &candle_core::Device::Cpu)?;
-            let mut t = Trainer::resume_with(&c.out, trainable.clone(), Some(&fill))
+            let mut t = Trainer::resume_with(&c.out, trainable, Some(&fill))
                 .with_context(|| format!("{}: cannot resume", c.out.display()))?;
             if let Some(lr) = c.lr {
                 t.set_peak_lr(lr);

@@ -106,6 +106,9 @@ pub struct Trainer {
     pub state: TrainState,
     names: Vec<String>,
     opt: Adam,
+    /// Optimiser moments of frozen weights, carried from the checkpoint so that
+    /// a later run that trains them again resumes where they were.
+    frozen_moments: HashMap<String, Tensor>,
 }
 
 impl Trainer {
@@ -121,6 +124,8 @@ impl Trainer {
         options: TrainOptions,
         trainable: Option<Vec<String>>,
     ) -> Result<Self> {
+        // An empty prefix list means every weight (`--train-all` on resume).
+        let trainable = trainable.filter(|p| !p.is_empty());
         let model = TrainableModel::from_state_dict_partial(config, weights, trainable.as_deref())?;
         let names: Vec<String> = model.vars.keys().cloned().collect();
         let mut opt = Adam::new(model.vars.values().map(|v| (v.clone(), options.peak_lr)).collect())?;
@@ -138,6 +143,7 @@ impl Trainer {
             },
             names,
             opt,
+            frozen_moments: HashMap::new(),
         })
     }
 
@@ -165,8 +171,8 @@ impl Trainer {
         let text =
             std::fs::read_to_string(dir.join("train_state.json")).map_err(|e| err(format!("train_state.json: {e}")))?;
         let mut state: TrainState = serde_json::from_str(&text).map_err(|e| err(format!("train_state.json: {e}")))?;
-        if trainable.is_some() {
-            state.trainable = trainable;
+        if let Some(t) = trainable {
+            state.trainable = (!t.is_empty()).then_some(t);
         }
         let mut t = Self::new_partial(config, &weights, state.options.clone(), state.trainable.clone())?;
         let moments = candle_core::safetensors::load(dir.join("optimizer.safetensors"), &Device::Cpu)?;
@@ -183,6 +189,13 @@ impl Trainer {
             })
             .collect::<Result<Vec<_>>>()?;
         t.opt.restore(state.step, pairs)?;
+        t.frozen_moments = moments
+            .into_iter()
+            .filter(|(k, _)| {
+                let name = k.strip_prefix("m.").or_else(|| k.strip_prefix("v.")).unwrap_or(k);
+                t.model.frozen.contains_key(name)
+            })
+            .collect();
         t.state = state;
         Ok(t)
     }
@@ -199,7 +212,7 @@ impl Trainer {
     pub fn save(&self, dir: &Path) -> Result<()> {
         std::fs::create_dir_all(dir)?;
         self.model.save(&dir.join("model.safetensors"))?;
-        let mut moments: HashMap<String, Tensor> = HashMap::new();
+        let mut moments: HashMap<String, Tensor> = self.frozen_moments.clone();
         for (i, n) in self.names.iter().enumerate() {
             let (m, v) = self.opt.moments(i);
             moments.insert(format!("m.{n}"), m.clone());
