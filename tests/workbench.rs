@@ -218,6 +218,11 @@ fn refine_reports_progress_and_cancels_and_snapping_looks_through_a_view() {
     wait_idle(&mut h);
     let (_, steps) = h.state().workbench().series().refined.expect("a cancelled refine reports what it did");
     assert!((1..5000).contains(&steps), "{steps} steps");
+    // The next refine is not stopped by that Cancel.
+    h.state_mut().workbench_mut().refine_steps = 3;
+    click(&mut h, "Refine");
+    wait_idle(&mut h);
+    assert_eq!(h.state().workbench().series().refined.map(|r| r.1), Some(3), "a refine after a cancelled one runs");
 
     // Snapping to the first input view puts the viewer at that camera.
     let cam = h.state().workbench().scene_views()[0].camera;

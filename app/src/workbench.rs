@@ -226,6 +226,8 @@ impl Workbench {
         self.busy = true;
         self.refining = Some((0, self.refine_steps));
         self.series.refine_curve.clear();
+        // A fresh flag: the last refine's Cancel must not stop this one at its first step.
+        self.cancel = Arc::new(AtomicBool::new(false));
         self.send(StreamCommand::Refine(RefineRequest {
             steps: self.refine_steps,
             max_size: self.refine_max_size,
