@@ -26,23 +26,22 @@ fn mean_psnr(scene: &GaussianSet, views: &[ttt_datasets::prepare::PreparedView])
         / views.len() as f64
 }
 
-#[test]
-fn refining_colmap_points_raises_held_out_psnr() {
-    let Some(root) = shared_data("colmap-figurine") else { return };
+/// The figurine at 96x64 (when `../shared/data` is there): the dataset, its
+/// prepared views and the inputs as refinement targets.
+fn figurine() -> Option<(ttt_datasets::Dataset, ttt_datasets::prepare::PreparedScene, Vec<RefineView>)> {
+    let root = shared_data("colmap-figurine")?;
     let ds = open_dataset(&root).unwrap();
     let opts = PrepareOptions { resolution: Resolution::new(96, 64), ..PrepareOptions::default() };
     let prepared = prepare(&ds, &opts, &|_, _| {}).unwrap();
+    let views = ttt_train::held_out::refine_targets(&prepared.inputs, None).unwrap();
+    Some((ds, prepared, views))
+}
+
+#[test]
+fn refining_colmap_points_raises_held_out_psnr() {
+    let Some((ds, prepared, views)) = figurine() else { return };
     let init = gaussians_from_points(&ds.points, 0);
     assert_eq!(init.len(), 1443);
-    let views: Vec<RefineView> = prepared
-        .inputs
-        .iter()
-        .map(|v| RefineView {
-            camera: v.camera,
-            image: candle_core::Tensor::from_vec(v.rgb.as_raw().clone(), (64, 96, 3), &candle_core::Device::Cpu)
-                .unwrap(),
-        })
-        .collect();
     let renderer = CpuDiffRenderer { settings: RenderSettings::WHITE };
     let mut steps_seen = 0;
     let cancel = AtomicBool::new(false);
@@ -81,19 +80,8 @@ fn refining_colmap_points_raises_held_out_psnr() {
 /// fixed-count refine (at this size: 15.7 against 15.3 dB when written).
 #[test]
 fn densifying_refine_grows_the_set_and_beats_the_fixed_count() {
-    let Some(root) = shared_data("colmap-figurine") else { return };
-    let ds = open_dataset(&root).unwrap();
-    let opts = PrepareOptions { resolution: Resolution::new(96, 64), ..PrepareOptions::default() };
-    let prepared = prepare(&ds, &opts, &|_, _| {}).unwrap();
+    let Some((ds, prepared, views)) = figurine() else { return };
     let init = gaussians_from_points(&ds.points, 3);
-    let views: Vec<RefineView> = prepared
-        .inputs
-        .iter()
-        .map(|v| RefineView {
-            camera: v.camera,
-            image: ttt_pipeline::hwc_tensor(&v.rgb, &candle_core::Device::Cpu).unwrap(),
-        })
-        .collect();
     let renderer = CpuDiffRenderer { settings: RenderSettings::WHITE };
     let steps = 300;
     let extent = ttt_train::held_out::camera_extent(&views);

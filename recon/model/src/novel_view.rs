@@ -12,7 +12,7 @@
 use candle_core::{Device, Result, Tensor};
 
 use super::layers::{layer_norm, linear, sigmoid};
-use super::rays::{rays, ViewCamera};
+use super::rays::{posed_input, ViewCamera};
 use super::weights::{StateDict, WeightsError};
 
 const LN_EPS: f64 = 1e-5;
@@ -21,6 +21,11 @@ const LN_EPS: f64 = 1e-5;
 pub const NORM_KEY: &str = "novel_view.0.weight";
 /// Name of the head's projection weight.
 pub const PROJ_KEY: &str = "novel_view.1.weight";
+
+/// The error of a pass that asks a model without the head for novel views.
+pub(crate) fn missing_head() -> candle_core::Error {
+    candle_core::Error::Msg(format!("this model has no novel-view head (its weights lack {NORM_KEY})"))
+}
 
 /// LayerNorm, Linear to a patch of RGB, sigmoid.
 #[derive(Clone, Debug)]
@@ -50,23 +55,15 @@ impl NovelViewHead {
     }
 }
 
-/// The posed input `[12, H, W]` of a target view: its rays, no colour (the RGB channels 0).
+/// The posed input `[12, H, W]` of a target view: its rays, no colour (the
+/// RGB channels 0, which is what grey 0.5 maps to).
 pub fn ray_input(cam: &ViewCamera, height: usize, width: usize, device: &Device) -> Result<Tensor> {
-    let hw = height * width;
-    let mut out = vec![0.0f32; 12 * hw];
-    for (p, (o, d)) in rays(cam, height, width).into_iter().enumerate() {
-        let m = o.cross(d);
-        for (c, v) in [o.x, o.y, o.z, d.x, d.y, d.z, m.x, m.y, m.z].into_iter().enumerate() {
-            out[c * hw + p] = v;
-        }
-    }
-    Tensor::from_vec(out, (12, height, width), device)
+    posed_input(cam, &vec![0.5; 3 * height * width], height, width, device)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rays::posed_input;
 
     fn cam() -> ViewCamera {
         let mut c2w = [[0.0f32; 4]; 4];

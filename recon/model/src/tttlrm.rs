@@ -311,10 +311,7 @@ impl TttLrm {
     pub fn decode_novel_views(&self, tokens: &Tensor, views: usize, height: usize, width: usize) -> Result<Tensor> {
         match &self.novel_view {
             Some(head) => head.decode(tokens, views, height, width),
-            None => candle_core::bail!(
-                "this model has no novel-view head (its weights lack {})",
-                super::novel_view::NORM_KEY
-            ),
+            None => Err(super::novel_view::missing_head()),
         }
     }
 
@@ -344,7 +341,8 @@ impl TttLrm {
             candle_core::bail!("image size {h}x{w} is not a multiple of the patch size {p}");
         }
         if nv > 0 && self.novel_view.is_none() {
-            candle_core::bail!("this model has no novel-view head (its weights lack {})", super::novel_view::NORM_KEY);
+            // Before the pass, not after it.
+            return Err(super::novel_view::missing_head());
         }
         let mut image_of: Vec<usize> = (0..v).collect();
         image_of.extend_from_slice(scene.virtual_indices);

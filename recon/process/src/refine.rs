@@ -42,7 +42,7 @@ pub struct RefineRequest {
     pub cancel: Arc<AtomicBool>,
 }
 
-/// A snapshot during a refine: the scene (normalised frame) and its held-out scores.
+/// A snapshot during a refine: the scene (original world frame) and its held-out scores.
 #[derive(Clone, Debug)]
 pub struct RefineSnapshot {
     pub step: usize,
@@ -111,8 +111,8 @@ pub(crate) fn run_refine(
         snapshot_every: SNAPSHOT_EVERY,
         ..RefineOptions::densifying(req.steps, camera_extent(&targets))
     };
-    let tests: Vec<(Camera, &PreparedView)> =
-        prepared.tests.iter().map(|v| (prepared.transform.camera_to_normalized(&v.camera), v)).collect();
+    // Scored in the original frame too: the snapshots go to the window as they are.
+    let tests: Vec<(Camera, &PreparedView)> = prepared.tests.iter().map(|v| (v.camera, v)).collect();
     let mut scoring = 0.0f64;
     let result = refine_on_white(
         &init,
@@ -120,7 +120,7 @@ pub(crate) fn run_refine(
         &opts,
         &mut |p| {
             let t = std::time::Instant::now();
-            let scene = p.scene.map(|s| prepared.transform.gaussians_to_normalized(&s));
+            let scene = p.scene;
             let scores = scene.as_ref().map(|s| render_and_score(s, &tests));
             scoring += t.elapsed().as_secs_f64();
             snapshot(RefineSnapshot {

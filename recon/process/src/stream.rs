@@ -10,8 +10,7 @@ use std::sync::mpsc::{channel, Receiver, Sender};
 use std::sync::Arc;
 
 use anyhow::Result;
-use ttt_datasets::prepare::PrepareOptions;
-use ttt_datasets::prepare::{PrepareError, PreparedScene, PreparedView};
+use ttt_datasets::prepare::{PrepareError, PrepareOptions, PreparedScene, PreparedView};
 use ttt_datasets::Dataset;
 use ttt_model::stream::StreamMode;
 use ttt_model::TttLrm;
@@ -265,10 +264,7 @@ fn serve(
             }
             StreamCommand::Refine(req) => {
                 let views_done = current.as_ref().map_or(0, |c| c.1.views);
-                let mut on_step = |p: RefineSnapshot| {
-                    let scene = p.scene.as_ref().map(|s| prepared.transform.gaussians_to_original(s));
-                    send(StreamMsg::RefineProgress { run, progress: Box::new(RefineSnapshot { scene, ..p }) })
-                };
+                let mut on_step = |p: RefineSnapshot| send(StreamMsg::RefineProgress { run, progress: Box::new(p) });
                 let set = current.as_ref().map(|c| &c.0);
                 match run_refine(&dataset, &options, &prepared, &mut refine_views, set, views_done, &req, &mut on_step)
                 {
