@@ -3,9 +3,11 @@
 //! Read: ascii, binary little and big endian; properties found by name in any
 //! order (INRIA, Brush's reordered layout without normals, tttLRM's uchar
 //! normals with `f_rest` padded to 45); any scalar type; unknown properties
-//! and other elements ignored. Write: exactly the INRIA layout, float32,
-//! binary little endian.
+//! and other elements ignored; PlayCanvas's compressed layout is recognised by
+//! its header ([`compressed`]). Write: exactly the INRIA layout, float32,
+//! binary little endian, or the compressed layout.
 
+pub mod compressed;
 mod header;
 mod read;
 mod write;
@@ -14,7 +16,7 @@ use std::path::{Path, PathBuf};
 
 pub use header::{Encoding, Header, PlyElement, PlyProperty, ScalarType};
 pub use read::{parse_ply, read_ply, read_ply_with_progress};
-pub use write::{encode_ply, write_ply};
+pub use write::{encode_ply, write_compressed_ply, write_ply};
 
 /// A PLY file could not be read or written: which file, and what is wrong.
 #[derive(Debug, thiserror::Error)]
@@ -59,6 +61,14 @@ pub enum PlyProblem {
     AsciiValue { line: usize, message: String },
     #[error("the data ends inside element \"{0}\"")]
     TruncatedElement(String),
+    #[error("a compressed PLY must be binary, not ascii")]
+    CompressedAscii,
+    #[error("a compressed PLY needs a \"chunk\" element")]
+    NoChunkElement,
+    #[error("{chunks} chunks for {splats} splats: a compressed PLY has one chunk per 256 splats")]
+    ChunkCount { chunks: usize, splats: usize },
+    #[error("the sh element has {rows} rows for {splats} splats")]
+    ShRows { rows: usize, splats: usize },
     #[error("invalid Gaussian set: {0}")]
     Invalid(String),
 }

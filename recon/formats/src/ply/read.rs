@@ -130,6 +130,11 @@ fn assemble(decoded: Vec<Decoded>, degree: u32) -> GaussianSet {
 /// Parses the bytes of a PLY file (`progress` gets the fraction decoded).
 pub fn parse_ply(bytes: &[u8], progress: &mut dyn FnMut(f32)) -> Result<GaussianSet, PlyProblem> {
     let header = parse_header(bytes)?;
+    if super::compressed::is_compressed(&header) {
+        let set = super::compressed::decode(bytes, &header)?;
+        progress(1.0);
+        return Ok(set);
+    }
     let vi = header.elements.iter().position(|e| e.name == "vertex").ok_or(PlyProblem::NoVertexElement)?;
     let map = FieldMap::new(&header.elements[vi])?;
     let decoded = match header.encoding {

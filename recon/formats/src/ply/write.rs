@@ -50,3 +50,11 @@ pub fn write_ply(path: &Path, set: &GaussianSet) -> Result<(), PlyError> {
     set.validate().map_err(|e| PlyError::new(path, PlyProblem::Invalid(e.to_string())))?;
     write_atomic(path, |w| encode_ply(set, w)).map_err(|e| PlyError::new(path, e))
 }
+
+/// Writes `set` to `path` as a compressed PLY, atomically.
+pub fn write_compressed_ply(path: &Path, set: &GaussianSet) -> Result<(), PlyError> {
+    let _span = tracing::info_span!("write_compressed_ply", path = %path.display(), gaussians = set.len()).entered();
+    set.validate().map_err(|e| PlyError::new(path, PlyProblem::Invalid(e.to_string())))?;
+    let bytes = super::compressed::encode(set);
+    write_atomic(path, |w| w.write_all(&bytes)).map_err(|e| PlyError::new(path, e))
+}
