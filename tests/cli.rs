@@ -102,6 +102,46 @@ fn convert_round_trips_exactly() {
     assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(demo()).unwrap());
 }
 
+/// SPZ and compressed PLY through `convert` and `render`, chosen by extension
+/// (and for `.ply` by the header): the renders agree with the PLY's within
+/// the formats' quantisation.
+#[test]
+fn spz_and_compressed_ply_convert_and_render() {
+    let dir = scratch("splat-formats");
+    let cams = dir.join("cams.json");
+    write_cameras(&cams, 48, 32);
+    let render = |scene: &Path, name: &str| {
+        let out = dir.join(name);
+        let o = studio(&[
+            "render",
+            "--scene",
+            scene.to_str().unwrap(),
+            "--cameras",
+            cams.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        image::open(&out).unwrap().to_rgb8().into_raw()
+    };
+    let reference = render(&demo(), "ply.png");
+    for name in ["demo.spz", "demo.compressed.ply"] {
+        let file = dir.join(name);
+        let o = studio(&["convert", demo().to_str().unwrap(), file.to_str().unwrap()]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        // Back to an INRIA PLY: the same count, read through the header detection.
+        let back = dir.join(format!("{name}.ply"));
+        assert!(studio(&["convert", file.to_str().unwrap(), back.to_str().unwrap()]).status.success());
+        let img = render(&file, &format!("{name}.png"));
+        let worst = reference.iter().zip(&img).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
+        assert!(worst <= 24, "{name}: a pixel differs by {worst}/255 from the PLY's render");
+    }
+    let broken = dir.join("broken.spz");
+    std::fs::write(&broken, b"NGSP but not really").unwrap();
+    let o = dir.join("o.ply");
+    assert_clean_failure(&studio(&["convert", broken.to_str().unwrap(), o.to_str().unwrap()]), &["broken.spz"]);
+}
+
 #[test]
 fn bad_input_fails_cleanly() {
     let dir = scratch("bad");

@@ -358,7 +358,7 @@ impl StudioApp {
                 let can_export = self.scene.is_some() && !self.dialog_open;
                 if ui
                     .add_enabled(can_export, egui::Button::new("Export..."))
-                    .on_hover_text("PLY, .glb or .splat, in the dataset's original world frame")
+                    .on_hover_text("PLY, compressed PLY, .glb, .splat or .spz, in the dataset's original world frame")
                     .clicked()
                 {
                     self.dialog(Pick::Export);
@@ -455,7 +455,7 @@ impl StudioApp {
             centre_text("Press Play (or Step) to stream the views into the model", ui.visuals().strong_text_color());
         } else if self.scene.is_none() {
             centre_text(
-                "Open an image set or a scene (File menu), or drop a folder, .ply, .glb or .splat here",
+                "Open an image set or a scene (File menu), or drop a folder, .ply, .glb, .splat or .spz here",
                 ui.visuals().weak_text_color(),
             );
         }

@@ -47,7 +47,7 @@ impl From<StreamMsg> for WorkerMsg {
     }
 }
 
-/// Loads a scene (.ply with progress; .glb and .splat in one go) on a new thread, reporting through `tx`.
+/// Loads a scene (.ply with progress; .glb, .splat and .spz in one go) on a new thread, reporting through `tx`.
 pub fn spawn_load(path: PathBuf, tx: Sender<WorkerMsg>) {
     spawn_worker("load-scene", move || {
         let _span = tracing::info_span!("load_scene", path = %path.display()).entered();
@@ -88,7 +88,7 @@ pub fn spawn_dialog(pick: Pick, tx: Sender<WorkerMsg>) {
         let picked = match pick {
             Pick::Scene => d
                 .set_title("Open a Gaussian scene")
-                .add_filter("Gaussian splats (.ply, .glb, .splat)", &["ply", "glb", "splat"])
+                .add_filter("Gaussian splats (.ply, .glb, .splat, .spz)", &ttt_formats::scene_file::SCENE_EXTENSIONS)
                 .add_filter("All files", &["*"])
                 .pick_file(),
             Pick::ImageSet => {
@@ -99,6 +99,8 @@ pub fn spawn_dialog(pick: Pick, tx: Sender<WorkerMsg>) {
                 .add_filter("INRIA PLY", &["ply"])
                 .add_filter("glTF binary (KHR_gaussian_splatting)", &["glb"])
                 .add_filter("antimatter15 splat", &["splat"])
+                .add_filter("Niantic SPZ (v3)", &["spz"])
+                .add_filter("PlayCanvas compressed PLY (name ending .compressed.ply)", &["ply"])
                 .set_file_name("scene.ply")
                 .save_file(),
             Pick::Checkpoint => d

@@ -8,7 +8,7 @@ pub const CONTROLS: &[(&str, &str)] = &[
     ("W A S D", "fly forward / left / back / right"),
     ("Q / E", "fly down / up"),
     ("Double click, R", "reset the view"),
-    ("Ctrl+O", "open a scene (.ply, .glb, .splat)"),
+    ("Ctrl+O", "open a scene (.ply, .glb, .splat, .spz)"),
     ("Drop a file or folder", "open a scene, or stream an image set"),
     ("Space", "play / pause the stream"),
     ("N", "push the next chunk (Step)"),

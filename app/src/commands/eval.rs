@@ -17,7 +17,7 @@ use super::support::{bar, mean, name_of, open, refine, score, write_json};
 pub struct EvalArgs {
     #[command(flatten)]
     pub model: ModelArgs,
-    /// Score this scene (.ply, .glb, .splat; original world frame) instead of reconstructing.
+    /// Score this scene (.ply, .glb, .splat, .spz; original world frame) instead of reconstructing.
     #[arg(long, conflicts_with = "checkpoint")]
     pub scene: Option<PathBuf>,
     /// The metrics file to write.

@@ -26,9 +26,9 @@ pub enum Command {
     View(view::ViewArgs),
     /// Render one camera of an opencv_cameras.json to an 8-bit RGB PNG.
     Render(render::RenderArgs),
-    /// Convert a Gaussian scene between .ply (any variant in, INRIA out), .glb and .splat.
+    /// Convert a Gaussian scene between .ply (any variant in, INRIA out), .compressed.ply, .glb, .splat and .spz.
     Convert(convert::ConvertArgs),
-    /// Reconstruct a posed image folder with tttLRM and write the scene (.ply, .glb or .splat).
+    /// Reconstruct a posed image folder with tttLRM and write the scene (.ply, .compressed.ply, .glb, .splat or .spz).
     Reconstruct(reconstruct::ReconstructArgs),
     /// Score a reconstruction (or an existing scene) on a dataset's held-out views.
     Eval(eval::EvalArgs),

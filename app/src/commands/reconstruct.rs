@@ -15,7 +15,7 @@ use ttt_scene::Resolution;
 use super::args::ModelArgs;
 use super::support::{bar, open, refine, RefineSettings};
 
-/// Reconstruct a posed image folder with tttLRM and write the scene (.ply, .glb or .splat).
+/// Reconstruct a posed image folder with tttLRM and write the scene (.ply, .compressed.ply, .glb, .splat or .spz).
 #[derive(clap::Args, Debug)]
 pub struct ReconstructArgs {
     #[command(flatten)]

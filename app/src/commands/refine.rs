@@ -19,7 +19,7 @@ pub struct RefineCommandArgs {
     /// Dataset folder (opencv_cameras.json, transforms.json or a COLMAP model).
     #[arg(long)]
     pub input: PathBuf,
-    /// The starting scene (.ply, .glb, .splat; original world frame).
+    /// The starting scene (.ply, .glb, .splat, .spz; original world frame).
     #[arg(long, conflicts_with = "from_points", required_unless_present = "from_points")]
     pub scene: Option<PathBuf>,
     /// Start from the dataset's sparse points (COLMAP points3D) instead.

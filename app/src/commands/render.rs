@@ -12,7 +12,7 @@ use super::args::{parse_rgb, Backend};
 /// Render one camera of an opencv_cameras.json to an 8-bit RGB PNG.
 #[derive(clap::Args, Debug)]
 pub struct RenderArgs {
-    /// The scene (.ply, .glb or .splat).
+    /// The scene (.ply, .glb, .splat or .spz).
     #[arg(long)]
     pub scene: PathBuf,
     /// Cameras in the opencv_cameras.json format.

@@ -10,7 +10,7 @@ use crate::{StudioApp, StudioOptions};
 /// Open the viewer window (the default without a subcommand).
 #[derive(clap::Args, Debug, Default)]
 pub struct ViewArgs {
-    /// A scene (.ply, .glb, .splat) to view, or an image set (dataset folder or camera file) to stream;
+    /// A scene (.ply, .compressed.ply, .glb, .splat, .spz) to view, or an image set (dataset folder or camera file) to stream;
     /// the bundled procedural scene when none is given.
     pub file: Option<PathBuf>,
     /// Start streaming the image set as soon as it is open (as if Play were pressed).
