@@ -118,6 +118,46 @@ mod tests {
     const ONE: &str = r#"{"frames":[{"file_path":"images/a.png","w":64,"h":32,"fx":50,"fy":51,"cx":32,"cy":16,
         "w2c":[[1,0,0,0.5],[0,1,0,-1],[0,0,1,3],[0,0,0,1]]}]}"#;
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+        /// Any rigid pose and intrinsics: write -> read gives every value back to 1e-6.
+        #[test]
+        fn any_cameras_round_trip(
+            poses in proptest::collection::vec(
+                ([-1.0f32..1.0, -1.0f32..1.0, -1.0f32..1.0, -1.0f32..1.0], [-50.0f32..50.0, -50.0f32..50.0, -50.0f32..50.0],
+                 (1u32..8000, 1u32..8000), [1.0f32..5000.0, 1.0f32..5000.0, -100.0f32..5000.0, -100.0f32..5000.0]),
+                1..6,
+            )
+        ) {
+            let frames: Vec<(String, Camera)> = poses
+                .iter()
+                .filter(|(q, ..)| q.iter().map(|v| v * v).sum::<f32>() > 0.01)
+                .enumerate()
+                .map(|(i, (q, t, (w, h), k))| {
+                    let rotation = glam::Quat::from_xyzw(q[0], q[1], q[2], q[3]).normalize();
+                    let w2c = Mat4::from_rotation_translation(rotation, glam::Vec3::from(*t));
+                    let intrinsics = Intrinsics { fx: k[0], fy: k[1], cx: k[2], cy: k[3] };
+                    (format!("images/{i:03}.png"), Camera::new(*w, *h, intrinsics, w2c))
+                })
+                .collect();
+            proptest::prop_assume!(!frames.is_empty());
+            let dir = std::env::temp_dir().join(format!("ttt-cams-prop-{}", std::process::id()));
+            std::fs::create_dir_all(&dir).unwrap();
+            let path = dir.join("opencv_cameras.json");
+            write_cameras_json(&path, &frames).unwrap();
+            let back = read_cameras_json(&path).unwrap();
+            proptest::prop_assert_eq!(back.len(), frames.len());
+            for ((name, cam), got) in frames.iter().zip(&back) {
+                proptest::prop_assert_eq!(got.file_path.as_deref(), Some(name.as_str()));
+                proptest::prop_assert_eq!((got.camera.width, got.camera.height), (cam.width, cam.height));
+                let (a, b) = (cam.w2c.to_cols_array(), got.camera.w2c.to_cols_array());
+                proptest::prop_assert!(a.iter().zip(&b).all(|(x, y)| (x - y).abs() <= 1e-6 * (1.0 + x.abs())));
+                let (k, g) = (cam.intrinsics, got.camera.intrinsics);
+                proptest::prop_assert_eq!([k.fx, k.fy, k.cx, k.cy], [g.fx, g.fy, g.cx, g.cy]);
+            }
+        }
+    }
+
     #[test]
     fn reads_rows_as_rows() {
         let f = parse_cameras_json(ONE, Path::new("c.json")).unwrap();

@@ -12,12 +12,33 @@ fn decoder_error(path: &Path, e: impl std::fmt::Display) -> DatasetError {
     DatasetError::Image { path: path.into(), message: format!("cannot decode the image ({e})") }
 }
 
+/// The most pixels an image may have (8192 x 8192): the header's size is
+/// checked before any pixel buffer is allocated, so a small file claiming
+/// billions of pixels is refused instead of allocating gigabytes.
+pub const MAX_PIXELS: u64 = 1 << 26;
+
 fn open_decoder(path: &Path) -> Result<impl ImageDecoder, DatasetError> {
-    let reader = ImageReader::open(path)
+    let mut reader = ImageReader::open(path)
         .map_err(|error| DatasetError::Io { path: path.into(), error })?
         .with_guessed_format()
         .map_err(|error| DatasetError::Io { path: path.into(), error })?;
-    reader.into_decoder().map_err(|e| decoder_error(path, e))
+    // The decoders' own bound on what they allocate beside the pixels.
+    let mut limits = image::Limits::default();
+    limits.max_alloc = Some(MAX_PIXELS * 8);
+    reader.limits(limits);
+    let decoder = reader.into_decoder().map_err(|e| decoder_error(path, e))?;
+    let (w, h) = decoder.dimensions();
+    if u64::from(w) * u64::from(h) > MAX_PIXELS {
+        return Err(DatasetError::Image {
+            path: path.into(),
+            message: format!(
+                "the image is {w} x {h} pixels ({:.0} megapixels): more than the {} megapixels an image may have",
+                (u64::from(w) * u64::from(h)) as f64 / 1e6,
+                MAX_PIXELS / 1_000_000
+            ),
+        });
+    }
+    Ok(decoder)
 }
 
 /// Width and height as displayed, i.e. after the EXIF orientation (reads the header only).
@@ -118,6 +139,20 @@ mod tests {
         assert_eq!(rgb.dimensions(), (8, 16));
         // Rotated 90 degrees clockwise: the red left half of the file is now on top.
         assert!(rgb.get_pixel(4, 2)[0] > 0.8 && rgb.get_pixel(4, 13)[2] > 0.8);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Found by the `image` fuzz target: a 25 kB PNG whose header says 192 x 16777307.
+    #[test]
+    fn a_header_claiming_billions_of_pixels_is_refused_before_allocating() {
+        let dir = std::env::temp_dir().join(format!("ttt-imghuge-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("huge.png");
+        std::fs::write(&p, include_bytes!("../../../fuzz/regressions/image/huge-height.png")).unwrap();
+        for e in [oriented_dimensions(&p).unwrap_err(), load_rgb(&p).unwrap_err()] {
+            let e = e.to_string();
+            assert!(e.contains("huge.png") && e.contains("192 x 16777307") && e.contains("megapixels"), "{e}");
+        }
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

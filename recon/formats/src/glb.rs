@@ -507,7 +507,19 @@ mod tests {
 
     #[test]
     fn round_trip_keeps_every_parameter() {
-        let mut set = ttt_scene::demo::demo_scene(50);
+        check_round_trip(ttt_scene::demo::demo_scene(50));
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(32))]
+        #[test]
+        fn any_set_round_trips(set in crate::arbitrary::gaussian_sets()) {
+            check_round_trip(set);
+        }
+    }
+
+    /// Write -> read keeps every parameter to float precision (the half turn about Z and back).
+    fn check_round_trip(mut set: GaussianSet) {
         // Unit quaternions: the format stores them normalised.
         set.rotations = set.rotations.iter().map(|&q| normalize_quat(q)).collect();
         let bytes = encode_glb(&set).unwrap();

@@ -4,6 +4,8 @@
 //! ways), glTF binary with KHR_gaussian_splatting, antimatter15 `.splat`,
 //! Niantic's SPZ; `scene_file` picks one by extension. Every write is atomic.
 
+#[cfg(test)]
+mod arbitrary;
 pub mod glb;
 pub mod ply;
 pub mod scene_file;

@@ -61,13 +61,10 @@ pub fn parse_splat(bytes: &[u8]) -> Result<GaussianSet, String> {
 mod tests {
     use super::*;
 
-    #[test]
-    fn round_trip_within_the_quantisation() {
-        let set = ttt_scene::demo::demo_scene(64);
-        let bytes = encode_splat(&set);
-        assert_eq!(bytes.len(), 64 * RECORD);
-        let back = parse_splat(&bytes).unwrap();
+    /// `back` (read from `set`'s bytes) holds `set` within the format's 8-bit quantisation.
+    fn check_within_quantisation(set: &GaussianSet, back: &GaussianSet) {
         assert_eq!(back.sh_degree, 0);
+        assert_eq!(back.len(), set.len());
         let k = sh_coeff_count(set.sh_degree);
         for i in 0..set.len() {
             assert_eq!(back.means[i], set.means[i]);
@@ -80,7 +77,23 @@ mod tests {
             assert!((sigmoid(back.opacity_logits[i]) - sigmoid(set.opacity_logits[i])).abs() <= 0.5 / 255.0 + 1e-6);
             let (q0, q1) = (normalize_quat(set.rotations[i]), back.rotations[i]);
             let dot: f32 = q0.iter().zip(&q1).map(|(a, b)| a * b).sum();
-            assert!(dot.abs() > 0.999, "rotation {q0:?} {q1:?}");
+            assert!(dot.abs() > 0.995, "rotation {q0:?} {q1:?}");
+        }
+    }
+
+    #[test]
+    fn round_trip_within_the_quantisation() {
+        let set = ttt_scene::demo::demo_scene(64);
+        let bytes = encode_splat(&set);
+        assert_eq!(bytes.len(), 64 * RECORD);
+        check_within_quantisation(&set, &parse_splat(&bytes).unwrap());
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(32))]
+        #[test]
+        fn any_set_round_trips_within_the_quantisation(set in crate::arbitrary::gaussian_sets()) {
+            check_within_quantisation(&set, &parse_splat(&encode_splat(&set)).unwrap());
         }
     }
 

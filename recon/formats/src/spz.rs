@@ -26,7 +26,8 @@
 //! positions 2^-(f+1) with f = 12 fractional bits where the coordinates fit in
 //! +-2048 (fewer bits for larger scenes); log-scales 1/32 (clamped to
 //! [-10, 5.94]); opacity 0.5/255 after the sigmoid; DC 0.5/(0.15 x 255) = 0.013;
-//! quaternion components 0.5/511/sqrt 2 = 7e-4 (v3); higher SH with the
+//! quaternion components 0.5/511/sqrt 2 = 7e-4 for the three stored (v3),
+//! the fourth (rebuilt from the unit norm) 4.5e-3, under half a degree; higher SH with the
 //! reference's buckets, 5 bits for degree 1 and 4 for the rest: 4.5/128 and
 //! 8.5/128 (8 bits each with [`SpzWriteOptions::full_sh`]: 0.5/128).
 

@@ -241,3 +241,14 @@ fn errors_name_the_file() {
     assert!(missing.contains("nope.ply"), "{missing}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(32))]
+    /// Any set, any SH degree: write -> read is bit-exact.
+    #[test]
+    fn any_set_round_trips_bit_exactly(set in crate::arbitrary::gaussian_sets()) {
+        let mut bytes = Vec::new();
+        encode_ply(&set, &mut bytes).unwrap();
+        proptest::prop_assert_eq!(parse(&bytes).unwrap(), set);
+    }
+}

@@ -39,7 +39,9 @@ fn check_within_quantisation(set: &GaussianSet, back: &GaussianSet, sh_step: [f3
         let clamped = set.log_scales[i].map(|s| s.clamp(-10.0, 5.9375));
         assert!(worst(clamped, back.log_scales[i]) <= 1.0 / 32.0 + 1e-5, "scale {i}");
         assert!((sigmoid(set.opacity_logits[i]) - sigmoid(back.opacity_logits[i])).abs() <= 0.5 / 255.0 + 1e-5);
-        assert!(same_rotation(set.rotations[i], back.rotations[i]) <= 1.5e-3, "rotation {i}");
+        // The three stored components are within 7e-4; the fourth, rebuilt from
+        // the unit norm, within 4.5e-3 when all four are near 1/2.
+        assert!(same_rotation(set.rotations[i], back.rotations[i]) <= 4.5e-3, "rotation {i}");
         let (a, b) = (&set.sh[i * k..(i + 1) * k], &back.sh[i * k..(i + 1) * k]);
         let dc = a[0].map(|v| v.clamp(-0.5 / COLOR_SCALE, 0.5 / COLOR_SCALE));
         assert!(worst(dc, b[0]) <= 0.5 / (COLOR_SCALE * 255.0) + 1e-5, "dc {i}");
@@ -247,4 +249,16 @@ fn damaged_files_say_what_is_wrong() {
     std::io::Write::write_all(&mut gz, &head).unwrap();
     bad = gz.finish().unwrap();
     assert!(matches!(parse_spz(&bad), Err(SpzError::Version(9))));
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(32))]
+    /// Any set: v3 and v4 write -> read within the stated quantisation, in the same order.
+    #[test]
+    fn any_set_round_trips_within_the_quantisation(set in crate::arbitrary::gaussian_sets()) {
+        for version in [3, 4] {
+            let bytes = encode_spz(&set, &SpzWriteOptions { version, ..Default::default() }).unwrap();
+            check_within_quantisation(&set, &parse_spz(&bytes).unwrap().0, [4.5 / 128.0, 8.5 / 128.0]);
+        }
+    }
 }

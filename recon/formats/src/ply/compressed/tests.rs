@@ -43,6 +43,16 @@ fn check_within_quantisation(set: &GaussianSet, back: &GaussianSet) {
             let bits = if a == 1 { 1023.0 } else { 2047.0 };
             assert!((set.means[i][a] - back.means[j][a]).abs() <= 0.5 / bits * extent[a] + 1e-5, "position {i}");
         }
+        for a in 0..3 {
+            let (lo, hi) = min_max(set.log_scales.iter().map(|s| s[a].clamp(-20.0, 20.0)));
+            let bits = if a == 1 { 1023.0 } else { 2047.0 };
+            assert!(
+                (set.log_scales[i][a].clamp(-20.0, 20.0) - back.log_scales[j][a]).abs()
+                    <= 0.5 / bits * (hi - lo) + 1e-5
+            );
+            let (lo, hi) = min_max((0..set.len()).map(|g| set.sh[g * k][a]));
+            assert!((set.sh[i * k][a] - back.sh[j * k][a]).abs() <= 0.5 / 255.0 * (hi - lo) + 1e-5, "dc {i}");
+        }
         let q0 = normalize_quat(set.rotations[i]);
         let dot: f32 = q0.iter().zip(&back.rotations[j]).map(|(a, b)| a * b).sum();
         assert!(dot.abs() > 0.9995, "rotation {q0:?} {:?}", back.rotations[j]);
@@ -115,4 +125,13 @@ fn damaged_layouts_are_refused_with_the_reason() {
     assert!(matches!(parse_ply(&bytes, &mut |_| {}), Err(PlyProblem::ChunkCount { chunks: 5, splats: 300 })));
     let bytes = encode(&scene(300, 0));
     assert!(matches!(parse_ply(&bytes[..bytes.len() - 10], &mut |_| {}), Err(PlyProblem::TruncatedElement(_))));
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(24))]
+    /// Any set: write -> read within the stated quantisation (Gaussians matched by position).
+    #[test]
+    fn any_set_round_trips_within_the_quantisation(set in crate::arbitrary::gaussian_sets()) {
+        check_within_quantisation(&set, &parse_ply(&encode(&set), &mut |_| {}).unwrap());
+    }
 }
