@@ -142,6 +142,31 @@ fn spz_and_compressed_ply_convert_and_render() {
     assert_clean_failure(&studio(&["convert", broken.to_str().unwrap(), o.to_str().unwrap()]), &["broken.spz"]);
 }
 
+/// A write that fails part-way (the file-size limit stands in for a full
+/// disk: it binds root too, where a read-only folder does not) leaves the
+/// previous file whole and no temporary file behind, in every format.
+#[test]
+fn a_write_that_fails_midway_keeps_the_previous_file() {
+    let dir = scratch("midway");
+    for name in ["out.ply", "out.compressed.ply", "out.glb", "out.splat", "out.spz"] {
+        let out = dir.join(name);
+        std::fs::write(&out, b"the previous export").unwrap();
+        // 16 blocks of 512 bytes: far less than the demo scene in any format.
+        let script = format!(
+            "trap '' XFSZ; ulimit -f 16; exec '{}' convert '{}' '{}'",
+            env!("CARGO_BIN_EXE_ttt-studio"),
+            demo().display(),
+            out.display()
+        );
+        let o = std::process::Command::new("sh").args(["-c", &script]).output().unwrap();
+        assert_clean_failure(&o, &[name]);
+        assert_eq!(std::fs::read(&out).unwrap(), b"the previous export", "{name} was damaged");
+        let left: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(left.len(), 1, "{name}: a temporary file was left behind: {left:?}");
+        std::fs::remove_file(&out).unwrap();
+    }
+}
+
 #[test]
 fn bad_input_fails_cleanly() {
     let dir = scratch("bad");

@@ -37,8 +37,7 @@ impl ProceduralArgs {
         for v in &rendered {
             let name = format!("images/{:03}.png", v.frame);
             let path = out.join(&name);
-            ttt_datasets::image_file::to_rgb8(&v.rgb)
-                .save(&path)
+            ttt_datasets::image_file::save_png(&ttt_datasets::image_file::to_rgb8(&v.rgb), &path)
                 .with_context(|| format!("{}: cannot write", path.display()))?;
             frames.push((name, v.camera));
         }

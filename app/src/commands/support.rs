@@ -69,8 +69,7 @@ pub fn score(scene: &GaussianSet, views: &[PreparedView], renders: Option<&Path>
                 .unwrap_or_else(|| format!("frame{}", v.frame));
             ttt_raster::save_png(&score.render, &dir.join(format!("{stem}_render.png")))?;
             let truth = dir.join(format!("{stem}_truth.png"));
-            ttt_datasets::image_file::to_rgb8(&v.rgb)
-                .save(&truth)
+            ttt_datasets::image_file::save_png(&ttt_datasets::image_file::to_rgb8(&v.rgb), &truth)
                 .with_context(|| format!("{}: cannot write", truth.display()))?;
         }
         out.push(Scored { view: v.clone(), score });

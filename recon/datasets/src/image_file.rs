@@ -77,6 +77,11 @@ pub fn composite_on_white(img: &DynamicImage) -> Rgb32FImage {
     out
 }
 
+/// Writes an 8-bit RGB image as PNG, atomically.
+pub fn save_png(img: &RgbImage, path: &Path) -> std::io::Result<()> {
+    ttt_scene::atomic_write::write_atomic(path, |w| img.write_to(w, image::ImageFormat::Png).map_err(std::io::Error::other))
+}
+
 /// An image in [0, 1] as 8-bit RGB (clamped and rounded), to write as PNG.
 pub fn to_rgb8(img: &Rgb32FImage) -> RgbImage {
     RgbImage::from_fn(img.width(), img.height(), |x, y| image::Rgb(img.get_pixel(x, y).0.map(unit_to_u8)))

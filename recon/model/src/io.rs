@@ -123,14 +123,8 @@ pub fn write_outputs(path: &Path, scenes: &[GaussianTensors]) -> Result<(), Stri
         ("rotation".to_string(), stack(|g| &g.rotation)?),
         ("opacity".to_string(), stack(|g| &g.opacity)?),
     ]);
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
-    let tmp = path.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
-    candle_core::safetensors::save(&tensors, &tmp).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        e.to_string()
-    })?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        e.to_string()
+    ttt_scene::atomic_write::write_atomic_via(path, |tmp| {
+        candle_core::safetensors::save(&tensors, tmp).map_err(|e| std::io::Error::other(e.to_string()))
     })
+    .map_err(|e| e.to_string())
 }

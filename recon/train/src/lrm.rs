@@ -78,10 +78,7 @@ impl TrainableModel {
     /// Writes the weights as `.safetensors` with the official key names.
     pub fn save(&self, path: &Path) -> Result<()> {
         let tensors: std::collections::HashMap<String, Tensor> = self.state_dict().tensors().clone();
-        let tmp = path.with_extension("safetensors.tmp");
-        candle_core::safetensors::save(&tensors, &tmp)?;
-        std::fs::rename(&tmp, path)?;
-        Ok(())
+        ttt_scene::atomic_write::write_atomic_via(path, |tmp| candle_core::safetensors::save(&tensors, tmp))
     }
 }
 

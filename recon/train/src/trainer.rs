@@ -218,9 +218,8 @@ impl Trainer {
             moments.insert(format!("m.{n}"), m.clone());
             moments.insert(format!("v.{n}"), v.clone());
         }
-        let tmp = dir.join("optimizer.safetensors.tmp");
-        candle_core::safetensors::save(&moments, &tmp)?;
-        std::fs::rename(&tmp, dir.join("optimizer.safetensors"))?;
+        let optimizer = dir.join("optimizer.safetensors");
+        ttt_scene::atomic_write::write_atomic_via(&optimizer, |tmp| candle_core::safetensors::save(&moments, tmp))?;
         let write_json = |name: &str, v: &serde_json::Value| -> Result<()> {
             let text = serde_json::to_string_pretty(v).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
             ttt_scene::atomic_write::write_atomic(&dir.join(name), |w| std::io::Write::write_all(w, text.as_bytes()))?;
