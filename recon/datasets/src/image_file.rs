@@ -79,7 +79,9 @@ pub fn composite_on_white(img: &DynamicImage) -> Rgb32FImage {
 
 /// Writes an 8-bit RGB image as PNG, atomically.
 pub fn save_png(img: &RgbImage, path: &Path) -> std::io::Result<()> {
-    ttt_scene::atomic_write::write_atomic(path, |w| img.write_to(w, image::ImageFormat::Png).map_err(std::io::Error::other))
+    ttt_scene::atomic_write::write_atomic(path, |w| {
+        img.write_to(w, image::ImageFormat::Png).map_err(std::io::Error::other)
+    })
 }
 
 /// An image in [0, 1] as 8-bit RGB (clamped and rounded), to write as PNG.
