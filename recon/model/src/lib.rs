@@ -10,6 +10,7 @@ pub mod lact;
 pub mod layers;
 pub mod novel_view;
 pub mod prune;
+pub mod pt_check;
 pub mod random_init;
 pub mod rays;
 pub mod stream;

@@ -44,6 +44,9 @@ impl StateDict {
                 .into_iter()
                 .collect()
         } else {
+            // Lengths and shapes first: candle allocates what they claim before reading.
+            crate::pt_check::check_pt(path)
+                .map_err(|e| file_err(format!("not a readable PyTorch zip checkpoint ({e})")))?;
             // Official checkpoints: {"model": state_dict, ...}; plain saves: the state dict itself.
             match candle_core::pickle::read_all_with_key(path, Some("model")) {
                 Ok(t) if !t.is_empty() => t,
