@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The test suite: installs the system packages the GPU and snapshot tests
-# need (lavapipe), checks formatting and lints (warnings denied), then runs
-# every test of the workspace.
+# need (lavapipe), checks formatting and lints (warnings denied), runs every
+# test of the workspace, then each fuzz target briefly (docs/robustness.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup-system.sh
@@ -14,3 +14,6 @@ fi
 cargo fmt --all --check
 cargo clippy --workspace --all-targets --locked -- -D warnings
 cargo test --workspace --locked
+# Every parser under libFuzzer for a fixed number of runs (and the committed
+# regression inputs): a new panic, hang or runaway allocation fails here.
+./scripts/fuzz.sh 2000

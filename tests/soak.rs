@@ -52,13 +52,13 @@ fn a_long_stream_keeps_memory_flat_and_every_export_readable() {
     let mut curve: Vec<(usize, f64)> = Vec::new();
     let start = Instant::now();
     while pushed < frames {
-        let mut last = None;
+        let mut last: Option<Box<ttt_process::StreamOutcome>> = None;
         loop {
             client.send(StreamCommand::Step);
             match next(&mut client, &rx) {
                 StreamMsg::Chunk { outcome, .. } => {
-                    pushed += outcome.stats.views
-                        - last.as_ref().map_or(0, |o: &Box<ttt_process::StreamOutcome>| o.stats.views);
+                    // `views` counts the pass's views so far: the chunk added the difference.
+                    pushed += outcome.stats.views - last.as_ref().map_or(0, |o| o.stats.views);
                     last = Some(outcome);
                 }
                 StreamMsg::Failed { error, .. } if error.contains("every view is in already") => break,

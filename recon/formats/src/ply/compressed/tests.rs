@@ -104,7 +104,7 @@ fn reads_the_older_twelve_float_chunks() {
     let chunk = [0.0f32, 0.0, 0.0, 2.0, 4.0, 8.0, -3.0, -3.0, -3.0, -1.0, -1.0, -1.0];
     bytes.extend(chunk.iter().flat_map(|f| f.to_le_bytes()));
     let mid = (1023u32 << 21) | (511 << 11) | 2047; // x at 1023/2047, y at 511/1023, z at the max
-    let colour = (255u32 << 24) | (0 << 16) | (128 << 8) | 255;
+    let colour = (255u32 << 24) | (128 << 8) | 255; // r = 1, g = 0, b = 0.5, opaque
     for w in [mid, 3u32 << 30 | (512 << 20) | (512 << 10) | 512, mid, colour] {
         bytes.extend(w.to_le_bytes());
     }
