@@ -99,6 +99,16 @@ def checkpoints():
 
     tensors = {"input_layernorm.weight": ([4], [1, 1, 1, 1]), "blocks.0.w.weight": ([2, 3], [0.5] * 6)}
     put("safetensors", "tiny.safetensors", safetensors(tensors))
+    eye = [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 2, 0, 0, 0, 1]
+    inputs = {
+        "image": ([1, 2, 3, 4, 4], [0.5] * 96),
+        "fxfycxcy": ([1, 2, 4], [4, 4, 2, 2] * 2),
+        "c2w": ([1, 2, 4, 4], eye * 2),
+        "virtual_fxfycxcy": ([1, 1, 4], [4, 4, 2, 2]),
+        "virtual_c2w": ([1, 1, 4, 4], eye),
+        "virtual_input_indices": ([1, 1], [0]),
+    }
+    put("forward_inputs", "tiny.safetensors", safetensors(inputs))
     import make_official_layout_pt as pt
     src = os.path.join(CORPUS, "tiny.safetensors")
     with open(src, "wb") as f:
