@@ -52,8 +52,9 @@ fn render_writes_a_png_of_the_frame_size_on_both_backends() {
     assert!(images[0].pixels().filter(|p| p.0 != [255, 255, 255]).count() > 1000);
     let max = images[0].as_raw().iter().zip(images[1].as_raw()).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
     assert!(max <= 2, "cpu and gpu PNGs differ by {max}/255");
-    // Every scene format renders: the same scene as .glb and as .splat (8-bit colour).
-    for ext in ["glb", "splat"] {
+    // Every scene format renders: the same scene as .glb, and within their
+    // quantisation as .splat (8-bit colour), .spz and .compressed.ply.
+    for ext in ["glb", "splat", "spz", "compressed.ply"] {
         let scene = dir.join(format!("demo.{ext}"));
         assert!(studio(&["convert", demo().to_str().unwrap(), scene.to_str().unwrap()]).status.success());
         let out = dir.join(format!("{ext}.png"));
@@ -73,6 +74,10 @@ fn render_writes_a_png_of_the_frame_size_on_both_backends() {
         let max = images[0].as_raw().iter().zip(img.as_raw()).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
         let bound = if ext == "glb" { 2 } else { 40 };
         assert!(max <= bound, "the {ext} render differs from the PLY's by {max}/255");
+        // And back to an INRIA PLY (a .ply input is read by its header: compressed or not).
+        let back = dir.join(format!("{ext}.ply"));
+        let o = studio(&["convert", scene.to_str().unwrap(), back.to_str().unwrap()]);
+        assert!(o.status.success() && stderr(&o).contains("30000 Gaussians"), "{}", stderr(&o));
     }
     // --width alone keeps the aspect ratio.
     let out = dir.join("wide.png");
@@ -100,46 +105,6 @@ fn convert_round_trips_exactly() {
     assert!(studio(&["convert", a.to_str().unwrap(), b.to_str().unwrap()]).status.success());
     assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
     assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(demo()).unwrap());
-}
-
-/// SPZ and compressed PLY through `convert` and `render`, chosen by extension
-/// (and for `.ply` by the header): the renders agree with the PLY's within
-/// the formats' quantisation.
-#[test]
-fn spz_and_compressed_ply_convert_and_render() {
-    let dir = scratch("splat-formats");
-    let cams = dir.join("cams.json");
-    write_cameras(&cams, 48, 32);
-    let render = |scene: &Path, name: &str| {
-        let out = dir.join(name);
-        let o = studio(&[
-            "render",
-            "--scene",
-            scene.to_str().unwrap(),
-            "--cameras",
-            cams.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ]);
-        assert!(o.status.success(), "{}", stderr(&o));
-        image::open(&out).unwrap().to_rgb8().into_raw()
-    };
-    let reference = render(&demo(), "ply.png");
-    for name in ["demo.spz", "demo.compressed.ply"] {
-        let file = dir.join(name);
-        let o = studio(&["convert", demo().to_str().unwrap(), file.to_str().unwrap()]);
-        assert!(o.status.success(), "{}", stderr(&o));
-        // Back to an INRIA PLY: the same count, read through the header detection.
-        let back = dir.join(format!("{name}.ply"));
-        assert!(studio(&["convert", file.to_str().unwrap(), back.to_str().unwrap()]).status.success());
-        let img = render(&file, &format!("{name}.png"));
-        let worst = reference.iter().zip(&img).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
-        assert!(worst <= 24, "{name}: a pixel differs by {worst}/255 from the PLY's render");
-    }
-    let broken = dir.join("broken.spz");
-    std::fs::write(&broken, b"NGSP but not really").unwrap();
-    let o = dir.join("o.ply");
-    assert_clean_failure(&studio(&["convert", broken.to_str().unwrap(), o.to_str().unwrap()]), &["broken.spz"]);
 }
 
 /// A write that fails part-way (the file-size limit stands in for a full
@@ -182,6 +147,9 @@ fn bad_input_fails_cleanly() {
     let not_ply = dir.join("not.ply");
     std::fs::write(&not_ply, "hello").unwrap();
     assert_clean_failure(&studio(&["convert", not_ply.to_str().unwrap(), o]), &["not.ply", "not a PLY"]);
+    let broken = dir.join("broken.spz");
+    std::fs::write(&broken, b"NGSP but not really").unwrap();
+    assert_clean_failure(&studio(&["convert", broken.to_str().unwrap(), o]), &["broken.spz"]);
     let empty = dir.join("empty.ply");
     std::fs::write(&empty, "").unwrap();
     assert_clean_failure(&studio(&["convert", empty.to_str().unwrap(), o]), &["empty.ply", "empty"]);
