@@ -98,7 +98,7 @@ impl SceneBytesError {
     }
 }
 
-/// Decodes the bytes of a scene file in `format` (what the fuzz targets drive).
+/// Decodes the bytes of a scene file in `format`.
 pub fn parse_scene(format: SceneFormat, bytes: &[u8]) -> Result<GaussianSet, SceneBytesError> {
     Ok(match format {
         SceneFormat::Ply | SceneFormat::CompressedPly => crate::ply::parse_ply(bytes, &mut |_| {})?,

@@ -77,7 +77,7 @@ mod tests {
             assert!((sigmoid(back.opacity_logits[i]) - sigmoid(set.opacity_logits[i])).abs() <= 0.5 / 255.0 + 1e-6);
             let (q0, q1) = (normalize_quat(set.rotations[i]), back.rotations[i]);
             let dot: f32 = q0.iter().zip(&q1).map(|(a, b)| a * b).sum();
-            assert!(dot.abs() > 0.995, "rotation {q0:?} {q1:?}");
+            assert!(dot.abs() > 0.999, "rotation {q0:?} {q1:?}");
         }
     }
 
