@@ -1,0 +1,118 @@
+//! The StreamVGGT engine against the official code's tensors for a tiny
+//! random-weight model (tests/fixtures/streamvggt-parity, README there). Bound
+//! on every tensor: |ours - ref| <= 1e-4 + 1e-4 |ref| (the README's; the
+//! official float32 run meets it against float64 with a 50x margin or more).
+
+use std::collections::HashMap;
+
+use candle_core::{Device, Tensor};
+use ttt_geometry::pose::pose_to_camera;
+use ttt_geometry::StreamVggt;
+use ttt_studio_tests::fixture;
+use ttt_studio_tests::tttlrm_fixture::{load, worst_ratio};
+
+struct Fixture {
+    model: StreamVggt,
+    images: Tensor,
+    intermediates: HashMap<String, Tensor>,
+    outputs: HashMap<String, Tensor>,
+}
+
+fn fixture_model() -> Fixture {
+    let dir = fixture("streamvggt-parity");
+    let model =
+        StreamVggt::load(&dir.join("weights.safetensors"), &dir.join("config.json"), &Device::Cpu).expect("model");
+    let images = load(&dir.join("inputs.safetensors")).remove("images").expect("images");
+    Fixture {
+        model,
+        images,
+        intermediates: load(&dir.join("intermediates.safetensors")),
+        outputs: load(&dir.join("outputs.safetensors")),
+    }
+}
+
+/// Asserts the bound for one tensor and returns its worst ratio.
+fn check(what: &str, ours: &Tensor, reference: &Tensor) -> f32 {
+    let r = worst_ratio(ours, reference);
+    assert!(r <= 1.0, "{what}: worst |ours - ref| / (1e-4 + 1e-4 |ref|) = {r}");
+    eprintln!("{what:>28}: {r:.2e}");
+    r
+}
+
+fn cameras(pose: &Tensor, h: usize, w: usize) -> (Tensor, Tensor) {
+    let rows: Vec<Vec<f32>> = pose.to_vec2().unwrap();
+    let (mut e, mut k): (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
+    for p in &rows {
+        let (ext, intr) = pose_to_camera(p, h, w);
+        e.extend(ext.iter().flatten());
+        k.extend(intr.iter().flatten());
+    }
+    let s = rows.len();
+    (Tensor::from_vec(e, (1, s, 3, 4), &Device::Cpu).unwrap(), Tensor::from_vec(k, (1, s, 3, 3), &Device::Cpu).unwrap())
+}
+
+#[test]
+fn the_plain_forward_matches_the_official_code() {
+    let f = fixture_model();
+    let (r, o) = (&f.intermediates, &f.outputs);
+    let agg = &f.model.aggregator;
+    let (_, _, hh, ww) = f.images.dims4().unwrap();
+    check("dino_pos_embed", &agg.dino.position_embedding(7, 11).unwrap(), &r["dino_pos_embed"]);
+    check("dino_tokens_in", &agg.dino.tokens_in(&f.images).unwrap(), &r["dino_tokens_in"]);
+    let patches = agg.dino.forward(&f.images).unwrap();
+    check("patch_tokens", &patches, &r["patch_tokens"]);
+    check("agg_tokens_in", &agg.tokens_in(&patches, true).unwrap(), &r["agg_tokens_in"]);
+    let out = f.model.forward(&f.images).unwrap();
+    let e = f.model.config.embed_dim;
+    check("frame0_out", &out.layers[0].narrow(2, 0, e).unwrap(), &r["frame0_out"]);
+    check("global0_out", &out.layers[0].narrow(2, e, e).unwrap(), &r["global0_out"]);
+    let last = out.layers.last().unwrap();
+    check("agg_out_last", last, &r["agg_out_last"]);
+    check("camera_tokens_in", &last.narrow(1, 0, 1).unwrap(), &r["camera_tokens_in"]);
+    let iters = Tensor::stack(&out.pose_iterations, 0).unwrap();
+    check("plain_pose_enc_iters", &iters, &r["plain_pose_enc_iters"]);
+    check("plain_pose_enc", out.pose_enc(), &o["plain_pose_enc"]);
+    let (ext, intr) = cameras(out.pose_enc(), hh, ww);
+    check("plain_extrinsics", &ext, &o["plain_extrinsics"]);
+    check("plain_intrinsics", &intr, &o["plain_intrinsics"]);
+}
+
+#[test]
+fn the_frame_by_frame_stream_matches_the_official_inference() {
+    let f = fixture_model();
+    let (r, o) = (&f.intermediates, &f.outputs);
+    let (s, _, hh, ww) = f.images.dims4().unwrap();
+    let mut stream = f.model.stream();
+    let mut poses = Vec::new();
+    for i in 0..s {
+        let out = stream.step(&f.images.narrow(0, i, 1).unwrap()).unwrap();
+        let cam = out.layers.last().unwrap().narrow(1, 0, 1).unwrap();
+        check(&format!("stream_camera_tokens_in[{i}]"), &cam, &r["stream_camera_tokens_in"].get(i).unwrap());
+        let iters = Tensor::cat(&out.pose_iterations, 0).unwrap();
+        check(&format!("stream_pose_enc_iters[{i}]"), &iters, &r["stream_pose_enc_iters"].get(i).unwrap());
+        poses.push(out.pose_enc().clone());
+        // Every global layer holds one slot per frame so far; the camera trunk one per pass.
+        assert!(stream.cache.global.iter().all(|l| l.slots.len() == i + 1));
+        assert!(stream.cache.camera.iter().all(|l| l.slots.len() == 4 * (i + 1)));
+    }
+    let pose = Tensor::cat(&poses, 0).unwrap();
+    check("stream_pose_enc", &pose, &o["stream_pose_enc"]);
+    let (ext, intr) = cameras(&pose, hh, ww);
+    check("stream_extrinsics", &ext, &o["stream_extrinsics"]);
+    check("stream_intrinsics", &intr, &o["stream_intrinsics"]);
+    // The caches: the official one stores raw keys; ours keeps them after QK-norm and RoPE.
+    let agg = &f.model.aggregator;
+    let rope = agg.rope(7, 11, &Device::Cpu).unwrap();
+    let raw_k = &r["stream_kv_global0_k"]; // [1, H, frames, P, d]
+    for (i, slot) in stream.cache.global[0].slots.iter().enumerate() {
+        let k =
+            agg.global_block(0).normed_keys(&raw_k.narrow(2, i, 1).unwrap().squeeze(2).unwrap(), Some(&rope)).unwrap();
+        check(&format!("stream_kv_global0_k[{i}]"), &slot.k, &k);
+        let v = r["stream_kv_global0_v"].narrow(2, i, 1).unwrap().squeeze(2).unwrap();
+        check(&format!("stream_kv_global0_v[{i}]"), &slot.v, &v);
+    }
+    let cam_k: Vec<Tensor> = stream.cache.camera[0].slots.iter().map(|s| s.k.clone()).collect();
+    let cam_v: Vec<Tensor> = stream.cache.camera[0].slots.iter().map(|s| s.v.clone()).collect();
+    check("stream_kv_camera0_k", &Tensor::stack(&cam_k, 2).unwrap(), &r["stream_kv_camera0_k"]);
+    check("stream_kv_camera0_v", &Tensor::stack(&cam_v, 2).unwrap(), &r["stream_kv_camera0_v"]);
+}
