@@ -75,6 +75,10 @@ fn the_plain_forward_matches_the_official_code() {
     let (ext, intr) = cameras(out.pose_enc(), hh, ww);
     check("plain_extrinsics", &ext, &o["plain_extrinsics"]);
     check("plain_intrinsics", &intr, &o["plain_intrinsics"]);
+    check("plain_depth", &out.depth, &o["plain_depth"]);
+    check("plain_depth_conf", &out.depth_conf, &o["plain_depth_conf"]);
+    check("plain_world_points", &out.world_points, &o["plain_world_points"]);
+    check("plain_world_points_conf", &out.world_points_conf, &o["plain_world_points_conf"]);
 }
 
 #[test]
@@ -84,8 +88,12 @@ fn the_frame_by_frame_stream_matches_the_official_inference() {
     let (s, _, hh, ww) = f.images.dims4().unwrap();
     let mut stream = f.model.stream();
     let mut poses = Vec::new();
+    let mut maps: [Vec<Tensor>; 4] = Default::default();
     for i in 0..s {
         let out = stream.step(&f.images.narrow(0, i, 1).unwrap()).unwrap();
+        for (m, t) in maps.iter_mut().zip([&out.depth, &out.depth_conf, &out.world_points, &out.world_points_conf]) {
+            m.push(t.clone());
+        }
         let cam = out.layers.last().unwrap().narrow(1, 0, 1).unwrap();
         check(&format!("stream_camera_tokens_in[{i}]"), &cam, &r["stream_camera_tokens_in"].get(i).unwrap());
         let iters = Tensor::cat(&out.pose_iterations, 0).unwrap();
@@ -97,6 +105,11 @@ fn the_frame_by_frame_stream_matches_the_official_inference() {
     }
     let pose = Tensor::cat(&poses, 0).unwrap();
     check("stream_pose_enc", &pose, &o["stream_pose_enc"]);
+    for (m, name) in
+        maps.iter().zip(["stream_depth", "stream_depth_conf", "stream_world_points", "stream_world_points_conf"])
+    {
+        check(name, &Tensor::cat(m, 0).unwrap(), &o[name]);
+    }
     let (ext, intr) = cameras(&pose, hh, ww);
     check("stream_extrinsics", &ext, &o["stream_extrinsics"]);
     check("stream_intrinsics", &intr, &o["stream_intrinsics"]);

@@ -13,6 +13,7 @@ pub mod aggregator;
 pub mod camera_head;
 pub mod config;
 pub mod dino;
+pub mod dpt;
 pub mod kv_cache;
 pub mod layers;
 pub mod pose;

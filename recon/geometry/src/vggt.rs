@@ -1,7 +1,6 @@
-//! StreamVGGT end to end: the aggregator and the camera head, over a whole
-//! sequence at once (`StreamVggt::forward`) or a frame at a time with the
-//! caches (`VggtStream::step`). The DPT depth and point heads read the
-//! aggregator layers both return.
+//! StreamVGGT end to end: the aggregator, the camera head and the DPT depth
+//! and point heads, over a whole sequence at once (`StreamVggt::forward`) or
+//! a frame at a time with the caches (`VggtStream::step`).
 
 use std::path::Path;
 
@@ -11,6 +10,7 @@ use ttt_model::StateDict;
 use crate::aggregator::Aggregator;
 use crate::camera_head::CameraHead;
 use crate::config::VggtConfig;
+use crate::dpt::{DptHead, DptKind};
 use crate::kv_cache::KvCache;
 use crate::{GeometryError, Result};
 
@@ -20,6 +20,8 @@ pub struct StreamVggt {
     pub config: VggtConfig,
     pub aggregator: Aggregator,
     pub camera_head: CameraHead,
+    pub depth_head: DptHead,
+    pub point_head: DptHead,
     device: Device,
 }
 
@@ -32,6 +34,12 @@ pub struct VggtOutput {
     pub layers: Vec<Tensor>,
     /// Patch grid.
     pub grid: (usize, usize),
+    /// Depth `[S, H, W, 1]` and its confidence `[S, H, W]`.
+    pub depth: Tensor,
+    pub depth_conf: Tensor,
+    /// Points in the first camera's frame `[S, H, W, 3]` and their confidence `[S, H, W]`.
+    pub world_points: Tensor,
+    pub world_points_conf: Tensor,
 }
 
 impl VggtOutput {
@@ -48,6 +56,8 @@ impl StreamVggt {
         Ok(Self {
             aggregator: Aggregator::load(sd, &config)?,
             camera_head: CameraHead::load(sd, &config, device)?,
+            depth_head: DptHead::load(sd, &config, DptKind::Depth)?,
+            point_head: DptHead::load(sd, &config, DptKind::Points)?,
             config,
             device: device.clone(),
         })
@@ -76,7 +86,14 @@ impl StreamVggt {
         let camera_tokens = last.narrow(1, 0, 1)?.squeeze(1)?.unsqueeze(0)?; // [1, S, 2E]
         let passes = self.camera_head.forward(&camera_tokens)?;
         let pose_iterations = passes.into_iter().map(|p| p.squeeze(0)).collect::<candle_core::Result<_>>()?;
-        Ok(VggtOutput { pose_iterations, layers: agg.layers, grid: agg.grid })
+        self.with_maps(pose_iterations, agg.layers, agg.grid)
+    }
+
+    /// Adds the DPT heads' maps to the camera passes.
+    fn with_maps(&self, pose_iterations: Vec<Tensor>, layers: Vec<Tensor>, grid: (usize, usize)) -> Result<VggtOutput> {
+        let (depth, depth_conf) = self.depth_head.forward(&layers, grid)?;
+        let (world_points, world_points_conf) = self.point_head.forward(&layers, grid)?;
+        Ok(VggtOutput { pose_iterations, layers, grid, depth, depth_conf, world_points, world_points_conf })
     }
 
     /// A stream with empty caches.
@@ -108,7 +125,7 @@ impl VggtStream<'_> {
         let passes = self.model.camera_head.step(&camera_token, &mut self.cache.camera, frame)?;
         self.frames += 1;
         let pose_iterations = passes.into_iter().map(|p| p.squeeze(0)).collect::<candle_core::Result<_>>()?;
-        Ok(VggtOutput { pose_iterations, layers: agg.layers, grid: agg.grid })
+        self.model.with_maps(pose_iterations, agg.layers, agg.grid)
     }
 
     /// Frames pushed so far.
