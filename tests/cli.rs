@@ -217,6 +217,54 @@ fn forward_reproduces_the_fixtures() {
     }
 }
 
+/// `geometry` reproduces the StreamVGGT fixture from the command line, both modes.
+#[test]
+fn geometry_reproduces_the_streamvggt_fixture() {
+    let dir = scratch("geometry");
+    let f = fixture("streamvggt-parity");
+    let reference = candle_core::safetensors::load(f.join("outputs.safetensors"), &candle_core::Device::Cpu).unwrap();
+    for (mode, prefix) in [(None, "plain"), (Some("--streaming"), "stream")] {
+        let out = dir.join(format!("{prefix}.safetensors"));
+        let (weights, config, inputs) =
+            (f.join("weights.safetensors"), f.join("config.json"), f.join("inputs.safetensors"));
+        let mut args =
+            vec!["geometry", "--checkpoint", weights.to_str().unwrap(), "--config", config.to_str().unwrap()];
+        args.extend(["--inputs", inputs.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+        args.extend(mode);
+        let o = studio(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let ours = candle_core::safetensors::load(&out, &candle_core::Device::Cpu).unwrap();
+        assert_eq!(ours.len(), 7);
+        for (key, t) in &ours {
+            let r = &reference[&format!("{prefix}_{key}")];
+            assert_eq!(t.dims(), r.dims(), "{key}");
+            let a: Vec<f32> = t.flatten_all().unwrap().to_vec1().unwrap();
+            let b: Vec<f32> = r.flatten_all().unwrap().to_vec1().unwrap();
+            let worst = a.iter().zip(&b).map(|(x, r)| (x - r).abs() / (1e-4 + 1e-4 * r.abs())).fold(0.0, f32::max);
+            assert!(worst <= 1.0, "{prefix} {key}: {worst} x the bound");
+        }
+    }
+    // Images whose size is not a multiple of the patch size are refused by name.
+    let bad = dir.join("bad.safetensors");
+    let images =
+        candle_core::Tensor::zeros((1, 3, 100, 100), candle_core::DType::F32, &candle_core::Device::Cpu).unwrap();
+    candle_core::safetensors::save(&std::collections::HashMap::from([("images".to_string(), images)]), &bad).unwrap();
+    let out = dir.join("o.safetensors");
+    let o = studio(&[
+        "geometry",
+        "--checkpoint",
+        f.join("weights.safetensors").to_str().unwrap(),
+        "--config",
+        f.join("config.json").to_str().unwrap(),
+        "--inputs",
+        bad.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_clean_failure(&o, &["100x100", "multiples of the patch size 14"]);
+    assert!(!out.exists());
+}
+
 #[test]
 fn forward_rejects_bad_inputs() {
     let dir = scratch("forward-bad");

@@ -8,6 +8,7 @@ pub mod convert;
 pub mod demo_scene;
 pub mod eval;
 pub mod forward;
+pub mod geometry;
 pub mod model_card;
 pub mod procedural;
 pub mod reconstruct;
@@ -44,6 +45,8 @@ pub enum Command {
     Cameras(cameras::CamerasArgs),
     /// Run tttLRM on tensors in the fixtures' input layout and write the five Gaussian tensors.
     Forward(forward::ForwardArgs),
+    /// Run StreamVGGT on images in the fixtures' layout: cameras, depth and point maps.
+    Geometry(geometry::GeometryArgs),
     /// Write the procedural demo scene as a PLY.
     DemoScene(demo_scene::DemoSceneArgs),
 }
@@ -63,6 +66,7 @@ impl Command {
             Command::Procedural(a) => a.run(),
             Command::Cameras(a) => a.run(),
             Command::Forward(a) => a.run(),
+            Command::Geometry(a) => a.run(),
             Command::DemoScene(a) => a.run(),
         }
     }

@@ -1,0 +1,103 @@
+//! `ttt-studio geometry`: StreamVGGT on images in the fixtures' input layout.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use candle_core::{DType, Device, Tensor};
+use ttt_geometry::pose::pose_to_camera;
+use ttt_geometry::{StreamVggt, VggtOutput};
+
+/// Run StreamVGGT on images and write its cameras, depth and point maps.
+#[derive(clap::Args, Debug)]
+pub struct GeometryArgs {
+    /// Model weights (.safetensors, or the official .pt: StreamVGGT's checkpoints.pth or VGGT-1B's model.pt).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Model config (a fixture's config.json; sizes it leaves out take the official values).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Inputs .safetensors with `images` `[S, 3, H, W]`, RGB in [0, 1], H and W multiples of 14.
+    #[arg(long)]
+    pub inputs: PathBuf,
+    /// Output .safetensors: pose_enc, extrinsics, intrinsics, depth, depth_conf, world_points, world_points_conf.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// One frame at a time with the KV cache (the official `inference`) instead of all at once.
+    #[arg(long)]
+    pub streaming: bool,
+}
+
+impl GeometryArgs {
+    /// Loads the model, runs the frames and writes the outputs.
+    pub fn run(self) -> Result<()> {
+        let device = Device::Cpu;
+        let model = StreamVggt::load(&self.checkpoint, &self.config, &device)?;
+        let images = read_images(&self.inputs, &device)?;
+        let (s, _, h, w) = images.dims4()?;
+        let start = Instant::now();
+        let outputs: Vec<VggtOutput> = if self.streaming {
+            let mut stream = model.stream();
+            (0..s)
+                .map(|i| stream.step(&images.narrow(0, i, 1)?).with_context(|| format!("frame {i}")))
+                .collect::<Result<_>>()?
+        } else {
+            vec![model.forward(&images)?]
+        };
+        let cat = |f: fn(&VggtOutput) -> &Tensor| -> Result<Tensor> {
+            let parts: Vec<&Tensor> = outputs.iter().map(f).collect();
+            Ok(Tensor::cat(&parts, 0)?.unsqueeze(0)?)
+        };
+        let pose = cat(VggtOutput::pose_enc)?;
+        let (extrinsics, intrinsics) = cameras(&pose.squeeze(0)?, h, w)?;
+        let tensors = HashMap::from([
+            ("pose_enc".to_string(), pose),
+            ("extrinsics".to_string(), extrinsics),
+            ("intrinsics".to_string(), intrinsics),
+            ("depth".to_string(), cat(|o| &o.depth)?),
+            ("depth_conf".to_string(), cat(|o| &o.depth_conf)?),
+            ("world_points".to_string(), cat(|o| &o.world_points)?),
+            ("world_points_conf".to_string(), cat(|o| &o.world_points_conf)?),
+        ]);
+        ttt_scene::atomic_write::write_atomic_via(&self.out, |tmp| candle_core::safetensors::save(&tensors, tmp))
+            .with_context(|| format!("{}: cannot write", self.out.display()))?;
+        eprintln!(
+            "wrote {} ({s} frames of {w}x{h}, {}, {:.2} s)",
+            self.out.display(),
+            if self.streaming { "streaming" } else { "all at once" },
+            start.elapsed().as_secs_f64()
+        );
+        Ok(())
+    }
+}
+
+/// The `images` tensor, checked: four dimensions, three channels, finite values.
+fn read_images(path: &std::path::Path, device: &Device) -> Result<Tensor> {
+    let mut t = candle_core::safetensors::load(path, device)
+        .map_err(|e| anyhow::anyhow!("{}: not a readable safetensors file ({e})", path.display()))?;
+    let Some(images) = t.remove("images") else { bail!("{}: no tensor \"images\"", path.display()) };
+    let dims = images.dims().to_vec();
+    if dims.len() != 4 || dims[1] != 3 || dims[0] == 0 {
+        bail!("{}: \"images\" has shape {dims:?}, expected [frames, 3, height, width]", path.display());
+    }
+    let images = images.to_dtype(DType::F32)?;
+    let values: Vec<f32> = images.flatten_all()?.to_vec1()?;
+    if values.iter().any(|v| !v.is_finite()) {
+        bail!("{}: \"images\" holds values that are not finite", path.display());
+    }
+    Ok(images)
+}
+
+/// Extrinsics `[1, S, 3, 4]` and intrinsics `[1, S, 3, 3]` of pose encodings `[S, 9]`.
+fn cameras(pose: &Tensor, h: usize, w: usize) -> Result<(Tensor, Tensor)> {
+    let rows: Vec<Vec<f32>> = pose.to_vec2()?;
+    let (mut e, mut k): (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
+    for p in &rows {
+        let (ext, intr) = pose_to_camera(p, h, w);
+        e.extend(ext.iter().flatten());
+        k.extend(intr.iter().flatten());
+    }
+    let s = rows.len();
+    Ok((Tensor::from_vec(e, (1, s, 3, 4), pose.device())?, Tensor::from_vec(k, (1, s, 3, 3), pose.device())?))
+}
