@@ -129,3 +129,48 @@ fn the_frame_by_frame_stream_matches_the_official_inference() {
     check("stream_kv_camera0_k", &Tensor::stack(&cam_k, 2).unwrap(), &r["stream_kv_camera0_k"]);
     check("stream_kv_camera0_v", &Tensor::stack(&cam_v, 2).unwrap(), &r["stream_kv_camera0_v"]);
 }
+
+/// The full cache is the plain causal forward: every dense map agrees (the
+/// poses differ by design: the streaming camera trunk also sees earlier passes).
+#[test]
+fn the_full_cache_stream_equals_the_plain_forward() {
+    let f = fixture_model();
+    let plain = f.model.forward(&f.images).unwrap();
+    let mut stream = f.model.stream();
+    let frames: Vec<_> = (0..4).map(|i| stream.step(&f.images.narrow(0, i, 1).unwrap()).unwrap()).collect();
+    let depth = Tensor::cat(&frames.iter().map(|o| o.depth.clone()).collect::<Vec<_>>(), 0).unwrap();
+    let points = Tensor::cat(&frames.iter().map(|o| o.world_points.clone()).collect::<Vec<_>>(), 0).unwrap();
+    check("depth: stream vs plain", &depth, &plain.depth);
+    check("points: stream vs plain", &points, &plain.world_points);
+    let last = Tensor::cat(&frames.iter().map(|o| o.layers[3].clone()).collect::<Vec<_>>(), 0).unwrap();
+    check("layer 3: stream vs plain", &last, &plain.layers[3]);
+}
+
+/// IncVGGT's bound: k + 1 frames per global layer and 20 + 1 camera tokens per
+/// trunk block, whatever the stream's length; the window keeps the newest.
+#[test]
+fn a_bounded_cache_holds_k_plus_one_slots_on_a_long_stream() {
+    use ttt_geometry::{CacheBudget, CachePolicy};
+    let f = fixture_model();
+    let k = 2;
+    for (budget, name) in [(CacheBudget::incvggt(k), "top-k"), (CacheBudget::window(k), "window")] {
+        let mut stream = f.model.stream_with(budget);
+        for i in 0..12 {
+            let out = stream.step(&f.images.narrow(0, i % 4, 1).unwrap()).unwrap();
+            assert!(out.depth.flatten_all().unwrap().to_vec1::<f32>().unwrap().iter().all(|v| v.is_finite()));
+            let held = (i + 1).min(k + 1);
+            assert!(stream.cache.global.iter().all(|l| l.slots.len() == held), "{name}: frame {i}");
+            let camera = match budget.camera {
+                CachePolicy::TopK { k } | CachePolicy::Window { k } => (4 * (i + 1)).min(k + 1),
+                CachePolicy::Full => 4 * (i + 1),
+            };
+            assert!(stream.cache.camera.iter().all(|l| l.slots.len() == camera), "{name}: camera at frame {i}");
+            // The newest frame is always kept.
+            assert!(stream.cache.global.iter().all(|l| l.slots.last().unwrap().frame == i));
+        }
+        if name == "window" {
+            let frames: Vec<usize> = stream.cache.global[0].slots.iter().map(|s| s.frame).collect();
+            assert_eq!(frames, [9, 10, 11]);
+        }
+    }
+}

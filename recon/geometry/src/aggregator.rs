@@ -10,7 +10,7 @@ use ttt_model::StateDict;
 
 use crate::config::VggtConfig;
 use crate::dino::DinoEmbed;
-use crate::kv_cache::{KvSlot, LayerCache};
+use crate::kv_cache::LayerCache;
 use crate::layers::Block;
 use crate::rope::{frame_positions, Rope};
 
@@ -113,8 +113,8 @@ impl Aggregator {
         for ((fb, gb), layer_cache) in self.frame_blocks.iter().zip(&self.global_blocks).zip(cache.iter_mut()) {
             x = fb.forward(&x, Some(&rope), None)?;
             let frame_out = x.clone();
-            let (out, new) = gb.forward_cached(&x, Some(&rope), &layer_cache.pairs())?;
-            layer_cache.slots.push(KvSlot { k: new.k, v: new.v, frame });
+            let (out, new, relevance) = gb.forward_cached(&x, Some(&rope), &layer_cache.pairs())?;
+            layer_cache.push_scored(new.k, new.v, frame, &relevance);
             x = out;
             layers.push(Tensor::cat(&[&frame_out, &x], 2)?);
         }

@@ -11,7 +11,7 @@ use ttt_model::StateDict;
 
 use crate::aggregator::block_causal_mask;
 use crate::config::VggtConfig;
-use crate::kv_cache::{KvSlot, LayerCache};
+use crate::kv_cache::LayerCache;
 use crate::layers::{Block, LayerNorm, Linear};
 
 /// Entries of the pose encoding: translation 3, quaternion 4 (x y z w), FoV 2 (height, width).
@@ -121,8 +121,8 @@ impl CameraHead {
         for _ in 0..self.iterations {
             let mut x = self.modulated(&t, pose.as_ref())?;
             for (b, layer_cache) in self.trunk.iter().zip(cache.iter_mut()) {
-                let (y, new) = b.forward_cached(&x, None, &layer_cache.pairs())?;
-                layer_cache.slots.push(KvSlot { k: new.k, v: new.v, frame });
+                let (y, new, relevance) = b.forward_cached(&x, None, &layer_cache.pairs())?;
+                layer_cache.push_scored(new.k, new.v, frame, &relevance);
                 x = y;
             }
             let delta = self.delta(&x)?;

@@ -79,13 +79,25 @@ impl Mlp {
 
 /// softmax(q k^T / sqrt(d) + mask) v; q `[B, H, N, d]`, k and v `[B, H, M, d]`, mask `[N, M]` additive.
 pub fn attention(q: &Tensor, k: &Tensor, v: &Tensor, mask: Option<&Tensor>) -> Result<Tensor> {
+    attention_weights(q, k, mask)?.matmul(&v.contiguous()?)
+}
+
+/// The attention weights softmax(q k^T / sqrt(d) + mask), `[B, H, N, M]`.
+pub fn attention_weights(q: &Tensor, k: &Tensor, mask: Option<&Tensor>) -> Result<Tensor> {
     let d = q.dim(D::Minus1)?;
     let scores = (q.contiguous()?.matmul(&k.t()?.contiguous()?)? / (d as f64).sqrt())?;
     let scores = match mask {
         Some(m) => scores.broadcast_add(m)?,
         None => scores,
     };
-    candle_nn::ops::softmax_last_dim(&scores)?.matmul(&v.contiguous()?)
+    candle_nn::ops::softmax_last_dim(&scores)
+}
+
+/// IncVGGT's relevance of every key (its eq. 3): the attention it received,
+/// summed over heads and queries, `[M]`.
+pub fn key_relevance(weights: &Tensor) -> Result<Vec<f32>> {
+    let m = weights.dim(D::Minus1)?;
+    weights.sum_keepdim(0)?.sum_keepdim(1)?.sum_keepdim(2)?.reshape(m)?.to_vec1()
 }
 
 /// Splits `[B, N, 3C]` qkv into q, k, v `[B, H, N, C/H]`.
@@ -196,17 +208,20 @@ impl Block {
     }
 
     /// The block over new tokens `x` `[1, N, C]` attending to `past` keys and
-    /// values and to themselves; returns the output and the new keys/values to cache.
+    /// values and to themselves; returns the output, the new keys/values to
+    /// cache and every key's relevance (the past keys first, then the new ones).
     pub fn forward_cached(
         &self,
         x: &Tensor,
         rope: Option<&Rope>,
         past: &[(&Tensor, &Tensor)],
-    ) -> Result<(Tensor, NewKv)> {
+    ) -> Result<(Tensor, NewKv, Vec<f32>)> {
         let (q, k, v) = self.qkv(x, rope)?;
         let (ks, vs): (Vec<&Tensor>, Vec<&Tensor>) = past.iter().copied().chain([(&k, &v)]).unzip();
         let (all_k, all_v) = (Tensor::cat(&ks, 2)?, Tensor::cat(&vs, 2)?);
-        let out = self.finish(x, &attention(&q, &all_k, &all_v, None)?)?;
-        Ok((out, NewKv { k, v }))
+        let weights = attention_weights(&q, &all_k, None)?;
+        let relevance = key_relevance(&weights)?;
+        let out = self.finish(x, &weights.matmul(&all_v.contiguous()?)?)?;
+        Ok((out, NewKv { k, v }, relevance))
     }
 }

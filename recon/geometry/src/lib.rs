@@ -21,7 +21,7 @@ pub mod rope;
 pub mod vggt;
 
 pub use config::VggtConfig;
-pub use kv_cache::KvCache;
+pub use kv_cache::{CacheBudget, CachePolicy, KvCache};
 pub use vggt::{StreamVggt, VggtOutput, VggtStream};
 
 /// Why the geometry model could not be built or run.

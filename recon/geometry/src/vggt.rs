@@ -11,7 +11,7 @@ use crate::aggregator::Aggregator;
 use crate::camera_head::CameraHead;
 use crate::config::VggtConfig;
 use crate::dpt::{DptHead, DptKind};
-use crate::kv_cache::KvCache;
+use crate::kv_cache::{CacheBudget, KvCache};
 use crate::{GeometryError, Result};
 
 /// The model.
@@ -96,9 +96,15 @@ impl StreamVggt {
         Ok(VggtOutput { pose_iterations, layers, grid, depth, depth_conf, world_points, world_points_conf })
     }
 
-    /// A stream with empty caches.
+    /// A stream with empty caches that keeps every slot (StreamVGGT).
     pub fn stream(&self) -> VggtStream<'_> {
-        VggtStream { model: self, cache: KvCache::new(self.config.depth, self.camera_head.trunk_depth()), frames: 0 }
+        self.stream_with(CacheBudget::FULL)
+    }
+
+    /// A stream whose caches `budget` bounds after every frame (IncVGGT's top-k, a window, or full).
+    pub fn stream_with(&self, budget: CacheBudget) -> VggtStream<'_> {
+        let cache = KvCache::new(self.config.depth, self.camera_head.trunk_depth());
+        VggtStream { model: self, cache, frames: 0, budget }
     }
 
     /// The device the weights live on.
@@ -113,6 +119,7 @@ pub struct VggtStream<'a> {
     model: &'a StreamVggt,
     pub cache: KvCache,
     frames: usize,
+    budget: CacheBudget,
 }
 
 impl VggtStream<'_> {
@@ -124,6 +131,8 @@ impl VggtStream<'_> {
         let camera_token = agg.layers.last().expect("depth >= 1").narrow(1, 0, 1)?; // [1, 1, 2E]
         let passes = self.model.camera_head.step(&camera_token, &mut self.cache.camera, frame)?;
         self.frames += 1;
+        // What the next frame may attend to, chosen by this step's attention.
+        self.cache.prune(self.budget);
         let pose_iterations = passes.into_iter().map(|p| p.squeeze(0)).collect::<candle_core::Result<_>>()?;
         self.model.with_maps(pose_iterations, agg.layers, agg.grid)
     }
