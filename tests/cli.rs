@@ -244,6 +244,56 @@ fn geometry_reproduces_the_streamvggt_fixture() {
             assert!(worst <= 1.0, "{prefix} {key}: {worst} x the bound");
         }
     }
+    // IncVGGT's top-k (k = 1 of 4 frames) runs and changes the later frames only.
+    let out = dir.join("topk.safetensors");
+    let (weights, config, inputs) =
+        (f.join("weights.safetensors"), f.join("config.json"), f.join("inputs.safetensors"));
+    let o = studio(&[
+        "geometry",
+        "--checkpoint",
+        weights.to_str().unwrap(),
+        "--config",
+        config.to_str().unwrap(),
+        "--inputs",
+        inputs.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--streaming",
+        "--memory",
+        "topk",
+        "--k",
+        "1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let ours = candle_core::safetensors::load(&out, &candle_core::Device::Cpu).unwrap();
+    let frame = |t: &candle_core::Tensor, i: usize| -> Vec<f32> {
+        t.get(0).unwrap().get(i).unwrap().flatten_all().unwrap().to_vec1().unwrap()
+    };
+    let worst = |key: &str, i: usize| {
+        let (a, b) = (frame(&ours[key], i), frame(&reference[&format!("stream_{key}")], i));
+        a.iter().zip(&b).map(|(x, r)| (x - r).abs() / (1e-4 + 1e-4 * r.abs())).fold(0.0, f32::max)
+    };
+    // Frames 0 to 2 see at most 2 cached frames either way; frame 3 sees 2 of the 3.
+    for key in ["pose_enc", "depth", "world_points"] {
+        assert!((0..3).all(|i| worst(key, i) <= 1.0), "{key}");
+    }
+    assert!(worst("pose_enc", 3) > 1.0, "frame 3 attends to fewer frames: its pose changes");
+    assert_clean_failure(
+        &studio(&[
+            "geometry",
+            "--checkpoint",
+            weights.to_str().unwrap(),
+            "--config",
+            config.to_str().unwrap(),
+            "--inputs",
+            inputs.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--memory",
+            "topk",
+        ]),
+        &["--streaming"],
+    );
     // Images whose size is not a multiple of the patch size are refused by name.
     let bad = dir.join("bad.safetensors");
     let images =

@@ -7,7 +7,7 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device, Tensor};
 use ttt_geometry::pose::pose_to_camera;
-use ttt_geometry::{StreamVggt, VggtOutput};
+use ttt_geometry::{CacheBudget, StreamVggt, VggtOutput};
 
 /// Run StreamVGGT on images and write its cameras, depth and point maps.
 #[derive(clap::Args, Debug)]
@@ -27,18 +27,53 @@ pub struct GeometryArgs {
     /// One frame at a time with the KV cache (the official `inference`) instead of all at once.
     #[arg(long)]
     pub streaming: bool,
+    /// With --streaming: keep every cached frame (StreamVGGT), IncVGGT's top-k most relevant and the
+    /// newest, or the newest k + 1 (a fixed window).
+    #[arg(long, value_enum, default_value_t = MemoryArg::Full)]
+    pub memory: MemoryArg,
+    /// Frames kept besides the newest, for --memory topk and window.
+    #[arg(long, default_value_t = 5)]
+    pub k: usize,
+    /// For --memory topk: one selection for every layer (relevance summed over layers) instead of one per layer.
+    #[arg(long)]
+    pub shared: bool,
+}
+
+/// The streaming cache's policy.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MemoryArg {
+    Full,
+    Topk,
+    Window,
+}
+
+impl GeometryArgs {
+    fn budget(&self) -> Result<CacheBudget> {
+        if self.memory != MemoryArg::Full && !self.streaming {
+            bail!("--memory {:?} bounds the streaming cache: add --streaming", self.memory);
+        }
+        if self.shared && self.memory != MemoryArg::Topk {
+            bail!("--shared chooses how top-k selects: it needs --memory topk");
+        }
+        Ok(match self.memory {
+            MemoryArg::Full => CacheBudget::FULL,
+            MemoryArg::Topk => CacheBudget { shared: self.shared, ..CacheBudget::incvggt(self.k) },
+            MemoryArg::Window => CacheBudget::window(self.k),
+        })
+    }
 }
 
 impl GeometryArgs {
     /// Loads the model, runs the frames and writes the outputs.
     pub fn run(self) -> Result<()> {
         let device = Device::Cpu;
+        let budget = self.budget()?;
         let model = StreamVggt::load(&self.checkpoint, &self.config, &device)?;
         let images = read_images(&self.inputs, &device)?;
         let (s, _, h, w) = images.dims4()?;
         let start = Instant::now();
         let outputs: Vec<VggtOutput> = if self.streaming {
-            let mut stream = model.stream();
+            let mut stream = model.stream_with(budget);
             (0..s)
                 .map(|i| stream.step(&images.narrow(0, i, 1)?).with_context(|| format!("frame {i}")))
                 .collect::<Result<_>>()?
