@@ -315,6 +315,62 @@ fn geometry_reproduces_the_streamvggt_fixture() {
     assert!(!out.exists());
 }
 
+/// `geometry --input DIR`: cameras for an unposed folder, as a dataset the readers open
+/// (with the fixture's random weights: this checks the plumbing, not the poses).
+#[test]
+fn geometry_estimates_cameras_for_an_unposed_folder() {
+    let dir = scratch("geometry-folder");
+    let f = fixture("streamvggt-parity");
+    let images = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/scenes/procedural-objects/images");
+    let out = dir.join("posed");
+    let (weights, config) = (f.join("weights.safetensors"), f.join("config.json"));
+    let o = studio(&[
+        "geometry",
+        "--checkpoint",
+        weights.to_str().unwrap(),
+        "--config",
+        config.to_str().unwrap(),
+        "--input",
+        images.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--streaming",
+        "--memory",
+        "topk",
+        "--k",
+        "3",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let dataset = ttt_datasets::open_dataset(&out.join("opencv_cameras.json")).expect("the written cameras open");
+    assert_eq!(dataset.frames.len(), 12);
+    for frame in &dataset.frames {
+        assert!(frame.image_path.is_file(), "{}", frame.image_path.display());
+        let own = image::image_dimensions(&frame.image_path).unwrap();
+        assert_eq!((frame.camera.width, frame.camera.height), own, "the images' own size");
+        let k = frame.camera.intrinsics;
+        // The principal point maps back to the image's centre (the crop is centred, the model's is too).
+        assert!((k.cx - own.0 as f32 / 2.0).abs() < 1.0 && (k.cy - own.1 as f32 / 2.0).abs() < 1.0, "{k:?}");
+    }
+    let depth = std::fs::read(out.join("depth/000.npy")).unwrap();
+    assert!(depth.starts_with(b"\x93NUMPY") && depth.len() > 70 * 112 * 4);
+    let cloud = std::fs::read(out.join("points.ply")).unwrap();
+    assert!(cloud.starts_with(b"ply\n") && String::from_utf8_lossy(&cloud[..300]).contains("property uchar red"));
+    let empty = dir.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let o = studio(&[
+        "geometry",
+        "--checkpoint",
+        weights.to_str().unwrap(),
+        "--config",
+        config.to_str().unwrap(),
+        "--input",
+        empty.to_str().unwrap(),
+        "--out",
+        dir.join("o").to_str().unwrap(),
+    ]);
+    assert_clean_failure(&o, &["empty", "no .png or .jpg images"]);
+}
+
 #[test]
 fn forward_rejects_bad_inputs() {
     let dir = scratch("forward-bad");

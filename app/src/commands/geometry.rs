@@ -19,9 +19,14 @@ pub struct GeometryArgs {
     #[arg(long)]
     pub config: PathBuf,
     /// Inputs .safetensors with `images` `[S, 3, H, W]`, RGB in [0, 1], H and W multiples of 14.
+    #[arg(long, conflicts_with = "input", required_unless_present = "input")]
+    pub inputs: Option<PathBuf>,
+    /// Or a folder of unposed images (.png, .jpg; name order): estimate their cameras.
     #[arg(long)]
-    pub inputs: PathBuf,
-    /// Output .safetensors: pose_enc, extrinsics, intrinsics, depth, depth_conf, world_points, world_points_conf.
+    pub input: Option<PathBuf>,
+    /// With --inputs: output .safetensors (pose_enc, extrinsics, intrinsics, depth, depth_conf,
+    /// world_points, world_points_conf). With --input: a folder for opencv_cameras.json (the images'
+    /// own pixels, first camera's frame), depth/*.npy and points.ply.
     #[arg(long)]
     pub out: PathBuf,
     /// One frame at a time with the KV cache (the official `inference`) instead of all at once.
@@ -69,7 +74,11 @@ impl GeometryArgs {
         let device = Device::Cpu;
         let budget = self.budget()?;
         let model = StreamVggt::load(&self.checkpoint, &self.config, &device)?;
-        let images = read_images(&self.inputs, &device)?;
+        if let Some(dir) = &self.input {
+            return self.folder(&model, dir, budget);
+        }
+        let inputs = self.inputs.as_ref().expect("clap requires --inputs or --input");
+        let images = read_images(inputs, &device)?;
         let (s, _, h, w) = images.dims4()?;
         let start = Instant::now();
         let outputs: Vec<VggtOutput> = if self.streaming {
@@ -102,6 +111,31 @@ impl GeometryArgs {
             self.out.display(),
             if self.streaming { "streaming" } else { "all at once" },
             start.elapsed().as_secs_f64()
+        );
+        Ok(())
+    }
+}
+
+impl GeometryArgs {
+    /// Cameras, depth and points for a folder of images.
+    fn folder(&self, model: &StreamVggt, dir: &std::path::Path, budget: CacheBudget) -> Result<()> {
+        let bar = indicatif::ProgressBar::new(0);
+        let mut progress = |done: usize, total: usize| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        };
+        let budget = self.streaming.then_some(budget);
+        let summary = ttt_pipeline::poses::estimate_poses(model, dir, &self.out, budget, &mut progress)
+            .with_context(|| format!("estimating the poses of {}", dir.display()))?;
+        bar.finish_and_clear();
+        eprintln!(
+            "wrote {} ({} frames at {}x{}, {} points in points.ply, {:.1} s)",
+            summary.cameras_file.display(),
+            summary.frames,
+            summary.network_size.0,
+            summary.network_size.1,
+            summary.points,
+            summary.seconds
         );
         Ok(())
     }
