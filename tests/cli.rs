@@ -371,6 +371,54 @@ fn geometry_estimates_cameras_for_an_unposed_folder() {
     assert_clean_failure(&o, &["empty", "no .png or .jpg images"]);
 }
 
+/// `stream-bench`: the records a plot needs; the full cache grows, top-k and the window stay flat.
+#[test]
+fn stream_bench_records_every_frame() {
+    let dir = scratch("stream-bench");
+    let f = fixture("streamvggt-parity");
+    let run = |memory: &str| -> Vec<serde_json::Value> {
+        let out = dir.join(format!("{memory}.json"));
+        let o = studio(&[
+            "stream-bench",
+            "--frames",
+            "10",
+            "--memory",
+            memory,
+            "--k",
+            "2",
+            "--checkpoint",
+            f.join("weights.safetensors").to_str().unwrap(),
+            "--config",
+            f.join("config.json").to_str().unwrap(),
+            "--size",
+            "42x56",
+            "--json",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let doc: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+        doc["frames"].as_array().unwrap().clone()
+    };
+    let state = |records: &[serde_json::Value], i: usize| records[i]["state_bytes"].as_u64().unwrap();
+    let full = run("full");
+    assert_eq!(full.len(), 10);
+    for r in &full {
+        for key in ["frame", "latency_ms", "state_bytes", "gflop", "rss_bytes"] {
+            assert!(r.get(key).is_some_and(|v| v.is_number()), "{key} in {r}");
+        }
+    }
+    // Every frame adds the same: one slot per global layer, four camera passes.
+    let step = state(&full, 1) - state(&full, 0);
+    assert!(step > 0 && (1..10).all(|i| state(&full, i) - state(&full, i - 1) == step), "linear growth");
+    for memory in ["topk", "window"] {
+        let r = run(memory);
+        assert_eq!(state(&r, 9), state(&r, 7), "{memory}: flat once k + 1 frames (and the camera tokens) are held");
+        assert!(state(&r, 9) < state(&full, 9));
+        let gflop = |i: usize| r[i]["gflop"].as_f64().unwrap();
+        assert!((gflop(9) - gflop(7)).abs() < 1e-9, "{memory}: the work per frame stays flat");
+    }
+}
+
 #[test]
 fn forward_rejects_bad_inputs() {
     let dir = scratch("forward-bad");

@@ -14,6 +14,7 @@ pub mod procedural;
 pub mod reconstruct;
 pub mod refine;
 pub mod render;
+pub mod stream_bench;
 pub mod support;
 pub mod train;
 pub mod view;
@@ -47,6 +48,8 @@ pub enum Command {
     Forward(forward::ForwardArgs),
     /// Run StreamVGGT on images in the fixtures' layout: cameras, depth and point maps.
     Geometry(geometry::GeometryArgs),
+    /// Stream frames through StreamVGGT under a cache policy and record each step's cost as JSON.
+    StreamBench(stream_bench::StreamBenchArgs),
     /// Write the procedural demo scene as a PLY.
     DemoScene(demo_scene::DemoSceneArgs),
 }
@@ -68,6 +71,7 @@ impl Command {
             Command::Forward(a) => a.run(),
             Command::Geometry(a) => a.run(),
             Command::DemoScene(a) => a.run(),
+            Command::StreamBench(a) => a.run(),
         }
     }
 }

@@ -14,6 +14,7 @@ pub mod camera_head;
 pub mod config;
 pub mod dino;
 pub mod dpt;
+pub mod flops;
 pub mod kv_cache;
 pub mod layers;
 pub mod pose;
