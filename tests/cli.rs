@@ -217,6 +217,15 @@ fn forward_reproduces_the_fixtures() {
     }
 }
 
+/// `ttt-studio geometry` with the StreamVGGT fixture's model and `args`.
+fn geometry(args: &[&str]) -> std::process::Output {
+    let f = fixture("streamvggt-parity");
+    let (weights, config) = (f.join("weights.safetensors"), f.join("config.json"));
+    let mut all = vec!["geometry", "--checkpoint", weights.to_str().unwrap(), "--config", config.to_str().unwrap()];
+    all.extend(args);
+    studio(&all)
+}
+
 /// `geometry` reproduces the StreamVGGT fixture from the command line, both modes.
 #[test]
 fn geometry_reproduces_the_streamvggt_fixture() {
@@ -225,13 +234,10 @@ fn geometry_reproduces_the_streamvggt_fixture() {
     let reference = candle_core::safetensors::load(f.join("outputs.safetensors"), &candle_core::Device::Cpu).unwrap();
     for (mode, prefix) in [(None, "plain"), (Some("--streaming"), "stream")] {
         let out = dir.join(format!("{prefix}.safetensors"));
-        let (weights, config, inputs) =
-            (f.join("weights.safetensors"), f.join("config.json"), f.join("inputs.safetensors"));
-        let mut args =
-            vec!["geometry", "--checkpoint", weights.to_str().unwrap(), "--config", config.to_str().unwrap()];
-        args.extend(["--inputs", inputs.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+        let inputs = f.join("inputs.safetensors");
+        let mut args = vec!["--inputs", inputs.to_str().unwrap(), "--out", out.to_str().unwrap()];
         args.extend(mode);
-        let o = studio(&args);
+        let o = geometry(&args);
         assert!(o.status.success(), "{}", stderr(&o));
         let ours = candle_core::safetensors::load(&out, &candle_core::Device::Cpu).unwrap();
         assert_eq!(ours.len(), 7);
@@ -246,14 +252,8 @@ fn geometry_reproduces_the_streamvggt_fixture() {
     }
     // IncVGGT's top-k (k = 1 of 4 frames) runs and changes the later frames only.
     let out = dir.join("topk.safetensors");
-    let (weights, config, inputs) =
-        (f.join("weights.safetensors"), f.join("config.json"), f.join("inputs.safetensors"));
-    let o = studio(&[
-        "geometry",
-        "--checkpoint",
-        weights.to_str().unwrap(),
-        "--config",
-        config.to_str().unwrap(),
+    let inputs = f.join("inputs.safetensors");
+    let o = geometry(&[
         "--inputs",
         inputs.to_str().unwrap(),
         "--out",
@@ -279,19 +279,7 @@ fn geometry_reproduces_the_streamvggt_fixture() {
     }
     assert!(worst("pose_enc", 3) > 1.0, "frame 3 attends to fewer frames: its pose changes");
     assert_clean_failure(
-        &studio(&[
-            "geometry",
-            "--checkpoint",
-            weights.to_str().unwrap(),
-            "--config",
-            config.to_str().unwrap(),
-            "--inputs",
-            inputs.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--memory",
-            "topk",
-        ]),
+        &geometry(&["--inputs", inputs.to_str().unwrap(), "--out", out.to_str().unwrap(), "--memory", "topk"]),
         &["--streaming"],
     );
     // Images whose size is not a multiple of the patch size are refused by name.
@@ -300,17 +288,7 @@ fn geometry_reproduces_the_streamvggt_fixture() {
         candle_core::Tensor::zeros((1, 3, 100, 100), candle_core::DType::F32, &candle_core::Device::Cpu).unwrap();
     candle_core::safetensors::save(&std::collections::HashMap::from([("images".to_string(), images)]), &bad).unwrap();
     let out = dir.join("o.safetensors");
-    let o = studio(&[
-        "geometry",
-        "--checkpoint",
-        f.join("weights.safetensors").to_str().unwrap(),
-        "--config",
-        f.join("config.json").to_str().unwrap(),
-        "--inputs",
-        bad.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = geometry(&["--inputs", bad.to_str().unwrap(), "--out", out.to_str().unwrap()]);
     assert_clean_failure(&o, &["100x100", "multiples of the patch size 14"]);
     assert!(!out.exists());
 }
@@ -320,16 +298,9 @@ fn geometry_reproduces_the_streamvggt_fixture() {
 #[test]
 fn geometry_estimates_cameras_for_an_unposed_folder() {
     let dir = scratch("geometry-folder");
-    let f = fixture("streamvggt-parity");
     let images = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/scenes/procedural-objects/images");
     let out = dir.join("posed");
-    let (weights, config) = (f.join("weights.safetensors"), f.join("config.json"));
-    let o = studio(&[
-        "geometry",
-        "--checkpoint",
-        weights.to_str().unwrap(),
-        "--config",
-        config.to_str().unwrap(),
+    let o = geometry(&[
         "--input",
         images.to_str().unwrap(),
         "--out",
@@ -357,17 +328,7 @@ fn geometry_estimates_cameras_for_an_unposed_folder() {
     assert!(cloud.starts_with(b"ply\n") && String::from_utf8_lossy(&cloud[..300]).contains("property uchar red"));
     let empty = dir.join("empty");
     std::fs::create_dir_all(&empty).unwrap();
-    let o = studio(&[
-        "geometry",
-        "--checkpoint",
-        weights.to_str().unwrap(),
-        "--config",
-        config.to_str().unwrap(),
-        "--input",
-        empty.to_str().unwrap(),
-        "--out",
-        dir.join("o").to_str().unwrap(),
-    ]);
+    let o = geometry(&["--input", empty.to_str().unwrap(), "--out", dir.join("o").to_str().unwrap()]);
     assert_clean_failure(&o, &["empty", "no .png or .jpg images"]);
 }
 

@@ -6,7 +6,7 @@
 use std::collections::HashMap;
 
 use candle_core::{Device, Tensor};
-use ttt_geometry::pose::pose_to_camera;
+use ttt_geometry::pose::cameras_tensor;
 use ttt_geometry::StreamVggt;
 use ttt_studio_tests::fixture;
 use ttt_studio_tests::tttlrm_fixture::{load, worst_ratio};
@@ -40,15 +40,7 @@ fn check(what: &str, ours: &Tensor, reference: &Tensor) -> f32 {
 }
 
 fn cameras(pose: &Tensor, h: usize, w: usize) -> (Tensor, Tensor) {
-    let rows: Vec<Vec<f32>> = pose.to_vec2().unwrap();
-    let (mut e, mut k): (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
-    for p in &rows {
-        let (ext, intr) = pose_to_camera(p, h, w);
-        e.extend(ext.iter().flatten());
-        k.extend(intr.iter().flatten());
-    }
-    let s = rows.len();
-    (Tensor::from_vec(e, (1, s, 3, 4), &Device::Cpu).unwrap(), Tensor::from_vec(k, (1, s, 3, 3), &Device::Cpu).unwrap())
+    cameras_tensor(pose, h, w).unwrap()
 }
 
 #[test]

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device, Tensor};
-use ttt_geometry::pose::pose_to_camera;
+use ttt_geometry::pose::cameras_tensor;
 use ttt_geometry::{CacheBudget, StreamVggt, VggtOutput};
 
 /// Run StreamVGGT on images and write its cameras, depth and point maps.
@@ -94,7 +94,7 @@ impl GeometryArgs {
             Ok(Tensor::cat(&parts, 0)?.unsqueeze(0)?)
         };
         let pose = cat(VggtOutput::pose_enc)?;
-        let (extrinsics, intrinsics) = cameras(&pose.squeeze(0)?, h, w)?;
+        let (extrinsics, intrinsics) = cameras_tensor(&pose.squeeze(0)?, h, w)?;
         let tensors = HashMap::from([
             ("pose_enc".to_string(), pose),
             ("extrinsics".to_string(), extrinsics),
@@ -156,17 +156,4 @@ fn read_images(path: &std::path::Path, device: &Device) -> Result<Tensor> {
         bail!("{}: \"images\" holds values that are not finite", path.display());
     }
     Ok(images)
-}
-
-/// Extrinsics `[1, S, 3, 4]` and intrinsics `[1, S, 3, 3]` of pose encodings `[S, 9]`.
-fn cameras(pose: &Tensor, h: usize, w: usize) -> Result<(Tensor, Tensor)> {
-    let rows: Vec<Vec<f32>> = pose.to_vec2()?;
-    let (mut e, mut k): (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
-    for p in &rows {
-        let (ext, intr) = pose_to_camera(p, h, w);
-        e.extend(ext.iter().flatten());
-        k.extend(intr.iter().flatten());
-    }
-    let s = rows.len();
-    Ok((Tensor::from_vec(e, (1, s, 3, 4), pose.device())?, Tensor::from_vec(k, (1, s, 3, 3), pose.device())?))
 }

@@ -90,19 +90,14 @@ impl CameraHead {
         b.fc2.forward(&b.fc1.forward(&self.trunk_norm.forward(x)?)?.gelu_erf()?)
     }
 
-    /// Every frame's camera tokens `[1, S, 2E]` at once: the activated pose after each pass, `[passes][1, S, 9]`.
-    pub fn forward(&self, camera_tokens: &Tensor) -> Result<Vec<Tensor>> {
-        let t = self.token_norm.forward(camera_tokens)?;
-        let s = t.dim(1)?;
-        let mask = block_causal_mask(s, 1, t.device())?;
+    /// The refinement passes over normalised tokens `t`, `trunk` running the
+    /// trunk on each pass's modulated tokens; the activated pose after each pass.
+    fn passes(&self, t: &Tensor, mut trunk: impl FnMut(Tensor) -> Result<Tensor>) -> Result<Vec<Tensor>> {
         let mut pose: Option<Tensor> = None;
         let mut out = Vec::with_capacity(self.iterations);
         for _ in 0..self.iterations {
-            let mut x = self.modulated(&t, pose.as_ref())?;
-            for b in &self.trunk {
-                x = b.forward(&x, None, Some(&mask))?;
-            }
-            let delta = self.delta(&x)?;
+            let delta = self.delta(&trunk(self.modulated(t, pose.as_ref())?)?)?;
+            // The running sum stays un-activated; each pass reports it activated.
             let p = match &pose {
                 None => delta,
                 Some(p) => (p + delta)?,
@@ -113,27 +108,29 @@ impl CameraHead {
         Ok(out)
     }
 
+    /// Every frame's camera tokens `[1, S, 2E]` at once: the activated pose after each pass, `[passes][1, S, 9]`.
+    pub fn forward(&self, camera_tokens: &Tensor) -> Result<Vec<Tensor>> {
+        let t = self.token_norm.forward(camera_tokens)?;
+        let mask = block_causal_mask(t.dim(1)?, 1, t.device())?;
+        self.passes(&t, |mut x| {
+            for b in &self.trunk {
+                x = b.forward(&x, None, Some(&mask))?;
+            }
+            Ok(x)
+        })
+    }
+
     /// One frame's camera token `[1, 1, 2E]` against the trunk's cache (which gains one entry per pass per block).
     pub fn step(&self, camera_token: &Tensor, cache: &mut [LayerCache], frame: usize) -> Result<Vec<Tensor>> {
         let t = self.token_norm.forward(camera_token)?;
-        let mut pose: Option<Tensor> = None;
-        let mut out = Vec::with_capacity(self.iterations);
-        for _ in 0..self.iterations {
-            let mut x = self.modulated(&t, pose.as_ref())?;
+        self.passes(&t, |mut x| {
             for (b, layer_cache) in self.trunk.iter().zip(cache.iter_mut()) {
                 let (y, new, relevance) = b.forward_cached(&x, None, &layer_cache.pairs())?;
                 layer_cache.push_scored(new.k, new.v, frame, &relevance);
                 x = y;
             }
-            let delta = self.delta(&x)?;
-            let p = match &pose {
-                None => delta,
-                Some(p) => (p + delta)?,
-            };
-            out.push(activate(&p)?);
-            pose = Some(p);
-        }
-        Ok(out)
+            Ok(x)
+        })
     }
 }
 

@@ -3,6 +3,8 @@
 //! possibly non-unit q with s = 2/|q|^2) and pinhole intrinsics in pixels of
 //! the network input, principal point at the centre.
 
+use candle_core::Tensor;
+
 /// Camera-from-world `[R | t]` (3 x 4) and the intrinsic matrix (3 x 3) of one encoding.
 pub fn pose_to_camera(p: &[f32], height: usize, width: usize) -> ([[f32; 4]; 3], [[f32; 3]; 3]) {
     let (t, q) = ([p[0], p[1], p[2]], [p[3], p[4], p[5], p[6]]);
@@ -19,6 +21,19 @@ pub fn pose_to_camera(p: &[f32], height: usize, width: usize) -> ([[f32; 4]; 3],
     let fx = (width as f32 / 2.0) / (fov_w / 2.0).tan();
     let intr = [[fx, 0.0, width as f32 / 2.0], [0.0, fy, height as f32 / 2.0], [0.0, 0.0, 1.0]];
     (ext, intr)
+}
+
+/// Extrinsics `[1, S, 3, 4]` and intrinsics `[1, S, 3, 3]` of pose encodings `[S, 9]` (the official layout).
+pub fn cameras_tensor(pose: &Tensor, height: usize, width: usize) -> candle_core::Result<(Tensor, Tensor)> {
+    let rows: Vec<Vec<f32>> = pose.to_vec2()?;
+    let (mut e, mut k): (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
+    for p in &rows {
+        let (ext, intr) = pose_to_camera(p, height, width);
+        e.extend(ext.iter().flatten());
+        k.extend(intr.iter().flatten());
+    }
+    let s = rows.len();
+    Ok((Tensor::from_vec(e, (1, s, 3, 4), pose.device())?, Tensor::from_vec(k, (1, s, 3, 3), pose.device())?))
 }
 
 #[cfg(test)]
