@@ -417,11 +417,12 @@ fn pack(set: &GaussianSet, options: &SpzWriteOptions, fractional_bits: u8) -> [V
     let sizes = layout.sizes();
     let [mut positions, mut alphas, mut colors, mut scales, mut rotations, mut sh] =
         sizes.map(Vec::<u8>::with_capacity);
-    let unit = (1u32 << fractional_bits) as f32;
+    // In f64: at |x| ~ 100 with 12 fractional bits, x * 4096 in f32 would round to 1/32 of a step.
+    let unit = f64::from(1u32 << fractional_bits);
     let bucket = |bits: u8| 1i32 << (8 - bits.clamp(1, 8));
     for i in 0..n {
         for v in set.means[i] {
-            let fixed = (v * unit).round() as i32;
+            let fixed = (f64::from(v) * unit).round() as i32;
             positions.extend_from_slice(&fixed.to_le_bytes()[..3]);
         }
         alphas.push(to_u8(sigmoid(set.opacity_logits[i]) * 255.0));

@@ -38,10 +38,13 @@ fn check_within_quantisation(set: &GaussianSet, back: &GaussianSet) {
             })
             .unwrap();
         used[i] = true;
-        // A chunk's extent is at most the scene's: the bound is scene-relative.
+        // A chunk's extent is at most the scene's: the bound is scene-relative,
+        // plus a few ulps of the f32 arithmetic at these magnitudes.
         for a in 0..3 {
             let bits = if a == 1 { 1023.0 } else { 2047.0 };
-            assert!((set.means[i][a] - back.means[j][a]).abs() <= 0.5 / bits * extent[a] + 1e-5, "position {i}");
+            let err = (set.means[i][a] - back.means[j][a]).abs();
+            let ulps = 1e-6 * (1.0 + extent[a] + set.means[i][a].abs());
+            assert!(err <= 0.5 / bits * extent[a] + ulps, "position {i} axis {a}: {err} (extent {})", extent[a]);
         }
         for a in 0..3 {
             let (lo, hi) = min_max(set.log_scales.iter().map(|s| s[a].clamp(-20.0, 20.0)));
