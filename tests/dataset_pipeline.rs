@@ -88,6 +88,7 @@ fn reconstruction_lands_in_the_original_world_frame() {
             schedule: Schedule::Full,
             merge: None,
             prune: false,
+            composite: None,
         };
         let rec = reconstruct(&model, &ds, &opts, &|_| {}).expect("reconstructing");
         let p = &rec.prepared;
@@ -136,7 +137,13 @@ fn streaming_with_one_chunk_matches_the_forward_pass() {
         seed: 0,
     };
     let run = |merge| {
-        let opts = ReconstructOptions { prepare: prepare.clone(), schedule: Schedule::Full, merge, prune: false };
+        let opts = ReconstructOptions {
+            prepare: prepare.clone(),
+            schedule: Schedule::Full,
+            merge,
+            prune: false,
+            composite: None,
+        };
         reconstruct(&model, &ds, &opts, &|_| {}).unwrap().scene
     };
     let one_pass = run(None);
@@ -194,7 +201,7 @@ fn a_stream_run_takes_new_settings_between_chunks() {
     let mut run = StreamRun::new(model.clone(), prepared.clone(), ff, StreamMode::Causal, None).unwrap();
     let all = run.step().unwrap().unwrap();
     assert_eq!((all.stats.chunk, all.stats.views), (1, 7));
-    let opts = ReconstructOptions { prepare, schedule: Schedule::Full, merge: None, prune: false };
+    let opts = ReconstructOptions { prepare, schedule: Schedule::Full, merge: None, prune: false, composite: None };
     let one_pass = reconstruct(&model, &ds, &opts, &|_| {}).unwrap();
     let in_original = prepared.transform.gaussians_to_original(&all.gaussians);
     let worst = one_pass

@@ -183,6 +183,12 @@ pub struct ModelArgs {
     /// After the model, refine the Gaussians for this many steps against the input views.
     #[arg(long, default_value_t = 0)]
     pub refine: usize,
+    /// Feed composites of the input frames (registered and fused, IncVGGT's input side) instead of
+    /// the frames; held-out views stay raw frames. Exact for rotation-only motion, approximate under parallax.
+    #[arg(long)]
+    pub composite: bool,
+    #[command(flatten)]
+    pub composite_flags: super::composite::CompositeFlags,
 }
 
 /// Parses "HxW" (height first, as the model's image_size).

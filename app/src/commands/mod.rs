@@ -4,6 +4,7 @@
 
 pub mod args;
 pub mod cameras;
+pub mod composite;
 pub mod convert;
 pub mod demo_scene;
 pub mod eval;
@@ -50,6 +51,8 @@ pub enum Command {
     Geometry(geometry::GeometryArgs),
     /// Stream frames through StreamVGGT under a cache policy and record each step's cost as JSON.
     StreamBench(stream_bench::StreamBenchArgs),
+    /// Register and fuse a folder of overlapping frames into composite views (IncVGGT's input side).
+    Composite(composite::CompositeArgs),
     /// Write the procedural demo scene as a PLY.
     DemoScene(demo_scene::DemoSceneArgs),
 }
@@ -72,6 +75,7 @@ impl Command {
             Command::Geometry(a) => a.run(),
             Command::DemoScene(a) => a.run(),
             Command::StreamBench(a) => a.run(),
+            Command::Composite(a) => a.run(),
         }
     }
 }

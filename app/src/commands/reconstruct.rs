@@ -92,6 +92,10 @@ pub(crate) fn run_reconstruction(args: &ModelArgs, dataset: &Dataset) -> Result<
         schedule,
         merge: args.merge.map(Into::into),
         prune: !args.no_prune,
+        composite: match args.composite {
+            true => Some((args.composite_flags.options()?, args.composite_flags.max_size)),
+            false => None,
+        },
     };
     let loading = bar(0, "loading");
     let modelling = ProgressBar::hidden();

@@ -21,12 +21,10 @@ pub mod features;
 pub mod homography;
 pub mod matching;
 pub mod registration;
+pub mod synthetic;
 pub mod window;
 
 pub use canvas::{CanvasOptions, CompositeImage};
 pub use homography::Homography;
 pub use registration::{PairFit, RegistrationError, RegistrationOptions};
 pub use window::{tokens, Composite, CompositeOptions, Compositor, PairRecord, WindowEnd, WindowRecord};
-
-#[cfg(test)]
-mod test_support;

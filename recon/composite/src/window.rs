@@ -142,16 +142,25 @@ fn compose_window(frames: &[(usize, &Rgb32FImage, Homography)], opts: &Composite
 pub struct Compositor {
     opts: CompositeOptions,
     window: Vec<HeldFrame>,
-    last_features: Option<(Features, (u32, u32))>,
+    last_features: Option<Features>,
     next_index: usize,
     pairs: Vec<PairRecord>,
     windows: Vec<WindowRecord>,
+    compose_s: f64,
 }
 
 impl Compositor {
     /// An empty stream.
     pub fn new(opts: CompositeOptions) -> Self {
-        Self { opts, window: Vec::new(), last_features: None, next_index: 0, pairs: Vec::new(), windows: Vec::new() }
+        Self {
+            opts,
+            window: Vec::new(),
+            last_features: None,
+            next_index: 0,
+            pairs: Vec::new(),
+            windows: Vec::new(),
+            compose_s: 0.0,
+        }
     }
 
     /// The options it runs with.
@@ -165,15 +174,12 @@ impl Compositor {
         self.next_index += 1;
         let size = image.dimensions();
         let features = frame_features(&to_gray(&image), &self.opts.registration);
-        let pair = self.last_features.as_ref().map(|(prev, prev_size)| {
-            let result = if *prev_size == size {
-                register_pair(prev, &features, size, &self.opts.registration)
-            } else {
-                Err(RegistrationError::TooFewMatches { matches: 0, needed: self.opts.registration.min_inliers })
-            };
+        // Frames of different sizes register as well (the homography absorbs a resize).
+        let pair = self.last_features.as_ref().map(|prev| {
+            let result = register_pair(prev, &features, size, &self.opts.registration);
             PairRecord { from: index, to: index - 1, result }
         });
-        self.last_features = Some((features, size));
+        self.last_features = Some(features);
         let mut done = Vec::new();
         let to_reference = match (&pair, self.window.last()) {
             (Some(PairRecord { result: Ok(fit), .. }), Some(last)) => Some(last.to_reference.compose(&fit.h)),
@@ -206,6 +212,7 @@ impl Compositor {
     }
 
     fn close(&mut self, end: WindowEnd) -> Vec<Composite> {
+        let start = std::time::Instant::now();
         let held = std::mem::take(&mut self.window);
         let frames: Vec<(usize, &Rgb32FImage, Homography)> =
             held.iter().map(|f| (f.index, &f.image, f.to_reference)).collect();
@@ -219,6 +226,7 @@ impl Compositor {
             composites: out.len(),
             end,
         });
+        self.compose_s += start.elapsed().as_secs_f64();
         out
     }
 
@@ -230,6 +238,11 @@ impl Compositor {
     /// Every closed window.
     pub fn windows(&self) -> &[WindowRecord] {
         &self.windows
+    }
+
+    /// Seconds spent composing closed windows (the rest of `push` is registration).
+    pub fn compose_seconds(&self) -> f64 {
+        self.compose_s
     }
 
     /// Frames taken so far.

@@ -5,6 +5,7 @@
 //! and [`reconstruct`] is the whole path the CLI runs (dataset, preparation,
 //! one forward or a stream, pruning, the original world frame).
 
+pub mod composite;
 pub mod inputs;
 pub mod poses;
 pub mod reconstruct;

@@ -12,8 +12,10 @@ use std::time::Instant;
 
 use candle_core::Device;
 
+use crate::composite::{composite_inputs, CompositeError};
 use crate::inputs::ModelInputs;
 use crate::streaming::{StreamRun, StreamSettings};
+use ttt_composite::CompositeOptions;
 use ttt_datasets::prepare::{prepare, PrepareError, PrepareOptions, PreparedScene};
 use ttt_datasets::Dataset;
 use ttt_model::stream::StreamMode;
@@ -29,6 +31,9 @@ pub struct ReconstructOptions {
     pub merge: Option<MergePolicy>,
     /// Apply the config's opacity pruning (the official code does before export).
     pub prune: bool,
+    /// Feed composites of the input frames (IncVGGT's input side) instead of the frames,
+    /// registered at most this many pixels on the longer side when set.
+    pub composite: Option<(CompositeOptions, Option<u32>)>,
 }
 
 impl ReconstructOptions {
@@ -39,6 +44,7 @@ impl ReconstructOptions {
             schedule: Schedule::Full,
             merge: None,
             prune,
+            composite: None,
         }
     }
 }
@@ -77,6 +83,8 @@ pub enum PipelineError {
     Options(String),
     #[error("the model failed: {0}")]
     Model(#[from] candle_core::Error),
+    #[error("composing the inputs failed: {0}")]
+    Composite(#[from] CompositeError),
 }
 
 /// Runs the whole pipeline on `dataset`.
@@ -95,8 +103,15 @@ pub fn reconstruct(
         )));
     }
     let start = Instant::now();
-    let prepared =
-        Arc::new(prepare(dataset, &opts.prepare, &|done, total| progress(Progress::Loading { done, total }))?);
+    let mut prepared = prepare(dataset, &opts.prepare, &|done, total| progress(Progress::Loading { done, total }))?;
+    if let Some((composite, max_side)) = &opts.composite {
+        let run = composite_inputs(&mut prepared, dataset, composite, *max_side, &|done, total| {
+            progress(Progress::Loading { done, total })
+        })?;
+        let (tokens_in, tokens_out) = run.tokens(model.config.patch as u32);
+        tracing::info!(frames = run.frames.len(), composites = run.composites.len(), tokens_in, tokens_out, "composed");
+    }
+    let prepared = Arc::new(prepared);
     let prepare_s = start.elapsed().as_secs_f64();
     let start = Instant::now();
     let normalised = run_model(model, &prepared, opts, progress)?;

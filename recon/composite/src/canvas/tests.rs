@@ -1,5 +1,5 @@
 use super::*;
-use crate::test_support::{crop, textured};
+use crate::synthetic::{crop, textured};
 
 #[test]
 fn span_of_translated_frames_is_the_union_over_the_reference_width() {

@@ -4,7 +4,7 @@ use rand::{Rng, SeedableRng};
 use super::*;
 use crate::features::{detect, to_gray, FeatureOptions};
 use crate::matching::{match_features, MatchOptions};
-use crate::test_support::{corner_error, textured, warped};
+use crate::synthetic::{corner_error, textured, warped};
 
 /// A mild perspective map like the one between adjacent video frames.
 fn truth() -> Homography {

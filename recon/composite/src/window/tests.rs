@@ -1,7 +1,7 @@
 use glam::{Mat4, Vec3};
 
 use super::*;
-use crate::test_support::{crop, textured};
+use crate::synthetic::{crop, textured};
 
 #[test]
 fn bisection_shares_the_middle_frame() {

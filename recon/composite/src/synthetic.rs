@@ -1,4 +1,5 @@
-//! Synthetic frames for the tests: a textured plane, crops of it (a pan) and warps of it.
+//! Synthetic frames for tests and benchmarks: a textured plane, crops of it (a pan) and
+//! warps of it (a camera rotating in place sees its plane through a homography).
 
 use image::{Rgb, Rgb32FImage};
 use rand::rngs::StdRng;
@@ -33,7 +34,6 @@ fn sharp_texture(w: u32, h: u32, seed: u64) -> Rgb32FImage {
 }
 
 /// The `w x h` window of `base` at (x, y).
-#[allow(dead_code)]
 pub fn crop(base: &Rgb32FImage, x: u32, y: u32, w: u32, h: u32) -> Rgb32FImage {
     image::imageops::crop_imm(base, x, y, w, h).to_image()
 }
@@ -63,8 +63,29 @@ pub fn corner_error(a: &Homography, b: &Homography, size: (u32, u32)) -> f64 {
     crate::registration::frame_corners(size)
         .iter()
         .map(|&c| {
-            let (p, q) = (a.apply(c).unwrap(), b.apply(c).unwrap());
+            let (Some(p), Some(q)) = (a.apply(c), b.apply(c)) else { return f64::INFINITY };
             ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt()
         })
         .fold(0.0, f64::max)
+}
+
+/// `K R K^-1` for a pinhole of focal `f` centred in a `w x h` frame, turned by `yaw` radians
+/// about its vertical axis: where a pixel of the turned view falls in the original view.
+pub fn rotation_homography(f: f64, w: u32, h: u32, yaw: f64) -> Homography {
+    let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+    let (c, s) = (yaw.cos(), yaw.sin());
+    // K R K^-1 with R the rotation about y, written out.
+    let k = [[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]];
+    let r = [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]];
+    let kinv = [[1.0 / f, 0.0, -cx / f], [0.0, 1.0 / f, -cy / f], [0.0, 0.0, 1.0]];
+    let m = |a: [[f64; 3]; 3], b: [[f64; 3]; 3]| {
+        let mut o = [[0.0; 3]; 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                o[i][j] = (0..3).map(|k| a[i][k] * b[k][j]).sum();
+            }
+        }
+        o
+    };
+    Homography(m(m(k, r), kinv)).normalized()
 }

@@ -1,0 +1,192 @@
+//! Composite views in front of tttLRM: a folder's frames, in name order, through
+//! IncVGGT's registration and composition, and the composites as model inputs.
+//!
+//! A composite is the reference camera with the canvas as its image. tttLRM takes
+//! views of one size, so a composite wider than the model's aspect enters as
+//! several tiles of the model resolution side by side (each an exact pinhole crop
+//! of the canvas): the token count still follows the canvas area.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use image::{imageops, Rgb32FImage};
+use ttt_composite::{tokens, Composite, CompositeOptions, Compositor, PairRecord, WindowRecord};
+use ttt_datasets::prepare::{PreparedScene, PreparedView};
+use ttt_datasets::{image_file, Dataset, DatasetError};
+use ttt_scene::{Camera, Intrinsics, Resolution};
+
+/// One frame of the stream: its file and, for a posed folder, its camera.
+#[derive(Clone, Debug)]
+pub struct StreamFrame {
+    pub path: PathBuf,
+    pub camera: Option<Camera>,
+    /// Index of the frame in its dataset (stream order otherwise).
+    pub index: usize,
+}
+
+/// The composites of a stream with everything the report needs.
+#[derive(Clone, Debug)]
+pub struct CompositeRun {
+    pub frames: Vec<StreamFrame>,
+    pub composites: Vec<Composite>,
+    /// The composites' cameras (posed input only), at the working size.
+    pub cameras: Option<Vec<Camera>>,
+    pub pairs: Vec<PairRecord>,
+    pub windows: Vec<WindowRecord>,
+    /// The size the first frame was registered and composed at.
+    pub working_size: (u32, u32),
+    /// Every frame's size as registered (frames may differ by a pixel or more).
+    pub frame_sizes: Vec<(u32, u32)>,
+    /// Seconds spent on features, matching and homographies, and on composition.
+    pub register_s: f64,
+    pub compose_s: f64,
+}
+
+impl CompositeRun {
+    /// Tokens of the raw frames and of the composites, in patches of `patch` at the working size.
+    pub fn tokens(&self, patch: u32) -> (usize, usize) {
+        let raw = self.frame_sizes.iter().map(|&s| tokens(s, patch)).sum();
+        let fused = self.composites.iter().map(|c| tokens(c.image.size(), patch)).sum();
+        (raw, fused)
+    }
+}
+
+/// Why the frames could not be composed.
+#[derive(Debug, thiserror::Error)]
+pub enum CompositeError {
+    #[error(transparent)]
+    Image(#[from] DatasetError),
+    #[error("no frames to compose")]
+    Empty,
+}
+
+/// A camera for an image resized from its calibration size to `size` (per-axis scale).
+fn camera_at(cam: &Camera, size: (u32, u32)) -> Camera {
+    cam.resized(size.0, size.1)
+}
+
+/// Loads a frame (undistorted where its dataset says so) at most `max_side` pixels on its longer side.
+fn load_frame(path: &Path, max_side: Option<u32>) -> Result<Rgb32FImage, DatasetError> {
+    let img = image_file::load_rgb(path)?;
+    let (w, h) = img.dimensions();
+    match max_side {
+        Some(m) if w.max(h) > m => {
+            let s = m as f64 / w.max(h) as f64;
+            let size = (((w as f64 * s).round() as u32).max(1), ((h as f64 * s).round() as u32).max(1));
+            Ok(imageops::resize(&img, size.0, size.1, imageops::FilterType::Triangle))
+        }
+        _ => Ok(img),
+    }
+}
+
+/// Runs the compositor over `frames` in order; `progress(done, total)` after each frame.
+pub fn compose_frames(
+    frames: &[StreamFrame],
+    dataset: Option<&Dataset>,
+    opts: &CompositeOptions,
+    max_side: Option<u32>,
+    progress: &dyn Fn(usize, usize),
+) -> Result<CompositeRun, CompositeError> {
+    if frames.is_empty() {
+        return Err(CompositeError::Empty);
+    }
+    let mut compositor = Compositor::new(*opts);
+    let mut composites = Vec::new();
+    let mut frame_sizes = Vec::with_capacity(frames.len());
+    let start = Instant::now();
+    for (n, f) in frames.iter().enumerate() {
+        let mut img = load_frame(&f.path, max_side)?;
+        if let Some(d) = dataset.and_then(|d| d.frames.get(f.index)).and_then(|df| df.distortion.as_ref()) {
+            let cam = dataset.map(|ds| camera_at(&ds.frames[f.index].camera, img.dimensions()));
+            if let Some(cam) = cam {
+                img = ttt_datasets::distortion::undistort_image(&img, &cam.intrinsics, d);
+            }
+        }
+        frame_sizes.push(img.dimensions());
+        composites.extend(compositor.push(img));
+        progress(n + 1, frames.len());
+    }
+    composites.extend(compositor.finish());
+    let total_s = start.elapsed().as_secs_f64();
+    let working_size = frame_sizes[0];
+    let cameras: Option<Vec<Camera>> = composites
+        .iter()
+        .map(|c| frames[c.reference()].camera.map(|cam| c.camera(&camera_at(&cam, frame_sizes[c.reference()]))))
+        .collect();
+    let compose_s = compositor.compose_seconds();
+    Ok(CompositeRun {
+        frames: frames.to_vec(),
+        composites,
+        cameras,
+        pairs: compositor.pairs().to_vec(),
+        windows: compositor.windows().to_vec(),
+        working_size,
+        frame_sizes,
+        register_s: (total_s - compose_s).max(0.0),
+        compose_s,
+    })
+}
+
+/// The dataset's frames in file-name order (a video's frame order).
+pub fn stream_order(dataset: &Dataset, indices: &[usize]) -> Vec<StreamFrame> {
+    let mut frames: Vec<StreamFrame> = indices
+        .iter()
+        .map(|&i| StreamFrame {
+            path: dataset.frames[i].image_path.clone(),
+            camera: Some(dataset.frames[i].camera),
+            index: i,
+        })
+        .collect();
+    frames.sort_by(|a, b| a.path.file_name().cmp(&b.path.file_name()));
+    frames
+}
+
+/// Tiles of the model resolution covering a composite: scaled to the model height, then
+/// `ceil(width / model width)` evenly spaced crops (overlapping where the width is not a multiple).
+pub fn tiles(image: &Rgb32FImage, camera: &Camera, target: Resolution) -> Vec<(Rgb32FImage, Camera)> {
+    let (w, h) = image.dimensions();
+    let s = target.height as f64 / h as f64;
+    let scaled_w = ((w as f64 * s).round() as u32).max(target.width);
+    let scaled = imageops::resize(image, scaled_w, target.height, imageops::FilterType::Lanczos3);
+    let cam = camera.resized(scaled_w, target.height);
+    let n = scaled_w.div_ceil(target.width);
+    (0..n)
+        .map(|t| {
+            let left = if n == 1 { (scaled_w - target.width) / 2 } else { t * (scaled_w - target.width) / (n - 1) };
+            let mut rgb = imageops::crop_imm(&scaled, left, 0, target.width, target.height).to_image();
+            for v in rgb.iter_mut() {
+                *v = v.clamp(0.0, 1.0);
+            }
+            let k = cam.intrinsics;
+            let intrinsics = Intrinsics { cx: k.cx - left as f32, ..k };
+            (rgb, Camera::new(target.width, target.height, intrinsics, cam.w2c))
+        })
+        .collect()
+}
+
+/// Replaces a prepared scene's inputs by tiles of composites of those inputs (held-out views
+/// stay raw frames, so scores compare with a reconstruction from every frame). Every tile is
+/// also a virtual view. Returns the run for the report.
+pub fn composite_inputs(
+    prepared: &mut PreparedScene,
+    dataset: &Dataset,
+    opts: &CompositeOptions,
+    max_side: Option<u32>,
+    progress: &dyn Fn(usize, usize),
+) -> Result<CompositeRun, CompositeError> {
+    let target = Resolution::new(prepared.inputs[0].rgb.width(), prepared.inputs[0].rgb.height());
+    let indices: Vec<usize> = prepared.inputs.iter().map(|v| v.frame).collect();
+    let frames = stream_order(dataset, &indices);
+    let run = compose_frames(&frames, Some(dataset), opts, max_side, progress)?;
+    let cameras = run.cameras.clone().unwrap_or_default();
+    let mut inputs = Vec::new();
+    for (c, cam) in run.composites.iter().zip(&cameras) {
+        let reference = &run.frames[c.reference()];
+        for (rgb, camera) in tiles(&c.image.image, cam, target) {
+            inputs.push(PreparedView { frame: reference.index, image_path: reference.path.clone(), camera, rgb });
+        }
+    }
+    prepared.virtual_of = (0..inputs.len()).collect();
+    prepared.inputs = inputs;
+    Ok(run)
+}
