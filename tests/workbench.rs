@@ -285,3 +285,71 @@ fn a_folder_without_a_dataset_shows_the_error() {
     assert!(h.state().scene().is_none() && !h.state().workbench().status().open);
     h.snapshot_options("workbench_open_error", &options());
 }
+
+/// A camera turning in place over a textured plane, 1.5 degrees a frame: 24 frames of
+/// 192x128 with their cameras (every 8th held out: 21 inputs), written under `target/`
+/// (a relative path, so the status line and the snapshot do not depend on the checkout).
+fn turning_camera_scene() -> PathBuf {
+    use ttt_composite::synthetic::{rotation_homography, textured, warped};
+    let dir = PathBuf::from("../target/test-scenes/turning-camera");
+    std::fs::create_dir_all(dir.join("images")).unwrap();
+    let (w, h, f) = (192u32, 128u32, 180.0f64);
+    let base = textured(900, 260, 21);
+    let mut frames = Vec::new();
+    for i in 0..24 {
+        let yaw = (1.5 * i as f64).to_radians();
+        let to_base = ttt_composite::Homography::translation(60.0, 66.0).compose(&rotation_homography(f, w, h, yaw));
+        let img = warped(&base, &to_base, w, h);
+        let rgb = image::RgbImage::from_fn(w, h, |x, y| {
+            image::Rgb(img.get_pixel(x, y).0.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
+        });
+        let name = format!("images/frame_{i:04}.png");
+        rgb.save(dir.join(&name)).unwrap();
+        // The turned camera's c2w is the rotation the homography applies to its rays.
+        let w2c = glam::Mat4::from_rotation_y(yaw as f32).transpose();
+        let rows = w2c.transpose().to_cols_array_2d();
+        frames.push(serde_json::json!({
+            "file_path": name, "w": w, "h": h, "fx": f, "fy": f, "cx": w as f64 / 2.0, "cy": h as f64 / 2.0, "w2c": rows,
+        }));
+    }
+    std::fs::write(dir.join("opencv_cameras.json"), serde_json::json!({ "frames": frames }).to_string()).unwrap();
+    dir
+}
+
+/// Clicks the Inputs panel's "Composite views" checkbox (the heading has the same words).
+fn toggle_composites(h: &mut Harness<'static, StudioApp>) {
+    h.get_by_role_and_label(egui::accesskit::Role::CheckBox, "Composite views").click();
+    h.step();
+}
+
+/// The Inputs toggle streams composites of a turning camera's frames: far fewer views, the
+/// tokens plot shows both lines, the panel shows every composite with its seams, and
+/// unticking goes back to the frames with the composite run as the overlay.
+#[test]
+fn composite_views_stream_fewer_tokens_and_toggle_back() {
+    let scene = turning_camera_scene();
+    let mut h = harness_sized(StudioOptions { open: Some(scene), hide_frame_time: true, ..Default::default() }, SIZE);
+    wait_for_load(&mut h);
+    assert_eq!(h.state().workbench().status().total_views, 21);
+    toggle_composites(&mut h);
+    wait_until(&mut h, 120, "composing", |app| app.workbench().composite_summary().is_some());
+    let summary = h.state().workbench().composite_summary().unwrap().clone();
+    assert_eq!(summary.frames_in, 21);
+    assert_eq!(summary.unregistered, 0, "a turning camera registers frame to frame");
+    assert!(summary.views_out * 3 <= summary.views_in, "{} -> {} views", summary.views_in, summary.views_out);
+    assert_eq!(h.state().workbench().status().total_views, summary.views_out);
+    click(&mut h, "Play");
+    wait_idle(&mut h);
+    let run = h.state().workbench().series().clone();
+    let last = run.points.last().copied().unwrap();
+    assert_eq!(last.views, summary.views_out);
+    assert_eq!(last.frame_tokens, 21 * last.tokens / summary.views_out);
+    assert!(last.psnr.is_some(), "held-out raw frames are scored");
+    h.snapshot_options("workbench_composite_views", &options());
+
+    toggle_composites(&mut h);
+    wait_until(&mut h, 60, "the raw frames", |app| {
+        app.workbench().composite_summary().is_none() && app.workbench().status().total_views == 21
+    });
+    assert_eq!(h.state().workbench().overlay().map(|o| o.points.len()), Some(run.points.len()));
+}

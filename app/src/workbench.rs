@@ -16,7 +16,9 @@ use ttt_ui::comparison::CompareMode;
 use ttt_ui::stream_controls::{Decoder, StreamAction, StreamStatus};
 
 use ttt_process::models::ModelChoice;
-use ttt_process::{RefineRequest, RefineStart, StreamClient, StreamCommand, StreamMsg, StreamOutcome, StreamScene};
+use ttt_process::{
+    CompositeSummary, RefineRequest, RefineStart, StreamClient, StreamCommand, StreamMsg, StreamOutcome, StreamScene,
+};
 
 use crate::novel_view::NovelViewState;
 use crate::worker::WorkerMsg;
@@ -85,6 +87,10 @@ pub struct Workbench {
     last_input: Option<PathBuf>,
     /// An image set the app should reopen (the model changed).
     reopen: Option<PathBuf>,
+    /// Stream composite views instead of the frames (the Inputs toggle).
+    pub(crate) composite: bool,
+    /// What composing gave, with a texture per composite preview, while composites stream.
+    pub(crate) composites: Option<(Box<CompositeSummary>, Vec<egui::TextureHandle>)>,
 }
 
 impl Workbench {
@@ -117,6 +123,8 @@ impl Workbench {
             play_when_open: false,
             last_input: None,
             reopen: None,
+            composite: false,
+            composites: None,
         }
     }
 
@@ -143,6 +151,7 @@ impl Workbench {
         self.framed = false;
         self.selected = None;
         self.novel.clear();
+        self.composites = None;
     }
 
     /// The image set being streamed, if one is open.
@@ -176,6 +185,11 @@ impl Workbench {
         &self.series
     }
 
+    /// What composing the frames gave, while composite views stream.
+    pub fn composite_summary(&self) -> Option<&CompositeSummary> {
+        self.composites.as_ref().map(|(s, _)| s.as_ref())
+    }
+
     /// The overlaid previous run, if any.
     pub fn overlay(&self) -> Option<&RunSeries> {
         self.overlay.as_ref()
@@ -188,6 +202,7 @@ impl Workbench {
             StreamAction::Pause => self.playing = false,
             StreamAction::Step => self.step(),
             StreamAction::Reset | StreamAction::Restart => self.restart(),
+            StreamAction::Inputs => self.set_inputs(),
             StreamAction::Apply => self.send(StreamCommand::Apply(self.settings)),
         }
     }
@@ -203,6 +218,19 @@ impl Workbench {
 
     /// Starts the run over with the current settings; the old run becomes the overlay.
     pub fn restart(&mut self) {
+        self.restart_state();
+        self.client.restart(self.settings);
+    }
+
+    /// Starts the run over on the raw frames or on their composites (the Inputs toggle);
+    /// the old run becomes the overlay. Composing runs on the worker (a few seconds the first time).
+    pub fn set_inputs(&mut self) {
+        self.restart_state();
+        self.busy = true;
+        self.client.set_inputs(self.settings, self.composite);
+    }
+
+    fn restart_state(&mut self) {
         self.cancel.store(true, Ordering::Relaxed);
         self.cancel = Arc::new(AtomicBool::new(false));
         let old = std::mem::take(&mut self.series);
@@ -213,7 +241,6 @@ impl Workbench {
         self.busy = false;
         self.refining = None;
         self.novel.clear();
-        self.client.restart(self.settings);
     }
 
     /// Refines for `refine_steps` steps from the chosen start (the Gaussians on screen by default).
@@ -313,6 +340,12 @@ impl Workbench {
                 let input = scene.input.clone();
                 self.scene = Some(scene);
                 self.playing = std::mem::take(&mut self.play_when_open);
+                if self.composite {
+                    // The Inputs toggle carries over to a newly opened set.
+                    let playing = self.playing;
+                    self.set_inputs();
+                    self.playing = playing;
+                }
                 Some(WorkbenchEvent::Opened(input))
             }
             StreamMsg::Chunk { outcome, .. } => Some(self.fold_outcome(*outcome, ctx)),
@@ -326,6 +359,29 @@ impl Workbench {
             }
             StreamMsg::NovelView { camera, image, .. } => {
                 self.novel.receive(ctx, camera, &image);
+                None
+            }
+            StreamMsg::InputsChanged { scene, composites, .. } => {
+                self.busy = false;
+                self.selected = None;
+                self.textures = Some(Textures { thumbs: thumbnails(ctx, &scene), renders: Vec::new() });
+                self.scene = Some(scene);
+                self.composites = composites.map(|c| {
+                    let textures = c
+                        .cards
+                        .iter()
+                        .enumerate()
+                        .map(|(i, card)| {
+                            let (w, h) = card.preview.dimensions();
+                            ctx.load_texture(
+                                format!("composite-{i}"),
+                                color_image(w, h, card.preview.pixels().map(|p| p.0)),
+                                egui::TextureOptions::LINEAR,
+                            )
+                        })
+                        .collect();
+                    (c, textures)
+                });
                 None
             }
             StreamMsg::Failed { error, .. } => {

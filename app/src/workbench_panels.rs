@@ -4,6 +4,7 @@
 
 use ttt_ui::chunk_plots::ChunkPlots;
 use ttt_ui::comparison::Comparison;
+use ttt_ui::composite_panel::{CompositePanel, CompositePreview};
 use ttt_ui::frusta::Frustum;
 use ttt_ui::stream_controls::StreamControls;
 use ttt_ui::view_strip::{role_color, Thumb, ViewRole, ViewStrip, VIRTUAL_COLOR};
@@ -28,6 +29,7 @@ impl Workbench {
             chunks_per_second: &mut self.chunks_per_second,
             status,
             novel_view_available: self.scene.as_ref().is_some_and(|s| s.has_novel_view),
+            composite: &mut self.composite,
         }
         .ui(ui);
         if let Some(a) = action {
@@ -154,9 +156,53 @@ impl Workbench {
                 self.overlay = None;
             }
         });
+        // Above the plots: the toggle's result is what the user looks for first.
+        self.composites_ui(ui);
         ChunkPlots { current: &self.series, overlay: self.overlay.as_ref(), hide_timings }.ui(ui);
         ui.separator();
         self.compare_ui(ui);
+    }
+
+    fn composites_ui(&self, ui: &mut egui::Ui) {
+        if self.composite && self.composites.is_none() && self.status().busy {
+            ui.horizontal(|ui| {
+                ui.spinner();
+                ui.label("Registering and composing the frames...");
+            });
+        }
+        let Some((summary, textures)) = &self.composites else { return };
+        ui.label(egui::RichText::new("Composite views").strong());
+        let previews: Vec<CompositePreview> = summary
+            .cards
+            .iter()
+            .zip(textures)
+            .map(|(c, texture)| CompositePreview {
+                texture,
+                caption: format!("{} frames, span {:.2}, {} tiles", c.frames.len(), c.span, c.tiles),
+                details: format!(
+                    "{} ({}x{} px at registration size); seams in red, voids in magenta",
+                    match c.frames.as_slice() {
+                        [one] => one.clone(),
+                        [first, .., last] => format!("{first} .. {last}"),
+                        [] => String::new(),
+                    },
+                    c.size.0,
+                    c.size.1
+                ),
+            })
+            .collect();
+        let text = format!(
+            "{} frames -> {} composites -> {} views (from {}): {:.2}x fewer tokens; {} of {} frame pairs not registered (each starts a new composite)",
+            summary.frames_in,
+            summary.cards.len(),
+            summary.views_out,
+            summary.views_in,
+            summary.views_in as f64 / summary.views_out.max(1) as f64,
+            summary.unregistered,
+            summary.pairs,
+        );
+        CompositePanel { summary: text, previews: &previews }.ui(ui);
+        ui.separator();
     }
 
     fn compare_ui(&mut self, ui: &mut egui::Ui) {

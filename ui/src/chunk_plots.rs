@@ -56,13 +56,18 @@ pub struct ChunkPlots<'a> {
 
 type Metric = (&'static str, fn(&ChunkStats) -> Option<f64>);
 
-const METRICS: [Metric; 5] = [
+const METRICS: [Metric; 6] = [
     ("held-out PSNR (dB): Gaussians (blue), novel view (violet)", |c| c.psnr),
     ("held-out SSIM", |c| c.ssim),
     ("Gaussians", |c| Some(c.gaussians as f64)),
     ("chunk latency (ms)", |c| Some(1e3 * c.latency_s)),
     ("fast-weight state (KiB)", |c| Some(c.state_bytes as f64 / 1024.0)),
+    ("image tokens into the model; grey: what the raw frames would take", |c| Some(c.tokens as f64)),
 ];
+
+/// Index of the tokens plot in `METRICS` (it adds the raw frames' line).
+const TOKENS_PLOT: usize = 5;
+const RAW_FRAMES: egui::Color32 = egui::Color32::from_rgb(150, 150, 150);
 
 const CURRENT: egui::Color32 = egui::Color32::from_rgb(90, 170, 255);
 const NOVEL: egui::Color32 = egui::Color32::from_rgb(190, 110, 255);
@@ -79,7 +84,7 @@ fn novel_metric(i: usize, c: &ChunkStats) -> Option<f64> {
 const OVERLAY: egui::Color32 = egui::Color32::from_rgb(255, 160, 60);
 
 impl ChunkPlots<'_> {
-    /// Draws the table and the five plots.
+    /// Draws the table and the six plots.
     pub fn ui(self, ui: &mut egui::Ui) {
         self.table(ui);
         ui.add_space(4.0);
@@ -120,6 +125,11 @@ impl ChunkPlots<'_> {
                 if !novel.is_empty() {
                     p.line(Line::new("novel view", PlotPoints::from(novel.clone())).color(NOVEL).width(1.5));
                     p.points(Points::new("novel view chunks", PlotPoints::from(novel)).color(NOVEL).radius(2.5));
+                }
+                let raw: Vec<[f64; 2]> =
+                    self.current.points.iter().map(|c| [c.views as f64, c.frame_tokens as f64]).collect();
+                if i == TOKENS_PLOT && self.current.points.iter().any(|c| c.frame_tokens != c.tokens) {
+                    p.line(Line::new("raw frames", PlotPoints::from(raw)).color(RAW_FRAMES).width(1.5));
                 }
                 let cur = series(self.current);
                 p.line(Line::new(self.current.label.clone(), PlotPoints::from(cur.clone())).color(CURRENT).width(2.0));
@@ -238,6 +248,8 @@ mod tests {
             ssim: None,
             novel_psnr: None,
             novel_ssim: None,
+            tokens: 0,
+            frame_tokens: 0,
         }
     }
 

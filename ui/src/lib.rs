@@ -6,6 +6,7 @@
 
 pub mod chunk_plots;
 pub mod comparison;
+pub mod composite_panel;
 pub mod frusta;
 pub mod help;
 pub mod orbit;

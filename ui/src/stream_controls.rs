@@ -27,6 +27,8 @@ pub enum StreamAction {
     Apply,
     /// The schedule changed: the run restarts.
     Restart,
+    /// Raw frames or composite views: the run restarts on the other inputs.
+    Inputs,
 }
 
 /// Where the run stands, to enable the buttons.
@@ -59,6 +61,8 @@ pub struct StreamControls<'a> {
     pub status: StreamStatus,
     /// The model has the novel-view head.
     pub novel_view_available: bool,
+    /// Stream composite views (IncVGGT's registration and composition) instead of the frames.
+    pub composite: &'a mut bool,
 }
 
 impl StreamControls<'_> {
@@ -122,6 +126,15 @@ impl StreamControls<'_> {
             *self.decoder = Decoder::Gaussian;
         }
 
+        ui.label(egui::RichText::new("Inputs").strong());
+        let composite_before = *self.composite;
+        ui.add_enabled_ui(s.open && !s.busy, |ui| {
+            ui.checkbox(self.composite, "Composite views").on_hover_text(format!(
+                "Register overlapping frames by homographies and fuse windows of up to 10 into one view, so the model takes fewer tokens (IncVGGT's input side). {}",
+                crate::composite_panel::APPROXIMATION_NOTE
+            ));
+        });
+
         ui.label(egui::RichText::new("Schedule").strong());
         let before = *self.settings;
         ui.horizontal(|ui| {
@@ -156,7 +169,9 @@ impl StreamControls<'_> {
         });
         self.settings.selective = selective.then_some(*self.lambda);
 
-        if self.settings.streaming != before.streaming {
+        if *self.composite != composite_before {
+            action = Some(StreamAction::Inputs);
+        } else if self.settings.streaming != before.streaming {
             action = action.or(Some(StreamAction::Restart));
         } else if *self.settings != before {
             action = action.or(Some(StreamAction::Apply));

@@ -357,16 +357,35 @@ impl CompositeImage {
 
     /// The image with seams (where the owning frame changes) drawn in red and voids in magenta.
     pub fn seam_overlay(&self) -> Rgb32FImage {
+        self.seam_overlay_thick(1)
+    }
+
+    /// `seam_overlay` with seams `thickness` pixels wide (so they survive a downscaled preview).
+    pub fn seam_overlay_thick(&self, thickness: u32) -> Rgb32FImage {
         let (w, h) = self.size();
+        let r = thickness.saturating_sub(1) as i64 / 2;
+        let owner = |x: i64, y: i64| self.owner[(y as u32 * w + x as u32) as usize];
+        let mut seam = vec![false; (w * h) as usize];
+        for y in 0..h as i64 {
+            for x in 0..w as i64 {
+                let o = owner(x, y);
+                let right = x + 1 < w as i64 && owner(x + 1, y) != o;
+                let down = y + 1 < h as i64 && owner(x, y + 1) != o;
+                if (right || down) && o != u16::MAX {
+                    for yy in (y - r).max(0)..=(y + r + (thickness as i64 + 1) % 2).min(h as i64 - 1) {
+                        for xx in (x - r).max(0)..=(x + r + (thickness as i64 + 1) % 2).min(w as i64 - 1) {
+                            seam[(yy as u32 * w + xx as u32) as usize] = true;
+                        }
+                    }
+                }
+            }
+        }
         let mut out = self.image.clone();
         for y in 0..h {
             for x in 0..w {
-                let o = self.owner[(y * w + x) as usize];
-                let right = x + 1 < w && self.owner[(y * w + x + 1) as usize] != o;
-                let down = y + 1 < h && self.owner[((y + 1) * w + x) as usize] != o;
                 if self.coverage.get_pixel(x, y)[0] == coverage::VOID {
                     out.put_pixel(x, y, Rgb([1.0, 0.0, 1.0]));
-                } else if (right || down) && o != u16::MAX {
+                } else if seam[(y * w + x) as usize] {
                     out.put_pixel(x, y, Rgb([1.0, 0.0, 0.0]));
                 }
             }

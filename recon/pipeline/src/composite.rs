@@ -164,29 +164,52 @@ pub fn tiles(image: &Rgb32FImage, camera: &Camera, target: Resolution) -> Vec<(R
         .collect()
 }
 
+/// What `composite_inputs` did: the run, and how the new inputs map to it.
+#[derive(Clone, Debug)]
+pub struct CompositeInputs {
+    pub run: CompositeRun,
+    /// For every new input view (a tile), its composite's index.
+    pub composite_of: Vec<usize>,
+    /// Tiles of each composite.
+    pub tiles: Vec<usize>,
+}
+
+impl CompositeInputs {
+    /// Raw frames each new input view stands for: its composite's frames shared among its tiles.
+    pub fn frames_per_view(&self) -> Vec<f64> {
+        self.composite_of
+            .iter()
+            .map(|&c| self.run.composites[c].frames.len() as f64 / self.tiles[c].max(1) as f64)
+            .collect()
+    }
+}
+
 /// Replaces a prepared scene's inputs by tiles of composites of those inputs (held-out views
 /// stay raw frames, so scores compare with a reconstruction from every frame). Every tile is
-/// also a virtual view. Returns the run for the report.
+/// also a virtual view.
 pub fn composite_inputs(
     prepared: &mut PreparedScene,
     dataset: &Dataset,
     opts: &CompositeOptions,
     max_side: Option<u32>,
     progress: &dyn Fn(usize, usize),
-) -> Result<CompositeRun, CompositeError> {
+) -> Result<CompositeInputs, CompositeError> {
     let target = Resolution::new(prepared.inputs[0].rgb.width(), prepared.inputs[0].rgb.height());
     let indices: Vec<usize> = prepared.inputs.iter().map(|v| v.frame).collect();
     let frames = stream_order(dataset, &indices);
     let run = compose_frames(&frames, Some(dataset), opts, max_side, progress)?;
     let cameras = run.cameras.clone().unwrap_or_default();
-    let mut inputs = Vec::new();
-    for (c, cam) in run.composites.iter().zip(&cameras) {
+    let (mut inputs, mut composite_of, mut counts) = (Vec::new(), Vec::new(), Vec::new());
+    for (i, (c, cam)) in run.composites.iter().zip(&cameras).enumerate() {
         let reference = &run.frames[c.reference()];
-        for (rgb, camera) in tiles(&c.image.image, cam, target) {
+        let t = tiles(&c.image.image, cam, target);
+        counts.push(t.len());
+        for (rgb, camera) in t {
             inputs.push(PreparedView { frame: reference.index, image_path: reference.path.clone(), camera, rgb });
+            composite_of.push(i);
         }
     }
     prepared.virtual_of = (0..inputs.len()).collect();
     prepared.inputs = inputs;
-    Ok(run)
+    Ok(CompositeInputs { run, composite_of, tiles: counts })
 }

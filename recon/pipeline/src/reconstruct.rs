@@ -105,11 +105,15 @@ pub fn reconstruct(
     let start = Instant::now();
     let mut prepared = prepare(dataset, &opts.prepare, &|done, total| progress(Progress::Loading { done, total }))?;
     if let Some((composite, max_side)) = &opts.composite {
-        let run = composite_inputs(&mut prepared, dataset, composite, *max_side, &|done, total| {
+        let c = composite_inputs(&mut prepared, dataset, composite, *max_side, &|done, total| {
             progress(Progress::Loading { done, total })
         })?;
-        let (tokens_in, tokens_out) = run.tokens(model.config.patch as u32);
-        tracing::info!(frames = run.frames.len(), composites = run.composites.len(), tokens_in, tokens_out, "composed");
+        tracing::info!(
+            frames = c.run.frames.len(),
+            composites = c.run.composites.len(),
+            tiles = prepared.inputs.len(),
+            "composed"
+        );
     }
     let prepared = Arc::new(prepared);
     let prepare_s = start.elapsed().as_secs_f64();

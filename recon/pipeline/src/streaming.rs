@@ -63,6 +63,11 @@ pub struct ChunkStats {
     /// The same for the novel-view decoder, when the model has it.
     pub novel_psnr: Option<f64>,
     pub novel_ssim: Option<f64>,
+    /// Image tokens through the model so far (views x patches per view).
+    pub tokens: usize,
+    /// What the frames those views stand for would have cost as raw frames (equal to
+    /// `tokens` unless the inputs are composites).
+    pub frame_tokens: usize,
 }
 
 /// One chunk's result.
@@ -83,6 +88,8 @@ pub struct StreamRun {
     prune: Option<u64>,
     next: usize,
     chunks: usize,
+    /// Raw frames each input view stands for (composite tiles: a share of their composite's).
+    frames_per_view: Option<Arc<Vec<f64>>>,
 }
 
 impl StreamRun {
@@ -99,7 +106,7 @@ impl StreamRun {
         let (w, h) = first.rgb.dimensions();
         let mut session = StreamSession::new(model.clone(), h as usize, w as usize, settings.policy, mode)?;
         session.set_selective(elastic(&model, settings.selective))?;
-        Ok(Self { model, prepared, session, settings, prune, next: 0, chunks: 0 })
+        Ok(Self { model, prepared, session, settings, prune, next: 0, chunks: 0, frames_per_view: None })
     }
 
     /// Applies new settings from the next chunk on. Changing `streaming` needs a new run.
@@ -114,6 +121,18 @@ impl StreamRun {
         self.session.set_selective(elastic(&self.model, settings.selective))?;
         self.settings = settings;
         Ok(())
+    }
+
+    /// Says how many raw frames each input view stands for (composite inputs), for `frame_tokens`.
+    pub fn set_frames_per_view(&mut self, frames: Option<Arc<Vec<f64>>>) {
+        self.frames_per_view = frames;
+    }
+
+    /// Patches per input view at the model's patch size.
+    fn tokens_per_view(&self) -> usize {
+        let p = self.model.config.patch.max(1) as u32;
+        let (w, h) = self.image_size();
+        (w.div_ceil(p) * h.div_ceil(p)) as usize
     }
 
     /// The settings the next chunk uses.
@@ -157,6 +176,13 @@ impl StreamRun {
             ssim: None,
             novel_psnr: None,
             novel_ssim: None,
+            tokens: self.next * self.tokens_per_view(),
+            frame_tokens: match &self.frames_per_view {
+                Some(f) => {
+                    (f[..self.next.min(f.len())].iter().sum::<f64>() * self.tokens_per_view() as f64).round() as usize
+                }
+                None => self.next * self.tokens_per_view(),
+            },
         }
     }
 

@@ -56,6 +56,13 @@ impl<M: From<StreamMsg> + Send + 'static> StreamClient<M> {
         self.run
     }
 
+    /// Starts a new run on the raw frames or on their composites; the worker answers `InputsChanged`.
+    pub fn set_inputs(&mut self, settings: StreamSettings, composite: bool) -> u64 {
+        self.run += 1;
+        self.send(StreamCommand::SetInputs { run: self.run, settings, composite });
+        self.run
+    }
+
     /// Sends a command to the current worker; false when there is none (or it has ended).
     pub fn send(&mut self, cmd: StreamCommand) -> bool {
         let sent = self.worker.as_ref().is_some_and(|w| w.send(cmd));

@@ -20,7 +20,13 @@ use ttt_raster::Image;
 use ttt_scene::{Camera, GaussianSet};
 use ttt_train::held_out::render_and_score;
 
+use crate::composite::{compose_scene, CompositeSummary};
 use crate::refine::{run_refine, RefineRequest, RefineSnapshot};
+use ttt_composite::CompositeOptions;
+
+/// Frames are registered and composed at most this many pixels on their longer side in the
+/// workbench (the model sees far fewer; this keeps the toggle a few seconds on large captures).
+const COMPOSE_MAX_SIDE: u32 = 640;
 
 use crate::models::ModelChoice;
 
@@ -37,10 +43,13 @@ pub enum StreamCommand {
     Refine(RefineRequest),
     /// Render this camera (original frame) with the novel-view head; answered by `NovelView`.
     NovelView { camera: Camera },
+    /// Start a new run on the raw frames or on their composites (built on first use);
+    /// answered by `InputsChanged`, later messages carry `run`.
+    SetInputs { run: u64, settings: StreamSettings, composite: bool },
 }
 
 /// The opened image set, for the thumbnail strip, frusta and comparisons.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub struct StreamScene {
     pub input: PathBuf,
     /// Inputs in streaming order, held-out views and virtual views (shared with the worker).
@@ -86,6 +95,9 @@ pub enum StreamMsg {
     NovelView { run: u64, camera: Camera, image: Image },
     /// A command failed; the stream stays open.
     Failed { run: u64, error: String },
+    /// A `SetInputs` was done: the run streams these inputs from the first view; `composites`
+    /// says what composing gave (`None` for the raw frames).
+    InputsChanged { run: u64, scene: Box<StreamScene>, composites: Option<Box<CompositeSummary>> },
 }
 
 impl StreamMsg {
@@ -99,7 +111,8 @@ impl StreamMsg {
             | StreamMsg::Chunk { run, .. }
             | StreamMsg::RefineProgress { run, .. }
             | StreamMsg::NovelView { run, .. }
-            | StreamMsg::Failed { run, .. } => *run,
+            | StreamMsg::Failed { run, .. }
+            | StreamMsg::InputsChanged { run, .. } => *run,
         }
     }
 
@@ -150,8 +163,8 @@ pub fn spawn_stream<M: From<StreamMsg> + Send + 'static>(
         let progress = |stage, fraction| send(StreamMsg::Progress { run, stage, fraction });
         match open(&input, &model, &progress, &cancel) {
             Ok((opened, scene)) => {
-                send(StreamMsg::Opened { run, scene: Box::new(scene) });
-                serve(opened, settings, run, &cmd_rx, &send);
+                send(StreamMsg::Opened { run, scene: Box::new(scene.clone()) });
+                serve(opened, scene, settings, run, &cmd_rx, &send);
             }
             Err(e) if cancel.load(Ordering::Relaxed) => tracing::info!("superseded while opening: {e:#}"),
             Err(e) => send(StreamMsg::OpenFailed { run, input, error: format!("{e:#}") }),
@@ -212,16 +225,26 @@ fn open(
 /// The command loop: runs until the client drops its sender.
 fn serve(
     opened: Opened,
+    template: StreamScene,
     settings: StreamSettings,
     mut run: u64,
     rx: &Receiver<StreamCommand>,
     send: &dyn Fn(StreamMsg),
 ) {
     let Opened { dataset, options, model, prepared } = opened;
+    let raw = prepared.clone();
+    let mut prepared = prepared;
+    // The composite inputs, built on first use: scene, frames per view, summary.
+    let mut composed: Option<(Arc<PreparedScene>, Arc<Vec<f64>>, CompositeSummary)> = None;
+    let mut frames_per_view: Option<Arc<Vec<f64>>> = None;
     let seed = options.seed;
     let mut refine_views = None;
-    let new_run = |settings| StreamRun::new(model.clone(), prepared.clone(), settings, StreamMode::Causal, Some(seed));
-    let mut stream = new_run(settings);
+    let new_run = |settings, prepared: &Arc<PreparedScene>, frames: &Option<Arc<Vec<f64>>>| {
+        let mut r = StreamRun::new(model.clone(), prepared.clone(), settings, StreamMode::Causal, Some(seed))?;
+        r.set_frames_per_view(frames.clone());
+        Ok::<_, ttt_pipeline::reconstruct::PipelineError>(r)
+    };
+    let mut stream = new_run(settings, &prepared, &frames_per_view);
     // The Gaussians on screen, in the normalised frame (refine starts from them).
     let mut current: Option<(GaussianSet, ChunkStats)> = None;
     let fail = |run, e: &dyn std::fmt::Display| send(StreamMsg::Failed { run, error: e.to_string() });
@@ -230,7 +253,7 @@ fn serve(
             StreamCommand::Restart { run: id, settings } => {
                 run = id;
                 current = None;
-                stream = new_run(settings);
+                stream = new_run(settings, &prepared, &frames_per_view);
                 match &stream {
                     Ok(_) => send(StreamMsg::Restarted { run }),
                     Err(e) => fail(run, e),
@@ -286,6 +309,39 @@ fn serve(
                     }
                     Err(e) => fail(run, &format!("refine failed: {e:#}")),
                 }
+            }
+            StreamCommand::SetInputs { run: id, settings, composite } => {
+                run = id;
+                current = None;
+                refine_views = None;
+                let summary = if composite {
+                    if composed.is_none() {
+                        match compose_scene(&raw, &dataset, &CompositeOptions::default(), Some(COMPOSE_MAX_SIDE)) {
+                            Ok(c) => {
+                                composed = Some((Arc::new(c.prepared), Arc::new(c.frames_per_view), c.summary));
+                            }
+                            Err(e) => {
+                                fail(run, &format!("composing the frames failed: {e}"));
+                                continue;
+                            }
+                        }
+                    }
+                    let (p, f, summary) = composed.as_ref().expect("just built");
+                    prepared = p.clone();
+                    frames_per_view = Some(f.clone());
+                    Some(Box::new(summary.clone()))
+                } else {
+                    prepared = raw.clone();
+                    frames_per_view = None;
+                    None
+                };
+                stream = new_run(settings, &prepared, &frames_per_view);
+                if let Err(e) = &stream {
+                    fail(run, e);
+                    continue;
+                }
+                let scene = StreamScene { prepared: prepared.clone(), ..template.clone() };
+                send(StreamMsg::InputsChanged { run, scene: Box::new(scene), composites: summary });
             }
             StreamCommand::NovelView { camera } => {
                 let Ok(s) = &stream else { continue };
