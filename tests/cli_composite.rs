@@ -105,3 +105,31 @@ fn composite_refuses_bad_options_and_folders() {
     assert_clean_failure(&o, &["no .png or .jpg images"]);
     assert!(!out.join("composite.json").exists());
 }
+
+/// StreamVGGT streams the composites instead of the frames: one camera per composite.
+#[test]
+fn geometry_streams_composites_of_a_pan() {
+    let dir = scratch("composite-geometry");
+    let (input, out) = (dir.join("frames"), dir.join("out"));
+    std::fs::create_dir_all(&input).unwrap();
+    write_pan(&input);
+    std::fs::remove_file(input.join("opencv_cameras.json")).unwrap();
+    let f = cli_support::fixture("streamvggt-parity");
+    let (weights, config) = (f.join("weights.safetensors"), f.join("config.json"));
+    let base = ["geometry", "--checkpoint", weights.to_str().unwrap(), "--config", config.to_str().unwrap()];
+    let io = ["--input", input.to_str().unwrap(), "--out", out.to_str().unwrap(), "--composite"];
+    let o = studio(&[&base[..], &io[..]].concat());
+    assert_clean_failure(&o, &["--streaming"]);
+    let o = studio(&[&base[..], &io[..], &["--streaming", "--memory", "topk", "--k", "2"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("composites/composite.json")).unwrap()).unwrap();
+    assert_eq!(report["composites_out"], 3);
+    let cams: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("opencv_cameras.json")).unwrap()).unwrap();
+    let frames = cams["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 3);
+    assert_eq!(frames[0]["file_path"], "composites/composite_0000.png");
+    assert_eq!(frames[0]["w"].as_u64().unwrap(), report["composites"][0]["width"].as_u64().unwrap());
+    assert!(out.join("depth/composite_0002.npy").is_file());
+}

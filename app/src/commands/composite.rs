@@ -70,7 +70,7 @@ impl CompositeFlags {
 }
 
 /// The folder's frames: a posed dataset's in name order, else its images.
-fn frames_of(input: &Path) -> Result<(Vec<StreamFrame>, Option<ttt_datasets::Dataset>)> {
+pub fn frames_of(input: &Path) -> Result<(Vec<StreamFrame>, Option<ttt_datasets::Dataset>)> {
     if detect_format(input).is_ok() {
         let dataset = open(input)?;
         let all: Vec<usize> = (0..dataset.frames.len()).collect();
@@ -175,34 +175,7 @@ impl CompositeArgs {
             pb.set_position(done as u64)
         })?;
         pb.finish_and_clear();
-        std::fs::create_dir_all(&self.out).with_context(|| format!("creating {}", self.out.display()))?;
-        if self.seams {
-            std::fs::create_dir_all(self.out.join("seams"))?;
-        }
-        let mut files = Vec::new();
-        for (i, c) in run.composites.iter().enumerate() {
-            let file = format!("composite_{i:04}.png");
-            let path = self.out.join(&file);
-            image_file::save_png(&to_rgb8(&c.image.image), &path)
-                .with_context(|| format!("writing {}", path.display()))?;
-            if self.seams {
-                let path = self.out.join("seams").join(&file);
-                image_file::save_png(&to_rgb8(&c.image.seam_overlay()), &path)
-                    .with_context(|| format!("writing {}", path.display()))?;
-            }
-            files.push(file);
-        }
-        if let Some(cameras) = &run.cameras {
-            let entries: Vec<(String, ttt_scene::Camera)> =
-                files.iter().cloned().zip(cameras.iter().copied()).collect();
-            let path = self.out.join("opencv_cameras.json");
-            write_cameras_json(&path, &entries).with_context(|| format!("writing {}", path.display()))?;
-        }
-        let report = report(&run, &files, &opts, self.patch, input_size);
-        let path = self.out.join("composite.json");
-        let text = serde_json::to_string_pretty(&report)?;
-        ttt_scene::atomic_write::write_atomic(&path, |w| std::io::Write::write_all(w, text.as_bytes()))
-            .with_context(|| format!("writing {}", path.display()))?;
+        write_composites(&run, &self.out, &opts, self.patch, self.seams, input_size)?;
         let (tin, tout) = run.tokens(self.patch);
         let failed = run.pairs.iter().filter(|p| p.result.is_err()).count();
         eprintln!(
@@ -219,4 +192,42 @@ impl CompositeArgs {
         eprintln!("wrote {}", self.out.display());
         Ok(())
     }
+}
+
+/// Writes the composites as PNGs (and their seams), their cameras (posed input) and `composite.json` into `out`.
+pub fn write_composites(
+    run: &CompositeRun,
+    out: &Path,
+    opts: &CompositeOptions,
+    patch: u32,
+    seams: bool,
+    input_size: (u32, u32),
+) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    if seams {
+        std::fs::create_dir_all(out.join("seams"))?;
+    }
+    let mut files = Vec::new();
+    for (i, c) in run.composites.iter().enumerate() {
+        let file = format!("composite_{i:04}.png");
+        let path = out.join(&file);
+        image_file::save_png(&to_rgb8(&c.image.image), &path).with_context(|| format!("writing {}", path.display()))?;
+        if seams {
+            let path = out.join("seams").join(&file);
+            image_file::save_png(&to_rgb8(&c.image.seam_overlay()), &path)
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
+        files.push(file);
+    }
+    if let Some(cameras) = &run.cameras {
+        let entries: Vec<(String, ttt_scene::Camera)> = files.iter().cloned().zip(cameras.iter().copied()).collect();
+        let path = out.join("opencv_cameras.json");
+        write_cameras_json(&path, &entries).with_context(|| format!("writing {}", path.display()))?;
+    }
+    let report = report(run, &files, opts, patch, input_size);
+    let path = out.join("composite.json");
+    let text = serde_json::to_string_pretty(&report)?;
+    ttt_scene::atomic_write::write_atomic(&path, |w| std::io::Write::write_all(w, text.as_bytes()))
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
 }

@@ -42,6 +42,12 @@ pub struct GeometryArgs {
     /// For --memory topk: one selection for every layer (relevance summed over layers) instead of one per layer.
     #[arg(long)]
     pub shared: bool,
+    /// With --input and --streaming: feed composite views of the frames (IncVGGT's input side; written
+    /// to OUT/composites with composite.json), each at the frames' scale, instead of the frames.
+    #[arg(long, requires = "input")]
+    pub composite: bool,
+    #[command(flatten)]
+    pub composite_flags: super::composite::CompositeFlags,
 }
 
 /// The streaming cache's policy.
@@ -125,8 +131,43 @@ impl GeometryArgs {
             bar.set_position(done as u64);
         };
         let budget = self.streaming.then_some(budget);
-        let summary = ttt_pipeline::poses::estimate_poses(model, dir, &self.out, budget, &mut progress)
-            .with_context(|| format!("estimating the poses of {}", dir.display()))?;
+        let (input, frame_width) = if self.composite {
+            if !self.streaming {
+                bail!("--composite feeds views of different sizes, one at a time: add --streaming");
+            }
+            let opts = self.composite_flags.options()?;
+            let (frames, dataset) = super::composite::frames_of(dir)?;
+            let input_size = ttt_datasets::image_file::oriented_dimensions(&frames[0].path)?;
+            let run = ttt_pipeline::composite::compose_frames(
+                &frames,
+                dataset.as_ref(),
+                &opts,
+                self.composite_flags.max_size,
+                &|_, _| {},
+            )?;
+            let folder = self.out.join("composites");
+            super::composite::write_composites(
+                &run,
+                &folder,
+                &opts,
+                model.config.patch_size as u32,
+                false,
+                input_size,
+            )?;
+            let (tin, tout) = run.tokens(model.config.patch_size as u32);
+            eprintln!(
+                "{} frames -> {} composites in {} (tokens {tin} -> {tout} at the frames' size)",
+                run.frames.len(),
+                run.composites.len(),
+                folder.display()
+            );
+            (folder, Some(run.working_size.0))
+        } else {
+            (dir.to_path_buf(), None)
+        };
+        let summary =
+            ttt_pipeline::poses::estimate_poses_at(model, &input, &self.out, budget, frame_width, &mut progress)
+                .with_context(|| format!("estimating the poses of {}", input.display()))?;
         bar.finish_and_clear();
         eprintln!(
             "wrote {} ({} frames at {}x{}, {} points in points.ply, {:.1} s)",

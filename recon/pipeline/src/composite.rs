@@ -213,3 +213,32 @@ pub fn composite_inputs(
     prepared.inputs = inputs;
     Ok(CompositeInputs { run, composite_of, tiles: counts })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::Mat4;
+
+    #[test]
+    fn tiles_cover_a_wide_composite_as_pinhole_crops() {
+        // 300x100 at the model's 96x64: scaled to 192x64, two tiles side by side.
+        let img = Rgb32FImage::from_fn(300, 100, |x, _| image::Rgb([x as f32 / 300.0, 0.5, 0.5]));
+        let cam = Camera::new(300, 100, Intrinsics { fx: 120.0, fy: 120.0, cx: 150.0, cy: 50.0 }, Mat4::IDENTITY);
+        let t = tiles(&img, &cam, Resolution::new(96, 64));
+        assert_eq!(t.len(), 2);
+        for (rgb, c) in &t {
+            assert_eq!(rgb.dimensions(), (96, 64));
+            assert_eq!((c.width, c.height), (96, 64));
+            assert!((c.intrinsics.fx - 120.0 * 0.64).abs() < 1e-3);
+        }
+        // The second tile starts 96 px into the scaled canvas: its principal point moves left by that.
+        assert!((t[0].1.intrinsics.cx - 150.0 * 0.64).abs() < 1e-3);
+        assert!((t[1].1.intrinsics.cx - (150.0 * 0.64 - 96.0)).abs() < 1e-3);
+        // The left tile shows the left of the canvas, the right tile its right.
+        assert!(t[0].0.get_pixel(5, 30)[0] < 0.1 && t[1].0.get_pixel(90, 30)[0] > 0.9);
+        // A composite no wider than the model's aspect is one centred tile.
+        let narrow = Rgb32FImage::new(150, 100);
+        let one = tiles(&narrow, &cam.resized(150, 100), Resolution::new(96, 64));
+        assert_eq!(one.len(), 1);
+    }
+}

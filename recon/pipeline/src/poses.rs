@@ -117,17 +117,37 @@ pub fn estimate_poses(
     budget: Option<CacheBudget>,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<PosesSummary, PosesError> {
+    estimate_poses_at(model, input, out, budget, None, progress)
+}
+
+/// `estimate_poses` with every image prepared at one scale: that which brings an image
+/// `frame_width` pixels wide to the model's width (so a composite wider than its frames
+/// keeps their resolution and costs tokens in proportion to its area). Images of different
+/// sizes then need the streaming mode (`budget`).
+pub fn estimate_poses_at(
+    model: &StreamVggt,
+    input: &Path,
+    out: &Path,
+    budget: Option<CacheBudget>,
+    frame_width: Option<u32>,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<PosesSummary, PosesError> {
     let start = std::time::Instant::now();
     let device = model.device().clone();
     let paths = list_images(input)?;
     let c = &model.config;
-    let frames: Vec<PreparedFrame> = paths
-        .iter()
-        .map(|p| prepare_frame(p, c.img_size as u32, c.patch_size as u32, &device))
-        .collect::<Result<_, _>>()?;
-    // Every frame must share the first's size (the official loader's "crop" mode gives that for one aspect ratio).
+    let (size, patch) = (c.img_size as u32, c.patch_size as u32);
+    let width_of = |p: &Path| -> Result<u32, PosesError> {
+        let Some(fw) = frame_width else { return Ok(size) };
+        let (w, _) = ttt_datasets::image_file::oriented_dimensions(p)?;
+        Ok(((w as f64 * size as f64 / fw.max(1) as f64 / patch as f64).round() as u32).max(1) * patch)
+    };
+    let frames: Vec<PreparedFrame> =
+        paths.iter().map(|p| prepare_frame(p, width_of(p)?, patch, &device)).collect::<Result<_, _>>()?;
+    // Every frame must share the first's size (the official loader's "crop" mode gives that for one
+    // aspect ratio) unless it streams: one frame at a time takes any size.
     let (_, h, w) = frames[0].image.dims3()?;
-    for f in &frames {
+    for f in frames.iter().filter(|_| budget.is_none()) {
         if f.image.dims3()? != (3, h, w) {
             return Err(PosesError::Image(ttt_datasets::DatasetError::Image {
                 path: f.path.clone(),
@@ -179,7 +199,8 @@ pub fn estimate_poses(
         write_npy(&out.join("depth").join(format!("{stem}.npy")), depth)?;
         write_npy(&out.join("depth").join(format!("{stem}_conf.npy")), conf)?;
         let rel = pathdiff(out, &f.path);
-        let camera = frame_camera(pose, f, (h, w));
+        let (_, fh, fw) = f.image.dims3()?;
+        let camera = frame_camera(pose, f, (fh, fw));
         let k = camera.intrinsics;
         let usable = [k.fx, k.fy, k.cx, k.cy].iter().all(|v| v.is_finite()) && k.fx > 0.0 && k.fy > 0.0;
         if !usable || !camera.w2c.is_finite() {
