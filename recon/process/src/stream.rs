@@ -340,7 +340,15 @@ fn serve(
                     fail(run, e);
                     continue;
                 }
-                let scene = StreamScene { prepared: prepared.clone(), ..template.clone() };
+                let mut scene = StreamScene { prepared: prepared.clone(), ..template.clone() };
+                if let Some(c) = &summary {
+                    scene.summary = format!(
+                        "{}; composite views: {} composites as {} views",
+                        scene.summary,
+                        c.cards.len(),
+                        c.views_out
+                    );
+                }
                 send(StreamMsg::InputsChanged { run, scene: Box::new(scene), composites: summary });
             }
             StreamCommand::NovelView { camera } => {
