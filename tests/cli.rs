@@ -333,6 +333,34 @@ fn geometry_estimates_cameras_for_an_unposed_folder() {
 }
 
 /// `stream-bench`: the records a plot needs; the full cache grows, top-k and the window stay flat.
+/// `reconstruct` on a folder without cameras estimates them with the geometry model first
+/// (the fixture's random weights: this checks the plumbing, not the cameras' quality).
+#[test]
+fn reconstruct_estimates_the_cameras_of_an_unposed_folder() {
+    let dir = scratch("reconstruct-unposed");
+    let images = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/scenes/procedural-objects/images");
+    let out = dir.join("scene.ply");
+    let o = studio(&["reconstruct", "--input", images.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert_clean_failure(&o, &["--geometry-checkpoint"]);
+    let f = fixture("streamvggt-parity");
+    let o = studio(&[
+        "reconstruct",
+        "--input",
+        images.to_str().unwrap(),
+        "--geometry-checkpoint",
+        f.join("weights.safetensors").to_str().unwrap(),
+        "--geometry-config",
+        f.join("config.json").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cams: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("scene.cameras/opencv_cameras.json")).unwrap()).unwrap();
+    assert_eq!(cams["frames"].as_array().unwrap().len(), 12);
+    assert!(!ttt_formats::scene_file::read_scene(&out).unwrap().is_empty());
+}
+
 #[test]
 fn stream_bench_records_every_frame() {
     let dir = scratch("stream-bench");
@@ -378,6 +406,43 @@ fn stream_bench_records_every_frame() {
         let gflop = |i: usize| r[i]["gflop"].as_f64().unwrap();
         assert!((gflop(9) - gflop(7)).abs() < 1e-9, "{memory}: the work per frame stays flat");
     }
+}
+
+/// tttLRM's stream under a budget: its state (fast weights, kept virtual views, Gaussians)
+/// stops growing once the budget is full; stream-plot draws the runs together.
+#[test]
+fn stream_bench_bounds_the_fast_weight_stream_and_plots_the_runs() {
+    let dir = scratch("stream-bench-fw");
+    let out = dir.join("fw.json");
+    let o = studio(&[
+        "stream-bench",
+        "--frames",
+        "12",
+        "--memory",
+        "fast-weights",
+        "--max-virtual",
+        "4",
+        "--json",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let doc: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let r = doc["frames"].as_array().unwrap();
+    assert_eq!(r.len(), 12);
+    let num = |i: usize, k: &str| r[i][k].as_f64().unwrap();
+    assert_eq!(num(11, "virtual_views"), 4.0);
+    assert!(num(2, "state_bytes") < num(3, "state_bytes"), "grows while the budget fills");
+    assert_eq!(num(11, "state_bytes"), num(5, "state_bytes"), "flat once it is full");
+    assert!(num(11, "gflop") > 0.0 && (num(11, "gflop") - num(6, "gflop")).abs() < 1e-9);
+    assert_eq!(num(0, "fast_weight_bytes"), num(11, "fast_weight_bytes"));
+    let png = dir.join("plot.png");
+    let o = studio(&["stream-plot", "--json", out.to_str().unwrap(), "--out", png.to_str().unwrap(), "--width", "900"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let img = image::open(&png).unwrap();
+    assert_eq!((img.width(), img.height()), (900, 360));
+    let o =
+        studio(&["stream-plot", "--json", dir.join("missing.json").to_str().unwrap(), "--out", png.to_str().unwrap()]);
+    assert_clean_failure(&o, &["missing.json"]);
 }
 
 #[test]

@@ -141,9 +141,17 @@ impl RefineArgs {
 /// Dataset and model options shared by `reconstruct` and `eval`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct ModelArgs {
-    /// Dataset folder (opencv_cameras.json, transforms.json or a COLMAP model).
+    /// Dataset folder (opencv_cameras.json, transforms.json or a COLMAP model), or a folder of
+    /// unposed images with --geometry-checkpoint.
     #[arg(long)]
     pub input: PathBuf,
+    /// For a folder without cameras: StreamVGGT (or VGGT) weights that estimate them first
+    /// (written to OUTPUT_STEM.cameras/ beside --out or --json, which the run then reads).
+    #[arg(long, requires = "geometry_config")]
+    pub geometry_checkpoint: Option<PathBuf>,
+    /// The geometry model's config.json.
+    #[arg(long)]
+    pub geometry_config: Option<PathBuf>,
     /// Model weights (.safetensors, or an official PyTorch .pt); default: the bundled tttlrm-small.
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,

@@ -10,7 +10,7 @@ use ttt_scene::Resolution;
 
 use super::args::ModelArgs;
 use super::reconstruct::{prepare_options, refine_settings, run_reconstruction};
-use super::support::{bar, mean, name_of, open, refine, score, write_json};
+use super::support::{bar, cameras_dir_for, mean, name_of, open_or_estimate, refine, score, write_json};
 
 /// Score a reconstruction (or an existing scene) on a dataset's held-out views.
 #[derive(clap::Args, Debug)]
@@ -36,7 +36,7 @@ impl EvalArgs {
         if args.no_holdout {
             bail!("eval scores the held-out views; --no-holdout leaves none");
         }
-        let dataset = open(&args.input)?;
+        let dataset = open_or_estimate(args, &cameras_dir_for(&self.json))?;
         let (scene, prepared, timings, resolution) = match &self.scene {
             Some(path) => {
                 let scene = read_scene(path)?;

@@ -16,6 +16,7 @@ pub mod reconstruct;
 pub mod refine;
 pub mod render;
 pub mod stream_bench;
+pub mod stream_plot;
 pub mod support;
 pub mod train;
 pub mod view;
@@ -51,6 +52,8 @@ pub enum Command {
     Geometry(geometry::GeometryArgs),
     /// Stream frames through StreamVGGT under a cache policy and record each step's cost as JSON.
     StreamBench(stream_bench::StreamBenchArgs),
+    /// Plot stream-bench records (latency, state size and GFLOP against frames) as one PNG.
+    StreamPlot(stream_plot::StreamPlotArgs),
     /// Register and fuse a folder of overlapping frames into composite views (IncVGGT's input side).
     Composite(composite::CompositeArgs),
     /// Write the procedural demo scene as a PLY.
@@ -76,6 +79,7 @@ impl Command {
             Command::DemoScene(a) => a.run(),
             Command::StreamBench(a) => a.run(),
             Command::Composite(a) => a.run(),
+            Command::StreamPlot(a) => a.run(),
         }
     }
 }

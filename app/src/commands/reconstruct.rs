@@ -13,7 +13,7 @@ use ttt_process::models::ModelChoice;
 use ttt_scene::Resolution;
 
 use super::args::ModelArgs;
-use super::support::{bar, open, refine, RefineSettings};
+use super::support::{bar, cameras_dir_for, open_or_estimate, refine, RefineSettings};
 
 /// Reconstruct a posed image folder with tttLRM and write the scene (.ply, .compressed.ply, .glb, .splat or .spz).
 #[derive(clap::Args, Debug)]
@@ -29,7 +29,7 @@ impl ReconstructArgs {
     /// Reconstructs and writes the scene.
     pub fn run(self) -> Result<()> {
         ttt_formats::scene_file::SceneFormat::from_path(&self.out)?;
-        let dataset = open(&self.model.input)?;
+        let dataset = open_or_estimate(&self.model, &cameras_dir_for(&self.out))?;
         let rec = run_reconstruction(&self.model, &dataset)?;
         ttt_formats::scene_file::write_scene(&self.out, &rec.scene)?;
         eprintln!("wrote {} ({} Gaussians, SH degree {})", self.out.display(), rec.scene.len(), rec.scene.sh_degree);

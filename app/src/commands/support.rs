@@ -42,6 +42,46 @@ pub fn open(input: &Path) -> Result<Dataset> {
     Ok(dataset)
 }
 
+/// The dataset of `args.input`; for a folder without cameras and a geometry checkpoint, the cameras
+/// are estimated first (StreamVGGT, streaming with IncVGGT's top-k cache) into `cameras_dir`.
+pub fn open_or_estimate(args: &super::args::ModelArgs, cameras_dir: &Path) -> Result<Dataset> {
+    if ttt_datasets::detect_format(&args.input).is_ok() {
+        return open(&args.input);
+    }
+    let (Some(weights), Some(config)) = (&args.geometry_checkpoint, &args.geometry_config) else {
+        // The dataset error names what was looked for; say how to go on without cameras.
+        let e = open(&args.input).err().map(|e| format!("{e:#}")).unwrap_or_default();
+        bail!("{e}\n(for images without cameras give --geometry-checkpoint W --geometry-config C to estimate them)");
+    };
+    let model = ttt_geometry::StreamVggt::load(weights, config, &candle_core::Device::Cpu)?;
+    let pb = bar(0, "poses");
+    let summary = ttt_pipeline::poses::estimate_poses(
+        &model,
+        &args.input,
+        cameras_dir,
+        Some(ttt_geometry::CacheBudget::incvggt(5)),
+        &mut |done, total| {
+            pb.set_length(total as u64);
+            pb.set_position(done as u64);
+        },
+    )
+    .with_context(|| format!("estimating the cameras of {}", args.input.display()))?;
+    pb.finish_and_clear();
+    eprintln!(
+        "estimated {} cameras into {} ({:.1} s)",
+        summary.frames,
+        summary.cameras_file.display(),
+        summary.seconds
+    );
+    open(cameras_dir)
+}
+
+/// `OUT_STEM.cameras` beside `out`: where estimated cameras go.
+pub fn cameras_dir_for(out: &Path) -> std::path::PathBuf {
+    let stem = out.file_stem().map_or_else(|| "scene".into(), |s| s.to_string_lossy().into_owned());
+    out.with_file_name(format!("{stem}.cameras"))
+}
+
 /// The file name of a view's image, for reports.
 pub fn name_of(v: &PreparedView) -> String {
     v.image_path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()

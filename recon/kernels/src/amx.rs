@@ -339,6 +339,9 @@ fn product(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, symmetric: bool) {
         gemm(dst, Mat::new(&ar, m, k), Mat::new(&br, k, n), None, 1.0, Threads::Auto);
         return;
     }
+    // The fallback above is counted by `gemm`; the tile path here (the whole product, even
+    // where `symmetric` mirrors half of it: the count is of the mathematical product).
+    crate::flops::count(m, n, k);
     let (mp, kp, np) = (pad32(m), pad32(k), pad32(n));
     let ap = pack_a(a, mp, kp);
     // With `symmetric` (only from `gemm_bf16_xxt`) b is a^T: its pairs are a's packed rows.

@@ -6,6 +6,7 @@
 //!   pass each and compiled per SIMD level ([`simd`] picks at run time).
 //! - [`act`]: element-wise activations (SiLU, exact-erf GELU, softplus, sigmoid) with a
 //!   vectorisable exp/erf, and the two fused element-wise chains of the LaCT layer.
+//! - [`flops`]: a count of the GEMMs' floating-point operations, for benchmarks.
 //! - [`amx`]: bf16 GEMM on the AMX tile units, with a runtime check and a portable fallback.
 //!
 //! The engine crates see only safe functions on slices; the unsafe code is here.
@@ -14,6 +15,7 @@
 pub mod simd;
 pub mod act;
 pub mod amx;
+pub mod flops;
 pub mod matmul;
 pub mod rows;
 

@@ -166,6 +166,7 @@ pub fn gemm(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, alpha: Option<f32>, beta: f
     if m == 0 || n == 0 {
         return;
     }
+    crate::flops::count(m, n, k);
     if k == 0 {
         let s = alpha.unwrap_or(0.0);
         for i in 0..m {

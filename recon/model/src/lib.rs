@@ -20,7 +20,7 @@ pub mod weights;
 pub use config::{ModelConfig, NsPrecision, Schedule};
 pub use gaussian_head::GaussianTensors;
 pub use rays::ViewCamera;
-pub use stream::{MergePolicy, StreamSession};
+pub use stream::{MergePolicy, StreamBudget, StreamSession};
 pub use tttlrm::{SceneViews, TttLrm, ViewOutputs};
 pub use weights::StateDict;
 

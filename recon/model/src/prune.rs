@@ -39,6 +39,28 @@ pub fn prune_by_opacity(set: &GaussianSet, keep: f32, random: f32, seed: u64) ->
     select(set, &chosen)
 }
 
+/// The `max` most opaque Gaussians of a decoded set (ties by index), in their original order.
+pub fn most_opaque(set: &crate::GaussianTensors, max: usize) -> candle_core::Result<crate::GaussianTensors> {
+    let n = set.len();
+    if n <= max {
+        return Ok(set.clone());
+    }
+    let opacity: Vec<f32> = set.opacity.flatten_all()?.to_vec1()?;
+    let mut order: Vec<u32> = (0..n as u32).collect();
+    order.sort_by(|&a, &b| opacity[b as usize].total_cmp(&opacity[a as usize]).then(a.cmp(&b)));
+    order.truncate(max);
+    order.sort_unstable();
+    let idx = candle_core::Tensor::from_vec(order, max, set.opacity.device())?;
+    let pick = |t: &candle_core::Tensor| t.index_select(&idx, 0);
+    Ok(crate::GaussianTensors {
+        xyz: pick(&set.xyz)?,
+        features: pick(&set.features)?,
+        scaling: pick(&set.scaling)?,
+        rotation: pick(&set.rotation)?,
+        opacity: pick(&set.opacity)?,
+    })
+}
+
 /// Drops Gaussians whose activated opacity is below `threshold`.
 pub fn filter_opacity(set: &GaussianSet, threshold: f32) -> GaussianSet {
     let keep: Vec<usize> = (0..set.len()).filter(|&i| sigmoid(set.opacity_logits[i]) >= threshold).collect();

@@ -53,6 +53,21 @@ pub struct ChunkReport {
     pub seconds: f64,
 }
 
+/// What a stream keeps besides its fast weights: bounded, a long stream's cost stays flat.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct StreamBudget {
+    /// Keep at most this many virtual views: k-means over their poses (centre and forward axis),
+    /// the view nearest each centroid, so the kept ones cover the cameras seen so far.
+    pub max_virtual_views: Option<usize>,
+    /// Keep at most this many Gaussians, the most opaque.
+    pub max_gaussians: Option<usize>,
+}
+
+impl StreamBudget {
+    /// Nothing bounded (the paper's stream: virtual views and Gaussians grow with every chunk).
+    pub const UNBOUNDED: StreamBudget = StreamBudget { max_virtual_views: None, max_gaussians: None };
+}
+
 /// A streaming reconstruction session over one model.
 pub struct StreamSession {
     model: Arc<TttLrm>,
@@ -63,11 +78,12 @@ pub struct StreamSession {
     states: Vec<LactState>,
     /// Replay: embedded input tokens per chunk.
     input_tokens: Vec<Tensor>,
-    /// Embedded virtual-view tokens per chunk, with their cameras.
-    virtual_tokens: Vec<(Tensor, Vec<ViewCamera>)>,
+    /// Embedded virtual-view tokens `[N, d]`, one entry per kept virtual view, with its camera.
+    virtual_tokens: Vec<(Tensor, ViewCamera)>,
     views_pushed: usize,
     chunks: usize,
     gaussians: Option<GaussianTensors>,
+    budget: StreamBudget,
 }
 
 impl StreamSession {
@@ -90,7 +106,28 @@ impl StreamSession {
             views_pushed: 0,
             chunks: 0,
             gaussians: None,
+            budget: StreamBudget::UNBOUNDED,
         })
+    }
+
+    /// Bounds the virtual views and Gaussians kept from the next chunk on.
+    pub fn set_budget(&mut self, budget: StreamBudget) {
+        self.budget = budget;
+    }
+
+    /// Virtual views kept.
+    pub fn virtual_views(&self) -> usize {
+        self.virtual_tokens.len()
+    }
+
+    /// Bytes of everything the stream keeps: fast weights (with any selective-update state),
+    /// the kept virtual-view tokens and the current Gaussians (f32 each).
+    pub fn memory_bytes(&self) -> usize {
+        let tokens: usize = self.virtual_tokens.iter().map(|(t, _)| 4 * t.elem_count()).sum();
+        let gaussians = self.gaussians.as_ref().map_or(0, |g| {
+            4 * [&g.xyz, &g.features, &g.scaling, &g.rotation, &g.opacity].iter().map(|t| t.elem_count()).sum::<usize>()
+        });
+        self.state_bytes() + self.token_cache_bytes() + tokens + gaussians
     }
 
     fn tokens_per_view(&self) -> usize {
@@ -168,6 +205,7 @@ impl StreamSession {
         }
         self.views_pushed += c;
         self.chunks += 1;
+        let mut new_views = None;
         if !virtual_views.is_empty() {
             let vcams: Vec<ViewCamera> = virtual_views.iter().map(|v| v.0).collect();
             let vidx: Vec<usize> = virtual_views.iter().map(|v| v.1).collect();
@@ -175,20 +213,25 @@ impl StreamSession {
                 candle_core::bail!("virtual view refers to image {bad} of a chunk of {c}");
             }
             let vt = m.embed(&m.posed(images, &vcams, &vidx)?, &mut None)?;
-            self.virtual_tokens.push((vt, vcams));
-        }
-        self.gaussians = match (self.policy, &self.gaussians) {
-            (MergePolicy::PredictMerge, Some(prev)) => {
-                match self.virtual_tokens.last().filter(|_| !virtual_views.is_empty()) {
-                    Some((vt, cams)) => Some(prev.concat(&self.decode_tokens(vt, cams)?)?),
-                    None => Some(prev.clone()),
-                }
+            let n = self.tokens_per_view();
+            for (i, cam) in vcams.iter().enumerate() {
+                self.virtual_tokens.push((vt.narrow(0, i * n, n)?, *cam));
             }
-            (MergePolicy::PredictMerge, None) => match self.virtual_tokens.last() {
-                Some((vt, cams)) => Some(self.decode_tokens(vt, cams)?),
-                None => None,
-            },
-            (MergePolicy::Regenerate, _) => self.decode_all()?,
+            new_views = Some((vt, vcams));
+            self.keep_covering_views();
+        }
+        let decoded = match (self.policy, &self.gaussians, &new_views) {
+            (MergePolicy::PredictMerge, Some(prev), Some((vt, cams))) => {
+                Some(prev.concat(&self.decode_tokens(vt, cams)?)?)
+            }
+            (MergePolicy::PredictMerge, Some(prev), None) => Some(prev.clone()),
+            (MergePolicy::PredictMerge, None, Some((vt, cams))) => Some(self.decode_tokens(vt, cams)?),
+            (MergePolicy::PredictMerge, None, None) => None,
+            (MergePolicy::Regenerate, _, _) => self.decode_all()?,
+        };
+        self.gaussians = match (decoded, self.budget.max_gaussians) {
+            (Some(g), Some(max)) if g.len() > max => Some(crate::prune::most_opaque(&g, max)?),
+            (g, _) => g,
         };
         Ok(ChunkReport {
             chunk: self.chunks,
@@ -206,8 +249,33 @@ impl StreamSession {
             return Ok(None);
         }
         let tokens: Vec<&Tensor> = self.virtual_tokens.iter().map(|v| &v.0).collect();
-        let cams: Vec<ViewCamera> = self.virtual_tokens.iter().flat_map(|v| v.1.iter().copied()).collect();
+        let cams: Vec<ViewCamera> = self.virtual_tokens.iter().map(|v| v.1).collect();
         Ok(Some(self.decode_tokens(&Tensor::cat(&tokens, 0)?, &cams)?))
+    }
+
+    /// Drops virtual views past the budget, keeping the k-means representatives of their poses.
+    fn keep_covering_views(&mut self) {
+        let Some(max) = self.budget.max_virtual_views else { return };
+        if self.virtual_tokens.len() <= max {
+            return;
+        }
+        let poses: Vec<(glam::DVec3, glam::DVec3)> = self
+            .virtual_tokens
+            .iter()
+            .map(|(_, c)| {
+                let r = &c.c2w;
+                let centre = glam::DVec3::new(r[0][3] as f64, r[1][3] as f64, r[2][3] as f64);
+                let forward = glam::DVec3::new(r[0][2] as f64, r[1][2] as f64, r[2][2] as f64);
+                (centre, forward)
+            })
+            .collect();
+        let keep =
+            ttt_scene::pose_selection::kmeans_select(&ttt_scene::pose_selection::pose_features_of(&poses), max, 0);
+        let mut i = 0;
+        self.virtual_tokens.retain(|_| {
+            i += 1;
+            keep.binary_search(&(i - 1)).is_ok()
+        });
     }
 
     /// Decodes Gaussians for any virtual views (images `[n, 3, H, W]`, camera, image index).

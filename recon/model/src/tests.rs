@@ -273,3 +273,51 @@ fn a_model_without_the_head_says_so() {
     let err = m.forward_views(&scene, &[camera(1)], Schedule::Full, &mut None).err().unwrap().to_string();
     assert!(err.contains("no novel-view head"), "{err}");
 }
+
+#[test]
+fn a_budget_bounds_the_streams_virtual_views_gaussians_and_memory() {
+    use super::stream::{MergePolicy, StreamBudget, StreamMode, StreamSession};
+    let m = std::sync::Arc::new(model(two_head_config()));
+    // 8x8 images, patch 4: 4 tokens a view, 64 Gaussians a view.
+    let budget = StreamBudget { max_virtual_views: Some(3), max_gaussians: Some(150) };
+    for policy in [MergePolicy::Regenerate, MergePolicy::PredictMerge] {
+        let mut bounded = StreamSession::new(m.clone(), 8, 8, policy, StreamMode::Causal).unwrap();
+        bounded.set_budget(budget);
+        let mut open = StreamSession::new(m.clone(), 8, 8, policy, StreamMode::Causal).unwrap();
+        let mut memory = Vec::new();
+        for i in 0..8 {
+            let img = Tensor::rand(0f32, 1.0, (1, 3, 8, 8), &Device::Cpu).unwrap();
+            let cam = [camera(i)];
+            bounded.push(&img, &cam, &[(cam[0], 0)]).unwrap();
+            open.push(&img, &cam, &[(cam[0], 0)]).unwrap();
+            assert_eq!(bounded.virtual_views(), (i + 1).min(3), "{policy:?}");
+            assert!(bounded.gaussians().unwrap().len() <= 150, "{policy:?}");
+            memory.push(bounded.memory_bytes());
+        }
+        assert_eq!(open.virtual_views(), 8);
+        assert!(open.memory_bytes() > bounded.memory_bytes());
+        // From the third chunk on the kept state has one size.
+        assert!(memory[2..].windows(2).all(|w| w[0] == w[1]), "{policy:?}: {memory:?}");
+    }
+}
+
+#[test]
+fn most_opaque_keeps_the_top_of_a_decoded_set_in_order() {
+    let dev = Device::Cpu;
+    let n = 10;
+    let opacity = Tensor::from_vec(vec![0.1f32, 0.9, 0.3, 0.8, 0.2, 0.7, 0.0, 0.6, 0.5, 0.4], (n, 1), &dev).unwrap();
+    let xyz = Tensor::arange(0f32, (3 * n) as f32, &dev).unwrap().reshape((n, 3)).unwrap();
+    let set = super::GaussianTensors {
+        xyz,
+        features: Tensor::zeros((n, 1, 3), candle_core::DType::F32, &dev).unwrap(),
+        scaling: Tensor::zeros((n, 3), candle_core::DType::F32, &dev).unwrap(),
+        rotation: Tensor::zeros((n, 4), candle_core::DType::F32, &dev).unwrap(),
+        opacity,
+    };
+    let top = super::prune::most_opaque(&set, 4).unwrap();
+    assert_eq!(top.len(), 4);
+    let kept: Vec<f32> = top.opacity.flatten_all().unwrap().to_vec1().unwrap();
+    assert_eq!(kept, vec![0.9, 0.8, 0.7, 0.6]);
+    let first_x: Vec<f32> = top.xyz.narrow(1, 0, 1).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+    assert_eq!(first_x, vec![3.0, 9.0, 15.0, 21.0]);
+}

@@ -9,6 +9,7 @@ pub mod camera;
 pub mod demo;
 pub mod gaussians;
 pub mod metrics;
+pub mod pose_selection;
 pub mod resolution;
 pub mod sh;
 pub mod sh_rotation;
