@@ -1,7 +1,10 @@
 //! Long-session soak: the workbench's stream worker, without a window,
 //! streams the bundled set over and over (a restart after every pass of its
 //! 10 input views) with a refine and an export in every format in between;
-//! resident memory after warm-up stays within 5% and every export reads back.
+//! the live heap after warm-up stays within 5% (counted by a wrapping global
+//! allocator: exact, whatever the allocator keeps), resident memory within 25%
+//! (glibc keeps a refine's peak some passes and not others), and every export
+//! reads back.
 //! 200 frames by default; `TTT_SOAK_FRAMES=10000` for the long run
 //! (docs/robustness.md has its curve, written to `target/soak-memory.json`).
 //!
@@ -12,10 +15,22 @@ use std::sync::mpsc::{channel, Receiver};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use stats_alloc::{StatsAlloc, INSTRUMENTED_SYSTEM};
 use ttt_model::MergePolicy;
 use ttt_pipeline::streaming::StreamSettings;
 use ttt_process::models::ModelChoice;
 use ttt_process::{RefineRequest, RefineStart, StreamClient, StreamCommand, StreamMsg};
+
+/// Every allocation of this test binary goes through the counter.
+#[global_allocator]
+static HEAP: &StatsAlloc<std::alloc::System> = &INSTRUMENTED_SYSTEM;
+
+/// Bytes allocated and not yet freed.
+fn live_heap_bytes() -> f64 {
+    let s = HEAP.stats();
+    // Reallocations are already folded into both counts.
+    s.bytes_allocated as f64 - s.bytes_deallocated as f64
+}
 
 /// Resident set size of this process, bytes (Linux: /proc/self/statm).
 fn rss_bytes() -> u64 {
@@ -44,12 +59,12 @@ fn a_long_stream_keeps_memory_flat_and_every_export_readable() {
     let mut client = StreamClient::new(tx);
     let settings = StreamSettings { chunk: 4, policy: MergePolicy::PredictMerge, streaming: true, selective: None };
     let scene = ttt_process::bundled::scene_dir().expect("the bundled scene");
-    client.open(scene, ModelChoice::Bundled, settings);
+    client.open(scene, ModelChoice::Bundled, None, settings);
     assert!(matches!(next(&mut client, &rx), StreamMsg::Opened { .. }));
     let formats = ["soak.ply", "soak.compressed.ply", "soak.glb", "soak.splat", "soak.spz"];
     let (mut pushed, mut pass, mut exports) = (0usize, 0usize, 0usize);
-    // (frames pushed, resident MB) after every pass.
-    let mut curve: Vec<(usize, f64)> = Vec::new();
+    // (frames pushed, resident MB, live heap MB) after every pass.
+    let mut curve: Vec<(usize, f64, f64)> = Vec::new();
     let start = Instant::now();
     while pushed < frames {
         let mut last: Option<Box<ttt_process::StreamOutcome>> = None;
@@ -86,7 +101,7 @@ fn a_long_stream_keeps_memory_flat_and_every_export_readable() {
         let back = ttt_formats::scene_file::read_scene(&path).expect("every export reads back");
         assert_eq!(back.len(), outcome.scene.len(), "{}", path.display());
         exports += 1;
-        curve.push((pushed, rss_bytes() as f64 / 1e6));
+        curve.push((pushed, rss_bytes() as f64 / 1e6, live_heap_bytes() / 1e6));
         pass += 1;
         let run = client.restart(settings);
         assert!(matches!(next(&mut client, &rx), StreamMsg::Restarted { run: r } if r == run));
@@ -98,27 +113,29 @@ fn a_long_stream_keeps_memory_flat_and_every_export_readable() {
     let passes = curve.len();
     let warm = if passes <= 50 { passes / 2 } else { passes / 5 };
     let window = ((passes - warm) / 4).max(3);
-    let median = |w: &[(usize, f64)]| {
-        let mut v: Vec<f64> = w.iter().map(|c| c.1).collect();
+    let median = |w: &[(usize, f64, f64)], heap: bool| {
+        let mut v: Vec<f64> = w.iter().map(|c| if heap { c.2 } else { c.1 }).collect();
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
     };
-    let base = median(&curve[warm..warm + window]);
-    let end = median(&curve[passes - window..]);
+    let (base, end) = (median(&curve[warm..warm + window], false), median(&curve[passes - window..], false));
+    let (heap_base, heap_end) = (median(&curve[warm..warm + window], true), median(&curve[passes - window..], true));
     let peak = curve[warm..].iter().map(|c| c.1).fold(0.0, f64::max);
     let report = serde_json::json!({
         "frames": pushed, "passes": pass, "exports": exports, "seconds": start.elapsed().as_secs_f64(),
         "warmup_passes": warm, "window": window,
         "rss_mb_after_warmup": base, "rss_mb_at_end": end, "rss_mb_peak_after_warmup": peak,
-        "curve": curve.iter().map(|(f, mb)| serde_json::json!([f, mb])).collect::<Vec<_>>(),
+        "heap_mb_after_warmup": heap_base, "heap_mb_at_end": heap_end,
+        "curve": curve.iter().map(|(f, mb, heap)| serde_json::json!([f, mb, heap])).collect::<Vec<_>>(),
     });
     let out = ttt_studio_tests::repo("target").join("soak-memory.json");
     let _ = std::fs::write(&out, serde_json::to_string_pretty(&report).unwrap());
     eprintln!(
-        "soak: {pushed} frames, {pass} passes, {exports} exports in {:.0} s; RSS after warm-up {base:.1} MB, at the end {end:.1} MB, peak {peak:.1} MB ({})",
+        "soak: {pushed} frames, {pass} passes, {exports} exports in {:.0} s; live heap after warm-up {heap_base:.1} MB, at the end {heap_end:.1} MB; RSS {base:.1} MB -> {end:.1} MB, peak {peak:.1} MB ({})",
         start.elapsed().as_secs_f64(),
         out.display()
     );
-    assert!(end <= base * 1.05, "resident memory grew after warm-up: {base:.1} MB -> {end:.1} MB");
+    assert!(heap_end <= heap_base * 1.05, "the live heap grew after warm-up: {heap_base:.1} MB -> {heap_end:.1} MB");
+    assert!(end <= base * 1.25, "resident memory grew after warm-up: {base:.1} MB -> {end:.1} MB");
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -45,7 +45,7 @@ fn a_whole_stream_runs_over_the_channels() {
     let (tx, rx) = channel();
     let mut client = StreamClient::new(tx);
     let settings = StreamSettings { chunk: 4, policy: MergePolicy::Regenerate, streaming: true, selective: None };
-    let run = client.open(scene(), ModelChoice::Bundled, settings);
+    let run = client.open(scene(), ModelChoice::Bundled, None, settings);
     // Progress first, tagged with the run.
     let mut saw_progress = false;
     let opened = loop {
@@ -133,7 +133,7 @@ fn a_whole_stream_runs_over_the_channels() {
 fn a_restart_while_the_set_is_prepared_is_answered() {
     let (tx, rx) = channel();
     let mut client = StreamClient::new(tx);
-    let first = client.open(scene(), ModelChoice::Bundled, StreamSettings::default());
+    let first = client.open(scene(), ModelChoice::Bundled, None, StreamSettings::default());
     let restarted = client.restart(StreamSettings { streaming: false, ..Default::default() });
     assert!(restarted > first);
     match next_event(&mut client, &rx) {
@@ -163,7 +163,7 @@ fn a_superseded_failure_does_not_count() {
     let (tx, rx) = channel();
     let mut client = StreamClient::new(tx);
     let missing = std::env::temp_dir().join(format!("ttt-no-such-set-{}", std::process::id()));
-    let stale = client.open(missing, ModelChoice::Bundled, StreamSettings::default());
+    let stale = client.open(missing, ModelChoice::Bundled, None, StreamSettings::default());
     // Let the failure arrive before the second open, so the test sees it dropped.
     let failure = loop {
         let msg = rx.recv_timeout(Duration::from_secs(60)).expect("the failure arrives");
@@ -172,7 +172,7 @@ fn a_superseded_failure_does_not_count() {
         }
     };
     assert_eq!(failure.run(), stale);
-    let good = client.open(scene(), ModelChoice::Bundled, StreamSettings::default());
+    let good = client.open(scene(), ModelChoice::Bundled, None, StreamSettings::default());
     assert!(!client.is_current(&failure), "a failure of the superseded worker no longer counts");
     assert!(client.accept(failure).is_none());
     match next_event(&mut client, &rx) {
@@ -182,7 +182,12 @@ fn a_superseded_failure_does_not_count() {
     // And a failure of the current worker does count.
     let (tx, rx) = channel();
     let mut client = StreamClient::new(tx);
-    client.open(std::env::temp_dir().join("ttt-no-such-set-either"), ModelChoice::Bundled, StreamSettings::default());
+    client.open(
+        std::env::temp_dir().join("ttt-no-such-set-either"),
+        ModelChoice::Bundled,
+        None,
+        StreamSettings::default(),
+    );
     match next_event(&mut client, &rx) {
         StreamMsg::OpenFailed { error, .. } => assert!(error.contains("no such file or folder"), "{error}"),
         other => panic!("unexpected {other:?}"),
@@ -195,7 +200,7 @@ fn a_superseded_failure_does_not_count() {
 fn replies_of_other_runs_are_dropped() {
     let (tx, _rx) = channel::<StreamMsg>();
     let mut client = StreamClient::new(tx);
-    let run = client.open(scene(), ModelChoice::Bundled, StreamSettings::default());
+    let run = client.open(scene(), ModelChoice::Bundled, None, StreamSettings::default());
     let failed = |run| StreamMsg::Failed { run, error: String::new() };
     assert!(client.is_current(&failed(run)));
     let next_run = client.restart(StreamSettings::default());

@@ -353,3 +353,30 @@ fn composite_views_stream_fewer_tokens_and_toggle_back() {
     });
     assert_eq!(h.state().workbench().overlay().map(|o| o.points.len()), Some(run.points.len()));
 }
+
+/// A folder of images without cameras opens with a geometry model: StreamVGGT (the
+/// fixture's small random model: the plumbing, not the cameras' quality) estimates the
+/// cameras, the frusta are drawn from them, the depth and point maps are shown, and the
+/// set streams and reconstructs.
+#[test]
+fn an_unposed_folder_opens_with_estimated_cameras_and_reconstructs() {
+    let images = PathBuf::from("../assets/scenes/procedural-objects/images");
+    // Relative, like the scene: the panel shows the path, and the snapshot must not depend on the checkout.
+    let f = PathBuf::from("fixtures/streamvggt-parity");
+    let geometry = ttt_process::GeometryChoice {
+        weights: f.join("weights.safetensors"),
+        config: f.join("config.json"),
+        memory: ttt_process::GeometryMemory::TopK,
+    };
+    let opts =
+        StudioOptions { open: Some(images), hide_frame_time: true, geometry: Some(geometry), ..Default::default() };
+    let mut h = harness_sized(opts, SIZE);
+    wait_for_load(&mut h);
+    assert!(h.state().error().is_none(), "{:?}", h.state().error());
+    assert_eq!(h.state().workbench().status().total_views, INPUTS);
+    click(&mut h, "Step");
+    wait_idle(&mut h);
+    assert_eq!(views_done(&h), 4);
+    assert!(h.state().scene().is_some());
+    h.snapshot_options("workbench_unposed_folder", &options());
+}

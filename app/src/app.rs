@@ -28,6 +28,8 @@ pub struct StudioOptions {
     pub hide_frame_time: bool,
     /// The model to stream with (the bundled one by default).
     pub model: Option<ttt_process::models::ModelChoice>,
+    /// The geometry model that estimates cameras for image folders without any.
+    pub geometry: Option<ttt_process::GeometryChoice>,
 }
 
 /// The ttt-studio viewer application.
@@ -74,6 +76,7 @@ impl StudioApp {
         if let Some((scene, name)) = options.scene {
             app.set_scene(scene, name);
         }
+        app.workbench.geometry = options.geometry;
         if let Some(model) = options.model {
             app.workbench.model = model;
         }
@@ -192,6 +195,12 @@ impl StudioApp {
                         Pick::Scene | Pick::ImageSet => self.open(path),
                         Pick::Export => self.export(path),
                         Pick::Checkpoint | Pick::Config => self.workbench.picked_model_file(pick, path),
+                        Pick::Geometry => {
+                            let memory = self.workbench.geometry().map(|g| g.memory).unwrap_or_default();
+                            let choice =
+                                ttt_process::GeometryChoice { memory, ..ttt_process::GeometryChoice::beside(path) };
+                            self.workbench.set_geometry(Some(choice));
+                        }
                     }
                 }
                 WorkerMsg::LoadProgress { path, fraction } => {

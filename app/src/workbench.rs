@@ -16,6 +16,7 @@ use ttt_ui::comparison::CompareMode;
 use ttt_ui::stream_controls::{Decoder, StreamAction, StreamStatus};
 
 use ttt_process::models::ModelChoice;
+use ttt_process::GeometryChoice;
 use ttt_process::{
     CompositeSummary, RefineRequest, RefineStart, StreamClient, StreamCommand, StreamMsg, StreamOutcome, StreamScene,
 };
@@ -89,6 +90,12 @@ pub struct Workbench {
     reopen: Option<PathBuf>,
     /// Stream composite views instead of the frames (the Inputs toggle).
     pub(crate) composite: bool,
+    /// The geometry model that estimates cameras for folders without any.
+    pub(crate) geometry: Option<GeometryChoice>,
+    /// Which previews of the geometry model to show: depth (false) or points (true).
+    pub(crate) show_point_maps: bool,
+    /// Textures of the geometry model's depth and point previews.
+    pub(crate) geometry_textures: Option<(Vec<egui::TextureHandle>, Vec<egui::TextureHandle>)>,
     /// What composing gave, with a texture per composite preview, while composites stream.
     pub(crate) composites: Option<(Box<CompositeSummary>, Vec<egui::TextureHandle>)>,
 }
@@ -125,6 +132,9 @@ impl Workbench {
             reopen: None,
             composite: false,
             composites: None,
+            geometry: None,
+            show_point_maps: false,
+            geometry_textures: None,
         }
     }
 
@@ -132,7 +142,7 @@ impl Workbench {
     pub fn open(&mut self, input: PathBuf) {
         self.close();
         self.last_input = Some(input.clone());
-        self.client.open(input, self.model.clone(), self.settings);
+        self.client.open(input, self.model.clone(), self.geometry.clone(), self.settings);
     }
 
     /// Closes the stream (a scene file was opened instead).
@@ -152,6 +162,21 @@ impl Workbench {
         self.selected = None;
         self.novel.clear();
         self.composites = None;
+        self.geometry_textures = None;
+    }
+
+    /// Chooses the geometry model for folders without cameras; the last set reopens with it.
+    pub fn set_geometry(&mut self, geometry: Option<GeometryChoice>) {
+        if geometry == self.geometry {
+            return;
+        }
+        self.geometry = geometry;
+        self.reopen = self.last_input.clone();
+    }
+
+    /// The geometry model for folders without cameras.
+    pub fn geometry(&self) -> Option<&GeometryChoice> {
+        self.geometry.as_ref()
     }
 
     /// The image set being streamed, if one is open.
@@ -337,6 +362,21 @@ impl Workbench {
                     self.send(StreamCommand::Apply(self.settings));
                 }
                 self.textures = Some(Textures { thumbs: thumbnails(ctx, &scene), renders: Vec::new() });
+                self.geometry_textures = scene.geometry.as_ref().map(|g| {
+                    let load = |kind: &str, imgs: &[image::Rgb32FImage]| -> Vec<egui::TextureHandle> {
+                        imgs.iter()
+                            .enumerate()
+                            .map(|(i, img)| {
+                                ctx.load_texture(
+                                    format!("geometry-{kind}-{i}"),
+                                    color_image(img.width(), img.height(), img.pixels().map(|p| p.0)),
+                                    egui::TextureOptions::LINEAR,
+                                )
+                            })
+                            .collect()
+                    };
+                    (load("depth", &g.depth_previews), load("points", &g.point_previews))
+                });
                 let input = scene.input.clone();
                 self.scene = Some(scene);
                 self.playing = std::mem::take(&mut self.play_when_open);

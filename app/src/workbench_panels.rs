@@ -6,13 +6,14 @@ use ttt_ui::chunk_plots::ChunkPlots;
 use ttt_ui::comparison::Comparison;
 use ttt_ui::composite_panel::{CompositePanel, CompositePreview};
 use ttt_ui::frusta::Frustum;
+use ttt_ui::geometry_panel::GeometryPanel;
 use ttt_ui::stream_controls::StreamControls;
 use ttt_ui::view_strip::{role_color, Thumb, ViewRole, ViewStrip, VIRTUAL_COLOR};
 
 use crate::workbench::Workbench;
 use crate::worker::Pick;
 use ttt_process::models::ModelChoice;
-use ttt_process::RefineStart;
+use ttt_process::{GeometryChoice, GeometryMemory, RefineStart};
 
 impl Workbench {
     /// The left panel's stream, refine and model sections; returns a file dialog to open.
@@ -124,7 +125,66 @@ impl Workbench {
                 pick = Some(Pick::Config);
             }
         });
+        ui.label(egui::RichText::new("Geometry (folders without cameras)").strong());
+        match self.geometry.clone() {
+            None => {
+                ui.weak("None: image folders need a camera file.");
+            }
+            Some(g) => {
+                ui.weak(format!("StreamVGGT: {}", g.weights.display()));
+                let mut memory = g.memory;
+                ui.horizontal(|ui| {
+                    ui.radio_value(&mut memory, GeometryMemory::TopK, "Top-k")
+                        .on_hover_text("IncVGGT: attend to the 5 most relevant cached frames and the newest");
+                    ui.radio_value(&mut memory, GeometryMemory::Full, "Full cache")
+                        .on_hover_text("StreamVGGT: every earlier frame (memory and time grow with the stream)");
+                    ui.radio_value(&mut memory, GeometryMemory::Window, "Window")
+                        .on_hover_text("The newest 6 frames only");
+                });
+                if memory != g.memory {
+                    self.set_geometry(Some(GeometryChoice { memory, ..g }));
+                }
+            }
+        }
+        ui.horizontal(|ui| {
+            if ui
+                .button("Choose geometry...")
+                .on_hover_text("A StreamVGGT or VGGT checkpoint with config.json beside it: it estimates the cameras of an image folder that has none")
+                .clicked()
+            {
+                pick = Some(Pick::Geometry);
+            }
+            if ui.add_enabled(self.geometry.is_some(), egui::Button::new("No geometry")).clicked() {
+                self.set_geometry(None);
+            }
+        });
         pick
+    }
+
+    /// The geometry model's results for a folder it estimated the cameras of.
+    fn geometry_ui(&mut self, ui: &mut egui::Ui, hide_timings: bool) {
+        let Some(g) = self.scene.as_ref().and_then(|s| s.geometry.clone()) else { return };
+        let Some((depth, points)) = &self.geometry_textures else { return };
+        ui.label(egui::RichText::new("Cameras estimated").strong());
+        let ms = 1e3 * g.frame_seconds.iter().sum::<f64>() / g.frame_seconds.len().max(1) as f64;
+        let timing =
+            if hide_timings { "timings hidden".to_string() } else { format!("{:.1} s, {ms:.0} ms a frame", g.seconds) };
+        let summary = format!(
+            "{} frames by StreamVGGT ({}), {timing}; cache {:.1} KiB after the last; the frusta are its cameras",
+            g.names.len(),
+            g.memory.label(),
+            g.cache_bytes.last().copied().unwrap_or(0) as f64 / 1024.0
+        );
+        GeometryPanel {
+            summary,
+            cache_bytes: &g.cache_bytes,
+            depth,
+            points,
+            names: &g.names,
+            show_points: &mut self.show_point_maps,
+        }
+        .ui(ui);
+        ui.separator();
     }
 
     /// A checkpoint or config chosen in a dialog.
@@ -158,6 +218,7 @@ impl Workbench {
         });
         // Above the plots: the toggle's result is what the user looks for first.
         self.composites_ui(ui);
+        self.geometry_ui(ui, hide_timings);
         ChunkPlots { current: &self.series, overlay: self.overlay.as_ref(), hide_timings }.ui(ui);
         ui.separator();
         self.compare_ui(ui);

@@ -22,6 +22,8 @@ pub enum Pick {
     Checkpoint,
     /// The checkpoint's config (.json or .yaml).
     Config,
+    /// A geometry (StreamVGGT) checkpoint, with config.json beside it.
+    Geometry,
 }
 
 /// Everything a worker can tell the UI.
@@ -110,6 +112,10 @@ pub fn spawn_dialog(pick: Pick, tx: Sender<WorkerMsg>) {
             Pick::Config => d
                 .set_title("Choose the checkpoint's config")
                 .add_filter("Configs (.json, .yaml)", &["json", "yaml", "yml"])
+                .pick_file(),
+            Pick::Geometry => d
+                .set_title("Choose a StreamVGGT checkpoint (config.json beside it)")
+                .add_filter("Checkpoints (.safetensors, .pt, .pth)", &["safetensors", "pt", "pth"])
                 .pick_file(),
         };
         let _ = tx.send(WorkerMsg::Picked(pick, picked));

@@ -8,6 +8,7 @@ pub mod chunk_plots;
 pub mod comparison;
 pub mod composite_panel;
 pub mod frusta;
+pub mod geometry_panel;
 pub mod help;
 pub mod orbit;
 pub mod status_bar;

@@ -22,6 +22,12 @@ pub struct ViewArgs {
     /// Its config (default: config.json or config.yaml beside it).
     #[arg(long, requires = "checkpoint")]
     pub config: Option<PathBuf>,
+    /// A StreamVGGT checkpoint that estimates the cameras of an image folder without any.
+    #[arg(long)]
+    pub geometry_checkpoint: Option<PathBuf>,
+    /// Its config.json (default: beside it).
+    #[arg(long, requires = "geometry_checkpoint")]
+    pub geometry_config: Option<PathBuf>,
 }
 
 impl ViewArgs {
@@ -50,7 +56,11 @@ impl ViewArgs {
         let model = self
             .checkpoint
             .map(|weights| ttt_process::models::ModelChoice::Checkpoint { weights, config: self.config });
-        let opts = StudioOptions { open, play: self.play, model, ..Default::default() };
+        let geometry = self.geometry_checkpoint.map(|w| {
+            let beside = ttt_process::GeometryChoice::beside(w);
+            ttt_process::GeometryChoice { config: self.geometry_config.unwrap_or(beside.config.clone()), ..beside }
+        });
+        let opts = StudioOptions { open, play: self.play, model, geometry, ..Default::default() };
         eframe::run_native("ttt-studio", options, Box::new(|cc| Ok(Box::new(StudioApp::new(cc, opts)))))
             .map_err(|e| anyhow::anyhow!("could not open the window: {e}"))
     }

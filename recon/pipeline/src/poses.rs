@@ -56,6 +56,32 @@ pub struct PosesSummary {
     pub points: usize,
     pub cameras_file: PathBuf,
     pub seconds: f64,
+    /// Streaming only: each frame's seconds and the cache's bytes after it.
+    pub frame_seconds: Vec<f64>,
+    pub cache_bytes: Vec<usize>,
+    /// Per frame, at the network's size: the depth map coloured (near warm, far cool) and the
+    /// point map with x, y, z as red, green, blue over the whole set's extent.
+    pub depth_previews: Vec<image::Rgb32FImage>,
+    pub point_previews: Vec<image::Rgb32FImage>,
+}
+
+/// A depth map `[H, W]` as colours: near red through yellow and green to far blue, over the
+/// 2nd to 98th percentile of its finite values.
+fn depth_preview(depth: &[f32], w: usize, h: usize) -> image::Rgb32FImage {
+    let mut sorted: Vec<f32> = depth.iter().copied().filter(|v| v.is_finite()).collect();
+    sorted.sort_by(f32::total_cmp);
+    let at = |q: f64| sorted.get(((sorted.len().max(1) - 1) as f64 * q) as usize).copied().unwrap_or(0.0);
+    let (lo, hi) = (at(0.02), at(0.98));
+    image::Rgb32FImage::from_fn(w as u32, h as u32, |x, y| {
+        let v = depth[y as usize * w + x as usize];
+        let t = if hi > lo { ((v - lo) / (hi - lo)).clamp(0.0, 1.0) } else { 0.5 };
+        // A four-stop ramp: red, yellow, green, blue.
+        let stops = [[0.85, 0.2, 0.15], [0.95, 0.85, 0.2], [0.3, 0.75, 0.35], [0.15, 0.35, 0.85]];
+        let f = t * 3.0;
+        let i = (f.floor() as usize).min(2);
+        let u = f - i as f32;
+        image::Rgb(std::array::from_fn(|k| stops[i][k] + (stops[i + 1][k] - stops[i][k]) * u))
+    })
 }
 
 /// The images of `dir` (png, jpg, jpeg), sorted by name.
@@ -163,11 +189,15 @@ pub fn estimate_poses_at(
     let mkdir = |d: &Path| std::fs::create_dir_all(d).map_err(|error| PosesError::Io { path: d.into(), error });
     mkdir(&out.join("depth"))?;
     let mut outputs: Vec<VggtOutput> = Vec::with_capacity(frames.len());
+    let (mut frame_seconds, mut cache_bytes) = (Vec::new(), Vec::new());
     match budget {
         Some(b) => {
             let mut stream = model.stream_with(b);
             for (i, f) in frames.iter().enumerate() {
+                let t = std::time::Instant::now();
                 outputs.push(stream.step(&f.image.unsqueeze(0)?)?);
+                frame_seconds.push(t.elapsed().as_secs_f64());
+                cache_bytes.push(stream.cache.bytes());
                 progress(i + 1, frames.len());
             }
         }
@@ -194,6 +224,7 @@ pub fn estimate_poses_at(
     }
     let mut cameras = Vec::with_capacity(frames.len());
     let mut cloud: Vec<([f32; 3], [u8; 3], f32)> = Vec::new();
+    let (mut depth_previews, mut point_maps) = (Vec::new(), Vec::new());
     for (f, (pose, depth, conf, points, points_conf)) in frames.iter().zip(&per_frame) {
         let stem = f.path.file_stem().map_or_else(|| "frame".into(), |s| s.to_string_lossy().into_owned());
         write_npy(&out.join("depth").join(format!("{stem}.npy")), depth)?;
@@ -207,7 +238,10 @@ pub fn estimate_poses_at(
             return Err(PosesError::Camera { path: f.path.clone(), pose: pose.clone() });
         }
         cameras.push((rel, camera));
+        let d: Vec<f32> = depth.flatten_all()?.to_vec1()?;
+        depth_previews.push(depth_preview(&d, fw, fh));
         let xyz: Vec<f32> = points.flatten_all()?.to_vec1()?;
+        point_maps.push((xyz.clone(), fw, fh));
         let pc: Vec<f32> = points_conf.flatten_all()?.to_vec1()?;
         let rgb: Vec<f32> = f.image.permute((1, 2, 0))?.flatten_all()?.to_vec1()?;
         for (j, &c) in pc.iter().enumerate() {
@@ -225,12 +259,44 @@ pub fn estimate_poses_at(
     let threshold = confs.get(confs.len() / 2).copied().unwrap_or(0.0);
     cloud.retain(|c| c.2 >= threshold && c.0.iter().all(|v| v.is_finite()));
     write_point_cloud(&out.join("points.ply"), &cloud)?;
+    // Point maps share one colour frame: the set's 2nd to 98th percentile per axis.
+    let axis_range = |k: usize| {
+        let mut v: Vec<f32> = point_maps
+            .iter()
+            .flat_map(|(xyz, _, _)| xyz.chunks_exact(3).map(move |p| p[k]))
+            .filter(|x| x.is_finite())
+            .collect();
+        v.sort_by(f32::total_cmp);
+        let at = |q: f64| v.get(((v.len().max(1) - 1) as f64 * q) as usize).copied().unwrap_or(0.0);
+        (at(0.02), at(0.98))
+    };
+    let ranges = [axis_range(0), axis_range(1), axis_range(2)];
+    let point_previews = point_maps
+        .iter()
+        .map(|(xyz, w, h)| {
+            image::Rgb32FImage::from_fn(*w as u32, *h as u32, |x, y| {
+                let p = &xyz[3 * (y as usize * w + x as usize)..][..3];
+                image::Rgb(std::array::from_fn(|k| {
+                    let (lo, hi) = ranges[k];
+                    if hi > lo {
+                        ((p[k] - lo) / (hi - lo)).clamp(0.0, 1.0)
+                    } else {
+                        0.5
+                    }
+                }))
+            })
+        })
+        .collect();
     Ok(PosesSummary {
         frames: frames.len(),
         network_size: (w, h),
         points: cloud.len(),
         cameras_file,
         seconds: start.elapsed().as_secs_f64(),
+        frame_seconds,
+        cache_bytes,
+        depth_previews,
+        point_previews,
     })
 }
 

@@ -13,6 +13,7 @@ use std::sync::mpsc::Sender;
 
 use ttt_pipeline::streaming::StreamSettings;
 
+use crate::geometry::GeometryChoice;
 use crate::models::ModelChoice;
 use crate::stream::{spawn_stream, StreamCommand, StreamMsg, StreamWorker};
 
@@ -33,11 +34,17 @@ impl<M: From<StreamMsg> + Send + 'static> StreamClient<M> {
     }
 
     /// Opens `input` on a new worker; the previous one is dropped (its preparation cancelled).
-    pub fn open(&mut self, input: PathBuf, model: ModelChoice, settings: StreamSettings) -> u64 {
+    pub fn open(
+        &mut self,
+        input: PathBuf,
+        model: ModelChoice,
+        geometry: Option<GeometryChoice>,
+        settings: StreamSettings,
+    ) -> u64 {
         self.close();
         self.run += 1;
         self.opened_as = self.run;
-        self.worker = Some(spawn_stream(input, model, settings, self.run, self.tx.clone()));
+        self.worker = Some(spawn_stream(input, model, geometry, settings, self.run, self.tx.clone()));
         self.run
     }
 

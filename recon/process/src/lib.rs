@@ -10,12 +10,14 @@
 pub mod bundled;
 pub mod client;
 pub mod composite;
+pub mod geometry;
 pub mod models;
 pub mod refine;
 pub mod stream;
 
 pub use client::StreamClient;
 pub use composite::{CompositeCard, CompositeSummary};
+pub use geometry::{GeometryChoice, GeometryMemory, GeometrySummary};
 pub use refine::{RefineRequest, RefineSnapshot, RefineStart};
 pub use stream::{spawn_stream, StreamCommand, StreamMsg, StreamOutcome, StreamScene, StreamWorker};
 

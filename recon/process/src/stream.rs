@@ -28,6 +28,7 @@ use ttt_composite::CompositeOptions;
 /// workbench (the model sees far fewer; this keeps the toggle a few seconds on large captures).
 const COMPOSE_MAX_SIDE: u32 = 640;
 
+use crate::geometry::{GeometryChoice, GeometrySummary};
 use crate::models::ModelChoice;
 
 /// What the UI asks of a streaming worker.
@@ -62,6 +63,8 @@ pub struct StreamScene {
     pub has_novel_view: bool,
     /// The dataset has sparse points to refine from.
     pub has_points: bool,
+    /// Set when the folder had no cameras and the geometry model estimated them.
+    pub geometry: Option<Arc<GeometrySummary>>,
 }
 
 /// What a chunk (or a refine) produced.
@@ -148,6 +151,7 @@ impl Drop for StreamWorker {
 pub fn spawn_stream<M: From<StreamMsg> + Send + 'static>(
     input: PathBuf,
     model: ModelChoice,
+    geometry: Option<GeometryChoice>,
     settings: StreamSettings,
     run: u64,
     tx: Sender<M>,
@@ -161,7 +165,7 @@ pub fn spawn_stream<M: From<StreamMsg> + Send + 'static>(
             let _ = tx.send(M::from(msg));
         };
         let progress = |stage, fraction| send(StreamMsg::Progress { run, stage, fraction });
-        match open(&input, &model, &progress, &cancel) {
+        match open(&input, &model, geometry.as_ref(), &progress, &cancel) {
             Ok((opened, scene)) => {
                 send(StreamMsg::Opened { run, scene: Box::new(scene.clone()) });
                 serve(opened, scene, settings, run, &cmd_rx, &send);
@@ -186,11 +190,27 @@ struct Opened {
 fn open(
     input: &Path,
     choice: &ModelChoice,
+    geometry: Option<&GeometryChoice>,
     progress: &(dyn Fn(&'static str, f32) + Sync),
     cancel: &AtomicBool,
 ) -> Result<(Opened, StreamScene)> {
     progress("reading the dataset", 0.0);
-    let dataset = ttt_datasets::open_dataset(input)?;
+    // A folder of images without cameras: the geometry model estimates them first.
+    let (dataset, estimated) = match (ttt_datasets::detect_format(input), geometry) {
+        (Err(_), Some(g)) if ttt_pipeline::poses::list_images(input).is_ok() => {
+            let mut on_frame = |done: usize, total: usize| {
+                progress("estimating cameras (StreamVGGT)", 0.05 * done as f32 / total.max(1) as f32)
+            };
+            let summary = crate::geometry::estimate(input, g, &mut on_frame)?;
+            (ttt_datasets::open_dataset(&summary.folder)?, Some(Arc::new(summary)))
+        }
+        (Err(e), None) if ttt_pipeline::poses::list_images(input).is_ok() => {
+            anyhow::bail!(
+                "{e}\nThese images have no cameras: choose a geometry checkpoint (Model > Geometry) to estimate them."
+            )
+        }
+        _ => (ttt_datasets::open_dataset(input)?, None),
+    };
     progress("loading the model", 0.05);
     let model = crate::models::load(choice, |_| {})?;
     let opts = ReconstructOptions::feed_forward(&model, true);
@@ -218,6 +238,7 @@ fn open(
         summary,
         has_novel_view: model.novel_view.is_some(),
         has_points: !dataset.points.is_empty(),
+        geometry: estimated,
     };
     Ok((Opened { dataset, options: opts.prepare, model, prepared }, scene))
 }
