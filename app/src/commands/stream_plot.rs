@@ -44,6 +44,12 @@ fn read_run(path: &PathBuf) -> Result<Run> {
         points.push((get("frame")?, get("latency_ms")?, get("state_bytes")? / 1e6, get("gflop")?));
     }
     let mut name = doc["memory"].as_str().unwrap_or("run").to_string();
+    if name == "fast-weights" {
+        name = match doc["max_virtual_views"].as_u64() {
+            Some(v) => format!("fast weights, {v} virtual views"),
+            None => "fast weights, unbounded".into(),
+        };
+    }
     if let Some(k) = doc["k"].as_u64().filter(|_| name == "topk" || name == "window") {
         name = format!("{name} k={k}");
     }
@@ -64,8 +70,14 @@ impl StreamPlotArgs {
             let panels = root.split_evenly((1, 3));
             let metrics: [(&str, fn(&(f64, f64, f64, f64)) -> f64); 3] =
                 [("latency (ms)", |p| p.1), ("state (MB)", |p| p.2), ("GFLOP per frame", |p| p.3)];
-            let colours =
-                [RGBColor(31, 119, 180), RGBColor(214, 39, 40), RGBColor(44, 160, 44), RGBColor(255, 127, 14)];
+            let colours = [
+                RGBColor(31, 119, 180),
+                RGBColor(214, 39, 40),
+                RGBColor(44, 160, 44),
+                RGBColor(255, 127, 14),
+                RGBColor(148, 103, 189),
+                RGBColor(140, 86, 75),
+            ];
             for (panel, (label, metric)) in panels.iter().zip(metrics) {
                 let x_max = runs.iter().flat_map(|r| r.points.iter().map(|p| p.0)).fold(1.0, f64::max);
                 let values = || runs.iter().flat_map(|r| r.points.iter().map(metric));
