@@ -166,3 +166,29 @@ fn a_bounded_cache_holds_k_plus_one_slots_on_a_long_stream() {
         }
     }
 }
+
+/// The published checkpoints are `torch.save` zips of a plain state dict (README: StreamVGGT's
+/// checkpoints.pth, VGGT-1B's model.pt). The same tiny weights in that layout
+/// (tests/data/streamvggt_plain.pt, written by tests/data/make_official_layout_pt.py --plain)
+/// load without running pickled code and reproduce the fixture in both modes.
+#[test]
+fn the_plain_torch_checkpoint_reproduces_the_fixture() {
+    let dir = fixture("streamvggt-parity");
+    let pt = ttt_studio_tests::repo("tests/data/streamvggt_plain.pt");
+    let model = StreamVggt::load(&pt, &dir.join("config.json"), &Device::Cpu).expect("the .pt loads");
+    let f = fixture_model();
+    let o = &f.outputs;
+    let out = model.forward(&f.images).unwrap();
+    check("pt plain_pose_enc", out.pose_enc(), &o["plain_pose_enc"]);
+    check("pt plain_depth", &out.depth, &o["plain_depth"]);
+    check("pt plain_world_points", &out.world_points, &o["plain_world_points"]);
+    // Streaming too: the same weights, so the same numbers as the safetensors model, bit for bit.
+    let s = f.images.dim(0).unwrap();
+    let (mut a, mut b) = (model.stream(), f.model.stream());
+    for i in 0..s {
+        let frame = f.images.narrow(0, i, 1).unwrap();
+        let (x, y) = (a.step(&frame).unwrap(), b.step(&frame).unwrap());
+        let d = (x.depth - y.depth).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap();
+        assert_eq!(d.to_scalar::<f32>().unwrap(), 0.0, "frame {i}");
+    }
+}

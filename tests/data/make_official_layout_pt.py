@@ -8,6 +8,11 @@ Needs only the Python standard library (no torch): it writes the same pickle
 that torch.save does (protocol 2, _rebuild_tensor_v2, persistent storage ids).
 
     python3 make_official_layout_pt.py ../../../shared/fixtures/tttlrm-parity/full_sh0/weights.safetensors official_layout.pt
+
+With --plain it writes a plain state dict instead (no wrapper, no training-only keys), as
+StreamVGGT's checkpoints.pth and VGGT-1B's model.pt are:
+
+    python3 make_official_layout_pt.py --plain ../fixtures/streamvggt-parity/weights.safetensors streamvggt_plain.pt
 """
 import collections
 import io
@@ -80,19 +85,23 @@ def read_safetensors(path):
     return out
 
 
-def main(src, dst):
+def main(src, dst, plain=False):
     tensors = read_safetensors(src)
-    # Training-only modules, as a training checkpoint holds them.
-    tensors["depth_anything.pretrained.patch_embed.proj.weight"] = ([2, 3], struct.pack("<6f", *range(6)))
-    tensors["perceptual_loss_module.vgg.0.weight"] = ([4], struct.pack("<4f", 1, 2, 3, 4))
+    if not plain:
+        # Training-only modules, as a training checkpoint holds them.
+        tensors["depth_anything.pretrained.patch_embed.proj.weight"] = ([2, 3], struct.pack("<6f", *range(6)))
+        tensors["perceptual_loss_module.vgg.0.weight"] = ([4], struct.pack("<4f", 1, 2, 3, 4))
     storages, state = {}, collections.OrderedDict()
     for i, (name, (shape, raw)) in enumerate(sorted(tensors.items())):
         key = str(i)
         storages[key] = raw
         state[name] = Tensor(Storage(key, len(raw) // 4), shape)
     buf = io.BytesIO()
-    Pickler(buf, protocol=2).dump({"model": state, "step": 123456, "note": "ttt-studio test checkpoint"})
-    prefix = "official_layout"
+    if plain:
+        Pickler(buf, protocol=2).dump(state)
+    else:
+        Pickler(buf, protocol=2).dump({"model": state, "step": 123456, "note": "ttt-studio test checkpoint"})
+    prefix = "checkpoints" if plain else "official_layout"
     with zipfile.ZipFile(dst, "w", zipfile.ZIP_STORED) as z:
         z.writestr(f"{prefix}/data.pkl", buf.getvalue())
         z.writestr(f"{prefix}/byteorder", "little")
@@ -102,4 +111,5 @@ def main(src, dst):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], sys.argv[2])
+    args = [a for a in sys.argv[1:] if a != "--plain"]
+    main(args[0], args[1], plain="--plain" in sys.argv[1:])
