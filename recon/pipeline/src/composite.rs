@@ -60,11 +60,6 @@ pub enum CompositeError {
     Empty,
 }
 
-/// A camera for an image resized from its calibration size to `size` (per-axis scale).
-fn camera_at(cam: &Camera, size: (u32, u32)) -> Camera {
-    cam.resized(size.0, size.1)
-}
-
 /// Loads a frame (undistorted where its dataset says so) at most `max_side` pixels on its longer side.
 fn load_frame(path: &Path, max_side: Option<u32>) -> Result<Rgb32FImage, DatasetError> {
     let img = image_file::load_rgb(path)?;
@@ -96,10 +91,11 @@ pub fn compose_frames(
     let start = Instant::now();
     for (n, f) in frames.iter().enumerate() {
         let mut img = load_frame(&f.path, max_side)?;
-        if let Some(d) = dataset.and_then(|d| d.frames.get(f.index)).and_then(|df| df.distortion.as_ref()) {
-            let cam = dataset.map(|ds| camera_at(&ds.frames[f.index].camera, img.dimensions()));
-            if let Some(cam) = cam {
-                img = ttt_datasets::distortion::undistort_image(&img, &cam.intrinsics, d);
+        // The dataset's camera, at the size loaded, undistorts the frame where its model has distortion.
+        if let Some(df) = dataset.and_then(|d| d.frames.get(f.index)) {
+            if let Some(d) = &df.distortion {
+                let (w, h) = img.dimensions();
+                img = ttt_datasets::distortion::undistort_image(&img, &df.camera.resized(w, h).intrinsics, d);
             }
         }
         frame_sizes.push(img.dimensions());
@@ -111,7 +107,12 @@ pub fn compose_frames(
     let working_size = frame_sizes[0];
     let cameras: Option<Vec<Camera>> = composites
         .iter()
-        .map(|c| frames[c.reference()].camera.map(|cam| c.camera(&camera_at(&cam, frame_sizes[c.reference()]))))
+        .map(|c| {
+            frames[c.reference()].camera.map(|cam| {
+                let (w, h) = frame_sizes[c.reference()];
+                c.camera(&cam.resized(w, h))
+            })
+        })
         .collect();
     let compose_s = compositor.compose_seconds();
     Ok(CompositeRun {
