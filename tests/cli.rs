@@ -332,7 +332,6 @@ fn geometry_estimates_cameras_for_an_unposed_folder() {
     assert_clean_failure(&o, &["empty", "no .png or .jpg images"]);
 }
 
-/// `stream-bench`: the records a plot needs; the full cache grows, top-k and the window stay flat.
 /// `reconstruct` on a folder without cameras estimates them with the geometry model first
 /// (the fixture's random weights: this checks the plumbing, not the cameras' quality).
 #[test]
@@ -361,6 +360,7 @@ fn reconstruct_estimates_the_cameras_of_an_unposed_folder() {
     assert!(!ttt_formats::scene_file::read_scene(&out).unwrap().is_empty());
 }
 
+/// `stream-bench`: the records a plot needs; the full cache grows, top-k and the window stay flat.
 #[test]
 fn stream_bench_records_every_frame() {
     let dir = scratch("stream-bench");
@@ -405,6 +405,59 @@ fn stream_bench_records_every_frame() {
         assert!(state(&r, 9) < state(&full, 9));
         let gflop = |i: usize| r[i]["gflop"].as_f64().unwrap();
         assert!((gflop(9) - gflop(7)).abs() < 1e-9, "{memory}: the work per frame stays flat");
+    }
+}
+
+/// `stream-bench --against-full`: a bounded cache's answers equal the full cache's until it
+/// first drops a frame, then drift; `--shared` and a folder of images are accepted.
+#[test]
+fn stream_bench_measures_the_drift_from_the_full_cache() {
+    let dir = scratch("stream-bench-drift");
+    let f = fixture("streamvggt-parity");
+    let images = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/scenes/procedural-objects/images");
+    let run = |extra: &[&str]| -> std::process::Output {
+        let out = dir.join("drift.json");
+        let mut args = vec![
+            "stream-bench",
+            "--frames",
+            "6",
+            "--k",
+            "1",
+            "--checkpoint",
+            f.join("weights.safetensors").to_str().unwrap(),
+            "--config",
+            f.join("config.json").to_str().unwrap(),
+            "--size",
+            "42x56",
+            "--frames-dir",
+            images.to_str().unwrap(),
+            "--json",
+            out.to_str().unwrap(),
+        ]
+        .into_iter()
+        .map(String::from)
+        .collect::<Vec<_>>();
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        studio(&args)
+    };
+    let o = run(&["--memory", "full", "--against-full"]);
+    assert_clean_failure(&o, &["--against-full", "topk or window"]);
+    let o = run(&["--memory", "window", "--shared"]);
+    assert_clean_failure(&o, &["--shared", "--memory topk"]);
+    for memory in [&["--memory", "topk", "--shared"][..], &["--memory", "topk"], &["--memory", "window"]] {
+        let o = run(&[memory, &["--against-full"]].concat());
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(stderr(&o).contains("drift from the full cache"), "{}", stderr(&o));
+        let doc: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("drift.json")).unwrap()).unwrap();
+        let frames = doc["frames"].as_array().unwrap();
+        let drift = |i: usize, key: &str| frames[i][key].as_f64().unwrap();
+        // k = 1: frames 0 and 1 see everything the full cache holds; frame 2 attends to two of three.
+        for key in ["depth_drift", "points_drift", "rotation_drift_deg", "translation_drift"] {
+            assert_eq!(drift(0, key), 0.0, "{memory:?} {key}");
+            assert_eq!(drift(1, key), 0.0, "{memory:?} {key}");
+        }
+        assert!((2..6).any(|i| drift(i, "points_drift") > 0.0), "{memory:?}: pruning changes the answer");
     }
 }
 

@@ -16,6 +16,7 @@ pub mod reconstruct;
 pub mod refine;
 pub mod render;
 pub mod stream_bench;
+pub mod stream_fidelity;
 pub mod stream_plot;
 pub mod support;
 pub mod train;

@@ -12,6 +12,8 @@ use ttt_geometry::{CacheBudget, StreamVggt};
 use ttt_model::stream::StreamMode;
 use ttt_model::{MergePolicy, StreamBudget, StreamSession, ViewCamera};
 
+use super::stream_fidelity::drift;
+
 /// The memory a stream keeps.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BenchMemory {
@@ -52,6 +54,19 @@ pub struct StreamBenchArgs {
     /// bundled tttLRM at its own 64x96.
     #[arg(long)]
     pub size: Option<String>,
+    /// topk: one selection shared by every global layer (relevance summed over layers)
+    /// instead of one per layer.
+    #[arg(long)]
+    pub shared: bool,
+    /// StreamVGGT: stream these images (sorted by name, resized to the --size width and
+    /// centre-cropped to its height; cycled when --frames is larger) instead of synthetic frames.
+    #[arg(long)]
+    pub frames_dir: Option<PathBuf>,
+    /// topk/window: run the full cache beside it on the same frames and record how far depth,
+    /// points and cameras drift from the full cache's (`depth_drift`, `points_drift`,
+    /// `rotation_drift_deg`, `translation_drift`).
+    #[arg(long)]
+    pub against_full: bool,
     /// Where to write the per-frame records.
     #[arg(long)]
     pub json: PathBuf,
@@ -63,36 +78,53 @@ impl StreamBenchArgs {
         if self.memory == BenchMemory::FastWeights {
             return self.fast_weights();
         }
+        if self.shared && self.memory != BenchMemory::Topk {
+            bail!("--shared chooses how top-k selects: it needs --memory topk");
+        }
+        if self.against_full && !matches!(self.memory, BenchMemory::Topk | BenchMemory::Window) {
+            bail!("--against-full compares a bounded cache with the full one: it needs --memory topk or window");
+        }
         let (h, w) = parse_size(self.size.as_deref().unwrap_or("98x154"))?;
         let budget = match self.memory {
             BenchMemory::Full | BenchMemory::FastWeights => CacheBudget::FULL,
-            BenchMemory::Topk => CacheBudget::incvggt(self.k),
+            BenchMemory::Topk => CacheBudget { shared: self.shared, ..CacheBudget::incvggt(self.k) },
             BenchMemory::Window => CacheBudget::window(self.k),
         };
         let device = Device::Cpu;
         let model = StreamVggt::load(&self.checkpoint, &self.config, &device).with_context(|| {
             format!("loading {} (run from the checkout, or give --checkpoint and --config)", self.checkpoint.display())
         })?;
-        // A few distinct frames, cycled: smooth noise, so attention has something to prefer.
-        let frames: Vec<Tensor> =
-            (0..8u64).map(|seed| smooth_frame(seed, h, w, &device)).collect::<candle_core::Result<_>>()?;
+        let frames = match &self.frames_dir {
+            Some(dir) => folder_frames(dir, h, w, &device)?,
+            // A few distinct frames, cycled: smooth noise, so attention has something to prefer.
+            None => (0..8u64).map(|seed| smooth_frame(seed, h, w, &device)).collect::<candle_core::Result<_>>()?,
+        };
         let mut stream = model.stream_with(budget);
+        let mut full = self.against_full.then(|| model.stream_with(CacheBudget::FULL));
         let mut records = Vec::with_capacity(self.frames);
         let bar = indicatif::ProgressBar::new(self.frames as u64);
         let grid = (h / model.config.patch_size, w / model.config.patch_size);
         for i in 0..self.frames {
             let flops = ttt_geometry::flops::step_flops(&model.config, grid, &stream.cache);
             let start = Instant::now();
-            stream.step(&frames[i % frames.len()])?;
+            let out = stream.step(&frames[i % frames.len()])?;
             let latency = start.elapsed().as_secs_f64() * 1e3;
-            records.push(serde_json::json!({
+            let mut record = serde_json::json!({
                 "frame": i,
                 "latency_ms": latency,
                 "state_bytes": stream.cache.bytes(),
                 "cached_frames": stream.cache.frames(),
                 "gflop": flops / 1e9,
                 "rss_bytes": rss_bytes(),
-            }));
+            });
+            if let Some(full) = &mut full {
+                let d = drift(&out, &full.step(&frames[i % frames.len()])?, h, w)?;
+                record["depth_drift"] = d.depth.into();
+                record["points_drift"] = d.points.into();
+                record["rotation_drift_deg"] = d.rotation_deg.into();
+                record["translation_drift"] = d.translation.into();
+            }
+            records.push(record);
             bar.inc(1);
         }
         bar.finish_and_clear();
@@ -100,8 +132,10 @@ impl StreamBenchArgs {
             "model": "StreamVGGT",
             "memory": format!("{:?}", self.memory).to_lowercase(),
             "k": self.k,
+            "shared_selection": self.shared,
             "size": [h, w],
             "checkpoint": self.checkpoint.display().to_string(),
+            "frames_dir": self.frames_dir.as_ref().map(|d| d.display().to_string()),
             "frames": records,
         });
         self.write(&doc, &records)
@@ -167,6 +201,17 @@ impl StreamBenchArgs {
         ttt_scene::atomic_write::write_atomic(&self.json, |f| std::io::Write::write_all(f, text.as_bytes()))
             .with_context(|| format!("{}: cannot write", self.json.display()))?;
         let last = records.last().cloned().unwrap_or_default();
+        if last.get("depth_drift").is_some() {
+            let mean =
+                |key: &str| records.iter().filter_map(|r| r[key].as_f64()).sum::<f64>() / records.len().max(1) as f64;
+            eprintln!(
+                "drift from the full cache, mean over frames: depth {:.3e}, points {:.3e}, rotation {:.3e} deg, translation {:.3e}",
+                mean("depth_drift"),
+                mean("points_drift"),
+                mean("rotation_drift_deg"),
+                mean("translation_drift")
+            );
+        }
         eprintln!(
             "wrote {} ({} frames; last frame {:.1} ms, {} state bytes)",
             self.json.display(),
@@ -188,6 +233,22 @@ fn smooth_frame(seed: u64, h: usize, w: usize, device: &Device) -> candle_core::
         })
         .collect();
     Tensor::from_vec(data, (1, 3, h, w), device)
+}
+
+/// The images of `dir` as frames `[1, 3, h, w]`: resized to width `w`, centre-cropped to `h`.
+fn folder_frames(dir: &std::path::Path, h: usize, w: usize, device: &Device) -> Result<Vec<Tensor>> {
+    let paths = ttt_pipeline::poses::list_images(dir)?;
+    paths
+        .iter()
+        .map(|p| {
+            let f = ttt_pipeline::poses::prepare_frame(p, w as u32, 14, device)?;
+            let (_, fh, _) = f.image.dims3()?;
+            if fh < h {
+                bail!("{}: at width {w} it is {fh} rows high, under the {h} of --size", p.display());
+            }
+            Ok(f.image.narrow(1, (fh - h) / 2, h)?.unsqueeze(0)?)
+        })
+        .collect()
 }
 
 fn parse_size(s: &str) -> Result<(usize, usize)> {

@@ -100,7 +100,9 @@ pub enum CachePolicy {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct CacheBudget {
     pub global: CachePolicy,
-    /// Select the same frames in every global layer, by their relevance summed over layers.
+    /// Select the same frames in every global layer, by their relevance summed over layers
+    /// (off by default: per-layer selection drifted less from the full cache on the longer
+    /// stream measured, docs/benchmarks.md).
     pub shared: bool,
     pub camera: CachePolicy,
 }
