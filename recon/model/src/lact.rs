@@ -5,8 +5,11 @@
 //! columns 3h, 3h+1, 3h+2 (lr0, lr1, lr2). The official code only runs with
 //! one head; this is the only layout consistent with its 3*nh outputs.
 
+use std::sync::Arc;
+
 use candle_core::{Result, Tensor, D};
 
+use super::collective::{bit_digest, Collective};
 use super::config::{Elastic, NsPrecision};
 use super::layers::{linear, rms_norm, round_bf16, sigmoid, softplus};
 
@@ -40,6 +43,9 @@ pub struct LactState {
     pub(super) init_norms: FastWeights,
     /// Fisher estimate and anchor, for the selective update.
     pub(crate) elastic: Option<(Elastic, FastWeights, FastWeights)>,
+    /// The ranks this state's tokens are sharded over: each update's gradients are summed
+    /// over them (`collective` module); `None` in one process.
+    pub collective: Option<Arc<dyn Collective>>,
 }
 
 /// Column norms over axis 1: for w0/w2 one per hidden unit, for w1 one per output channel.
@@ -130,7 +136,25 @@ impl LactState {
             Some(e) => Some((e, initial.map(|t| t.zeros_like())?, initial.clone())),
             None => None,
         };
-        Ok(Self { weights: initial, init_norms, elastic })
+        Ok(Self { weights: initial, init_norms, elastic, collective: None })
+    }
+
+    /// The same state with its updates summed over `collective`'s ranks.
+    pub fn sharded(mut self, collective: Arc<dyn Collective>) -> Self {
+        self.collective = Some(collective);
+        self
+    }
+
+    /// After an update of a sharded state, when the group asks for it: fails unless
+    /// every rank holds bit-identical fast weights.
+    pub(crate) fn verify_across_ranks(&self) -> Result<()> {
+        let Some(c) = self.collective.as_ref().filter(|c| c.verifies()) else { return Ok(()) };
+        let w = &self.weights;
+        if !c.all_equal(bit_digest(&[&w.w0, &w.w1, &w.w2])?)? {
+            candle_core::bail!("the fast weights differ across ranks after an update (rank {})", c.rank());
+        }
+        c.note_verified();
+        Ok(())
     }
 
     /// Turns the selective update on (fresh Fisher estimate, anchor at the current
@@ -159,7 +183,20 @@ impl LactState {
         steps: usize,
         precision: NsPrecision,
     ) -> Result<()> {
-        let grads = dot_product_gradients(&self.weights, k, v, lr)?;
+        let grads = if k.dim(1)? == 0 {
+            // A rank whose shard holds none of this update's tokens adds nothing to the sum.
+            self.weights.map(|w| w.zeros_like())?
+        } else {
+            dot_product_gradients(&self.weights, k, v, lr)?
+        };
+        let grads = match &self.collective {
+            Some(c) => grads.map(|g| {
+                let mut buf = g.flatten_all()?.to_vec1::<f32>()?;
+                c.all_reduce_sum(&mut buf)?;
+                Tensor::from_vec(buf, g.shape(), g.device())
+            })?,
+            None => grads,
+        };
         let ns = grads.map(|g| newton_schulz(g, steps, precision))?;
         let mut next = FastWeights {
             w0: (&self.weights.w0 + &ns.w0)?,
@@ -194,7 +231,7 @@ impl LactState {
                 w2: ((&anchor.w2 * beta)? + (&self.weights.w2 * (1.0 - beta))?)?,
             };
         }
-        Ok(())
+        self.verify_across_ranks()
     }
 }
 

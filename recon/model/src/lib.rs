@@ -2,6 +2,7 @@
 //! the code takes a `Device` everywhere so a GPU backend can be added.
 
 pub mod attention;
+pub mod collective;
 pub mod config;
 mod fused;
 pub mod gaussian_head;
@@ -13,6 +14,7 @@ pub mod prune;
 pub mod pt_check;
 pub mod random_init;
 pub mod rays;
+pub mod sequence_parallel;
 pub mod stream;
 pub mod tttlrm;
 pub mod weights;

@@ -19,6 +19,7 @@ use std::time::Instant;
 
 use candle_core::{Result, Tensor};
 
+use super::collective::Collective;
 use super::gaussian_head::GaussianTensors;
 use super::lact::LactState;
 use super::rays::ViewCamera;
@@ -84,6 +85,8 @@ pub struct StreamSession {
     chunks: usize,
     gaussians: Option<GaussianTensors>,
     budget: StreamBudget,
+    /// The ranks each chunk's views are sharded over, when the stream is distributed.
+    collective: Option<Arc<dyn Collective>>,
 }
 
 impl StreamSession {
@@ -107,7 +110,17 @@ impl StreamSession {
             chunks: 0,
             gaussians: None,
             budget: StreamBudget::UNBOUNDED,
+            collective: None,
         })
+    }
+
+    /// Shards the stream over `collective`'s ranks: from now on each rank pushes its own
+    /// share of every chunk (possibly no view) and its virtual views, every update sums
+    /// over the ranks, and each rank's Gaussians are its own virtual views' (gathered by the
+    /// caller, `collective::gather_gaussians`). Budgets would select per rank: keep them off.
+    pub fn set_collective(&mut self, collective: Arc<dyn Collective>) {
+        self.states.iter_mut().for_each(|s| s.collective = Some(collective.clone()));
+        self.collective = Some(collective);
     }
 
     /// Bounds the virtual views and Gaussians kept from the next chunk on.
@@ -189,12 +202,18 @@ impl StreamSession {
         let start = Instant::now();
         let _span = tracing::info_span!("stream_push", views = cameras.len()).entered();
         let c = cameras.len();
-        if c == 0 || images.dims4()?.0 != c {
+        let sharded = self.collective.is_some();
+        if (c == 0 && !sharded) || (c > 0 && images.dims4()?.0 != c) {
             candle_core::bail!("a chunk needs at least one view and one image per camera");
         }
         let m = &self.model;
         let idx: Vec<usize> = (0..c).collect();
-        let x = m.embed(&m.posed(images, cameras, &idx)?, &mut None)?;
+        let x = if c == 0 {
+            // This rank's share of the chunk is empty: it still joins the chunk's update.
+            Tensor::zeros((0, m.config.d), candle_core::DType::F32, &m.device)?
+        } else {
+            m.embed(&m.posed(images, cameras, &idx)?, &mut None)?
+        };
         match self.mode {
             StreamMode::Causal => {
                 let n = x.dims2()?.0;
@@ -224,9 +243,15 @@ impl StreamSession {
             (MergePolicy::PredictMerge, Some(prev), Some((vt, cams))) => {
                 Some(prev.concat(&self.decode_tokens(vt, cams)?)?)
             }
-            (MergePolicy::PredictMerge, Some(prev), None) => Some(prev.clone()),
+            (MergePolicy::PredictMerge, Some(prev), None) => {
+                self.join_replay()?;
+                Some(prev.clone())
+            }
             (MergePolicy::PredictMerge, None, Some((vt, cams))) => Some(self.decode_tokens(vt, cams)?),
-            (MergePolicy::PredictMerge, None, None) => None,
+            (MergePolicy::PredictMerge, None, None) => {
+                self.join_replay()?;
+                None
+            }
             (MergePolicy::Regenerate, _, _) => self.decode_all()?,
         };
         self.gaussians = match (decoded, self.budget.max_gaussians) {
@@ -246,6 +271,7 @@ impl StreamSession {
     /// Decodes every virtual view registered so far from the current state.
     pub fn decode_all(&self) -> Result<Option<GaussianTensors>> {
         if self.virtual_tokens.is_empty() {
+            self.join_replay()?;
             return Ok(None);
         }
         let tokens: Vec<&Tensor> = self.virtual_tokens.iter().map(|v| &v.0).collect();
@@ -296,6 +322,16 @@ impl StreamSession {
         m.decode_novel_views(&out, cameras.len(), self.height, self.width)
     }
 
+    /// A sharded replay stream with nothing to decode on this rank: the replayed updates are
+    /// collectives, so the rank runs them with no virtual tokens.
+    fn join_replay(&self) -> Result<()> {
+        if self.collective.is_some() && self.mode == StreamMode::Replay {
+            let none = Tensor::zeros((0, self.model.config.d), candle_core::DType::F32, &self.model.device)?;
+            self.read_out(&none, 0)?;
+        }
+        Ok(())
+    }
+
     fn decode_tokens(&self, vt: &Tensor, cams: &[ViewCamera]) -> Result<GaussianTensors> {
         let query = self.read_out(vt, cams.len())?;
         self.model.decode(&query, cams, self.height, self.width, &mut None)
@@ -326,6 +362,9 @@ impl StreamSession {
                 let mut all: Vec<&Tensor> = self.input_tokens.iter().collect();
                 all.push(vt);
                 let mut states = m.initial_states()?;
+                if let Some(c) = &self.collective {
+                    states.iter_mut().for_each(|s| s.collective = Some(c.clone()));
+                }
                 let x = m.run_blocks(Tensor::cat(&all, 0)?, total / n, &mut states, &ops, &mut None)?;
                 x.narrow(0, start, u * n)
             }

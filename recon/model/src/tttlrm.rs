@@ -81,6 +81,12 @@ impl Block {
         index: usize,
         trace: &mut Trace<'_>,
     ) -> Result<Tensor> {
+        if x.dim(0)? == 0 {
+            // A rank whose shard of this pass is empty: it still joins every update's sum,
+            // through the same update code as the ranks with tokens (so the weights stay
+            // bit-identical).
+            return self.join_updates(x, state, ops, cfg);
+        }
         if crate::fused::block::supported(self, state, x) {
             return crate::fused::block::forward(self, x, views, state, ops, cfg, index, trace);
         }
@@ -126,6 +132,24 @@ impl Block {
         let x = (x + mlp)?;
         record(trace, &format!("block.{index}.out"), &x);
         Ok(x)
+    }
+
+    /// The updates of `ops` with no tokens of this rank's (`x` is `[0, d]`).
+    fn join_updates(&self, x: &Tensor, state: &mut LactState, ops: &[TttOp], cfg: &ModelConfig) -> Result<Tensor> {
+        let fused = crate::fused::block::supported(self, state, x);
+        let (nh, hd) = (self.lact.heads(), self.lact.head_dim);
+        let d = x.dim(1)?;
+        for _ in ops.iter().filter(|op| op.update) {
+            if fused {
+                let dims = crate::fused::lact::LactDims { t: 0, d, nh, hd, dh: self.lact.initial.w0.dim(2)? };
+                crate::fused::lact::update(state, &[], &[], dims, 0, 0, cfg.muon_steps, cfg.ns_precision)?;
+            } else {
+                let empty = Tensor::zeros((nh, 0, hd), x.dtype(), x.device())?;
+                let lr = Tensor::zeros((nh, 0, 1), x.dtype(), x.device())?;
+                state.update(&empty, &empty, [&lr, &lr, &lr], cfg.muon_steps, cfg.ns_precision)?;
+            }
+        }
+        Ok(x.clone())
     }
 }
 

@@ -6,6 +6,7 @@
 //! one forward or a stream, pruning, the original world frame).
 
 pub mod composite;
+pub mod distributed;
 pub mod inputs;
 pub mod poses;
 pub mod reconstruct;

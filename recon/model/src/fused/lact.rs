@@ -204,29 +204,38 @@ pub(crate) fn update(
         let (n0, n1, n2) = (host(&state.init_norms.w0)?, host(&state.init_norms.w1)?, host(&state.init_norms.w2)?);
         let (w0, w1, w2) = (w0.slice(), w1.slice(), w2.slice());
         let mut next = [w0.to_vec(), w1.to_vec(), w2.to_vec()];
-        let mut ga = vec![0f32; len * 2 * dh];
-        let mut e = vec![0f32; len * dh];
-        for h in 0..nh {
-            let (k, v) = (dims.qkv(qkv, 1, h, start, len), dims.qkv(qkv, 2, h, start, len));
-            let m = hd * dh;
-            let w02 = side_by_side(&w0[h * m..(h + 1) * m], &w2[h * m..(h + 1) * m], hd, dh);
-            let w1h = Mat::new(&w1[h * m..(h + 1) * m], dh, hd);
-            gemm(MatMut::new(&mut ga, len, 2 * dh), k, Mat::new(&w02, hd, 2 * dh), None, 1.0, Threads::Auto);
-            gemm(MatMut::new(&mut e, len, dh), v, w1h.t(), None, 1.0, Threads::Auto);
-            let rates: Vec<[f32; 3]> = (start..start + len)
-                .map(|t| {
-                    let r = &lr[t * 3 * nh + 3 * h..t * 3 * nh + 3 * h + 3];
-                    [r[0], r[1], r[2]]
-                })
-                .collect();
-            act::lact_gradient_chain(&mut ga, &mut e, &rates, dh);
-            // [G0 | G2] = k^T [lr0 e_g | lr2 e_a], G1 = (lr1 hidden)^T v.
-            let mut g02 = vec![0f32; 2 * m];
-            let mut g1 = vec![0f32; m];
-            gemm(MatMut::new(&mut g02, hd, 2 * dh), k.t(), Mat::new(&ga, len, 2 * dh), None, 1.0, Threads::Auto);
-            gemm(MatMut::new(&mut g1, dh, hd), Mat::new(&e, len, dh).t(), v, None, 1.0, Threads::Auto);
-            let g02v = Mat::new(&g02, hd, 2 * dh);
-            let grads = [g02v.block(0, hd, 0, dh), Mat::new(&g1, dh, hd), g02v.block(0, hd, dh, dh)];
+        let m = hd * dh;
+        // Per head: [G0 | G2] (`[hd, 2dh]`) then G1 (`[dh, hd]`), all heads in one buffer so a
+        // sharded pass sums them over the ranks in one call.
+        let mut grads = vec![0f32; nh * 3 * m];
+        if len > 0 {
+            let mut ga = vec![0f32; len * 2 * dh];
+            let mut e = vec![0f32; len * dh];
+            for (h, g) in grads.chunks_exact_mut(3 * m).enumerate() {
+                let (k, v) = (dims.qkv(qkv, 1, h, start, len), dims.qkv(qkv, 2, h, start, len));
+                let w02 = side_by_side(&w0[h * m..(h + 1) * m], &w2[h * m..(h + 1) * m], hd, dh);
+                let w1h = Mat::new(&w1[h * m..(h + 1) * m], dh, hd);
+                gemm(MatMut::new(&mut ga, len, 2 * dh), k, Mat::new(&w02, hd, 2 * dh), None, 1.0, Threads::Auto);
+                gemm(MatMut::new(&mut e, len, dh), v, w1h.t(), None, 1.0, Threads::Auto);
+                let rates: Vec<[f32; 3]> = (start..start + len)
+                    .map(|t| {
+                        let r = &lr[t * 3 * nh + 3 * h..t * 3 * nh + 3 * h + 3];
+                        [r[0], r[1], r[2]]
+                    })
+                    .collect();
+                act::lact_gradient_chain(&mut ga, &mut e, &rates, dh);
+                // [G0 | G2] = k^T [lr0 e_g | lr2 e_a], G1 = (lr1 hidden)^T v.
+                let (g02, g1) = g.split_at_mut(2 * m);
+                gemm(MatMut::new(g02, hd, 2 * dh), k.t(), Mat::new(&ga, len, 2 * dh), None, 1.0, Threads::Auto);
+                gemm(MatMut::new(g1, dh, hd), Mat::new(&e, len, dh).t(), v, None, 1.0, Threads::Auto);
+            }
+        }
+        if let Some(c) = &state.collective {
+            c.all_reduce_sum(&mut grads)?;
+        }
+        for (h, g) in grads.chunks_exact(3 * m).enumerate() {
+            let g02v = Mat::new(&g[..2 * m], hd, 2 * dh);
+            let grads = [g02v.block(0, hd, 0, dh), Mat::new(&g[2 * m..], dh, hd), g02v.block(0, hd, dh, dh)];
             let norms = [n0.slice(), n1.slice(), n2.slice()];
             for (i, grad) in grads.into_iter().enumerate() {
                 let c = grad.cols();
@@ -244,7 +253,7 @@ pub(crate) fn update(
         w1: Tensor::from_vec(a1, state.weights.w1.shape(), &dev)?,
         w2: Tensor::from_vec(a2, state.weights.w2.shape(), &dev)?,
     };
-    Ok(())
+    state.verify_across_ranks()
 }
 
 /// `f(q) = (silu(q w0) * (q w2)) w1` for tokens `[start, start+len)`, written to rows
