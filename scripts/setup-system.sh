@@ -2,13 +2,17 @@
 # Installs the system packages ttt-studio needs on Debian/Ubuntu (as root or via sudo):
 #   lavapipe (software Vulkan) so wgpu has an adapter on machines without a GPU,
 #   the X11/xkb libraries winit loads at run time, zenity for the file dialog
-#   where no desktop portal runs, and (with --gui-test) Xvfb + ImageMagick to
-#   look at the window headless. Skips packages that are already installed.
+#   where no desktop portal runs, (with --gui-test) Xvfb + ImageMagick to look
+#   at the window headless, and (with --mpi) Open MPI and libclang for the
+#   sequence-parallel build (`--features mpi`). Skips packages already installed.
 set -euo pipefail
 packages=(mesa-vulkan-drivers libvulkan1 libx11-6 libx11-xcb1 libxcursor1 libxrandr2 libxi6 libxkbcommon0 libxkbcommon-x11-0 zenity)
-if [[ "${1:-}" == "--gui-test" ]]; then
-  packages+=(xvfb xauth imagemagick)
-fi
+for flag in "$@"; do
+  case "$flag" in
+    --gui-test) packages+=(xvfb xauth imagemagick) ;;
+    --mpi) packages+=(openmpi-bin libopenmpi-dev libclang-dev) ;;
+  esac
+done
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

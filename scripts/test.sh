@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The test suite: installs the system packages the GPU and snapshot tests
 # need (lavapipe), checks formatting and lints (warnings denied), runs every
-# test of the workspace, then each fuzz target briefly (docs/robustness.md).
+# test of the workspace, the MPI tests (installing Open MPI), then each fuzz
+# target briefly (docs/robustness.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup-system.sh
@@ -14,6 +15,11 @@ fi
 cargo fmt --all --check
 cargo clippy --workspace --all-targets --locked -- -D warnings
 cargo test --workspace --locked
+# Sequence parallelism under mpirun -np 1/2/3 (Open MPI and libclang from the system
+# packages; the default build above needs no MPI).
+bash scripts/setup-system.sh --mpi
+cargo clippy -p ttt-studio -p ttt-distributed --features ttt-studio/mpi,ttt-distributed/mpi --all-targets --locked -- -D warnings
+cargo test -p ttt-studio --features mpi --locked --test distributed
 # Every parser under libFuzzer for a fixed number of runs (and the committed
 # regression inputs): a new panic, hang or runaway allocation fails here.
 ./scripts/fuzz.sh 2000

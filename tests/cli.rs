@@ -536,3 +536,23 @@ fn forward_rejects_bad_inputs() {
     assert_clean_failure(&run(&f.join("inputs.safetensors"), &w, &bad_cfg), &["bad.yaml", "YAML"]);
     assert!(!out.exists());
 }
+
+/// Without the `mpi` feature `--distributed` says how to get a build that has it.
+#[cfg(not(feature = "mpi"))]
+#[test]
+fn distributed_needs_a_build_with_mpi() {
+    let f = fixture("tttlrm-parity/full_sh0");
+    let o = studio(&[
+        "forward",
+        "--checkpoint",
+        f.join("weights.safetensors").to_str().unwrap(),
+        "--config",
+        f.join("config.json").to_str().unwrap(),
+        "--inputs",
+        f.join("inputs.safetensors").to_str().unwrap(),
+        "--out",
+        scratch("no-mpi").join("o.safetensors").to_str().unwrap(),
+        "--distributed",
+    ]);
+    assert_clean_failure(&o, &["--distributed", "--features mpi"]);
+}

@@ -12,6 +12,7 @@ pub mod forward;
 pub mod geometry;
 pub mod model_card;
 pub mod procedural;
+pub mod ranks;
 pub mod reconstruct;
 pub mod refine;
 pub mod render;

@@ -8,11 +8,14 @@ use indicatif::ProgressBar;
 use ttt_datasets::prepare::PrepareOptions;
 use ttt_datasets::Dataset;
 use ttt_model::TttLrm;
+use ttt_pipeline::distributed::reconstruct_sharded;
 use ttt_pipeline::reconstruct::{reconstruct, Progress, ReconstructOptions, Reconstruction};
 use ttt_process::models::ModelChoice;
 use ttt_scene::Resolution;
 
 use super::args::ModelArgs;
+use super::forward::DistributedArgs;
+use super::ranks::Ranks;
 use super::support::{bar, cameras_dir_for, open_or_estimate, refine, RefineSettings};
 
 /// Reconstruct a posed image folder with tttLRM and write the scene (.ply, .compressed.ply, .glb, .splat or .spz).
@@ -23,14 +26,83 @@ pub struct ReconstructArgs {
     /// The scene to write, in the dataset's original world frame.
     #[arg(long)]
     pub out: PathBuf,
+    #[command(flatten)]
+    pub distributed: DistributedArgs,
 }
 
 impl ReconstructArgs {
     /// Reconstructs and writes the scene.
     pub fn run(self) -> Result<()> {
         ttt_formats::scene_file::SceneFormat::from_path(&self.out)?;
+        if self.distributed.distributed {
+            return self.run_distributed();
+        }
         let dataset = open_or_estimate(&self.model, &cameras_dir_for(&self.out))?;
         let rec = run_reconstruction(&self.model, &dataset)?;
+        ttt_formats::scene_file::write_scene(&self.out, &rec.scene)?;
+        eprintln!("wrote {} ({} Gaussians, SH degree {})", self.out.display(), rec.scene.len(), rec.scene.sh_degree);
+        Ok(())
+    }
+
+    /// Every rank opens the dataset and prepares it the same way, then runs its shard of
+    /// the views (one pass, or each chunk of the stream); rank 0 refines (if asked) and writes.
+    fn run_distributed(&self) -> Result<()> {
+        let ranks = Ranks::start(self.distributed.verify_fast_weights)?;
+        let args = &self.model;
+        let setup = || -> Result<_> {
+            if args.composite {
+                bail!("--composite is not supported with --distributed");
+            }
+            if ttt_datasets::detect_format(&args.input).is_err() {
+                // Estimating cameras on every rank would write the same files N times.
+                bail!(
+                    "{}: --distributed needs a posed dataset (estimate the cameras first:                      ttt-studio geometry --input DIR ...)",
+                    args.input.display()
+                );
+            }
+            let dataset = super::support::open(&args.input)?;
+            let model = load_model(args)?;
+            let resolution = model_resolution(args, &model)?;
+            Ok((dataset, model, resolution))
+        };
+        let (dataset, model, resolution) = ranks.agree(setup())?;
+        let opts = ReconstructOptions {
+            prepare: prepare_options(args, resolution),
+            schedule: args.schedule.map_or(model.config.schedule, Into::into),
+            merge: args.merge.map(Into::into),
+            prune: !args.no_prune,
+            composite: None,
+        };
+        let comm = ranks.collective();
+        let start = std::time::Instant::now();
+        let modelling = if ranks.is_root() { bar(0, "views") } else { ProgressBar::hidden() };
+        let rec = reconstruct_sharded(&model, &dataset, &opts, &comm, &|p| {
+            if let Progress::Model { done, total } = p {
+                modelling.set_length(total as u64);
+                modelling.set_position(done as u64);
+            }
+        });
+        modelling.finish_and_clear();
+        let rec = ranks.or_abort(rec.map_err(anyhow::Error::from));
+        let report = super::forward::report(&ranks, start.elapsed().as_secs_f64())?;
+        let Some(mut rec) = rec else { return Ok(()) };
+        eprintln!(
+            "reconstructed {} Gaussians from {} input views ({} virtual) at {resolution} over {} ranks: \
+             prepare {:.2} s, model {:.2} s",
+            rec.scene.len(),
+            rec.prepared.inputs.len(),
+            rec.prepared.virtual_of.len(),
+            ranks.size(),
+            rec.timings.prepare_s,
+            rec.timings.model_s
+        );
+        eprintln!("{}", report.summary);
+        if let Some(path) = &self.distributed.report_json {
+            super::support::write_json(path, &report.json)?;
+        }
+        if args.refine > 0 {
+            rec.scene = refine(&rec.scene, &rec.prepared.inputs, &refine_settings(args))?.scene;
+        }
         ttt_formats::scene_file::write_scene(&self.out, &rec.scene)?;
         eprintln!("wrote {} ({} Gaussians, SH degree {})", self.out.display(), rec.scene.len(), rec.scene.sh_degree);
         Ok(())

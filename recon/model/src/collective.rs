@@ -170,7 +170,9 @@ impl ViewShard {
             let mut ranges = pieces(op);
             // Two adjacent pieces are one range of this rank's buffer.
             if ranges.len() == 2 && ranges[0].end == ranges[1].start {
-                ranges = vec![ranges[0].start..ranges[1].end];
+                let end = ranges[1].end;
+                ranges.truncate(1);
+                ranges[0].end = end;
             }
             if op.update && ranges.len() != 1 {
                 // Updates cover input tokens only, so at most one piece; none still joins.
