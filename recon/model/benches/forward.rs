@@ -42,25 +42,6 @@ fn config(d: usize, layers: usize, lact_head: usize, inter_multi: usize) -> Mode
     ModelConfig::new(d, layers, 64, lact_head, inter_multi)
 }
 
-/// Multiply-adds x2 of one forward pass (matmuls only; norms and activations are small).
-fn flops(c: &ModelConfig, views: usize, virt: usize, n: usize) -> f64 {
-    let (d, t, ti) = (c.d as f64, ((views + virt) * n) as f64, (views * n) as f64);
-    let (hd, dh) = (c.lact_head_dim as f64, c.lact_hidden() as f64);
-    let heads = c.lact_heads() as f64;
-    let per_block = t * (2.0 * d * 3.0 * d + 2.0 * d * d) // attention projections
-        + t * 4.0 * n as f64 * d // scores and weighted sum inside each view
-        + t * (2.0 * d * 3.0 * d + 2.0 * d * 3.0 * heads + 2.0 * d * d) // LaCT projections
-        + heads * ti * 12.0 * hd * dh // update: forward of the fast net and the three gradients
-        + heads * t * 6.0 * hd * dh // apply
-        // Newton-Schulz per step on the wide [m, n] orientation: A = X X^T (2 m^2 n), A A (2 m^3), B X (2 m^2 n)
-        + heads * 3.0 * c.muon_steps as f64 * (4.0 * hd.min(dh).powi(2) * hd.max(dh) + 2.0 * hd.min(dh).powi(3))
-        + t * 2.0 * 2.0 * d * c.mlp_inter_multi as f64 * d; // MLP
-    let p2 = (c.patch * c.patch) as f64;
-    c.n_layer as f64 * per_block
-        + t * 2.0 * 12.0 * p2 * d
-        + (virt * n) as f64 * 2.0 * d * c.gaussian_channels() as f64 * p2
-}
-
 fn gemm_gflops(dev: &Device) -> f64 {
     let a = Tensor::randn(0f32, 1.0, (1024, 1024), dev).unwrap();
     let b = Tensor::randn(0f32, 1.0, (1024, 1024), dev).unwrap();
@@ -142,7 +123,7 @@ fn main() {
         let secs = median(times);
         let n = (h / 8) * (w / 8);
         let tokens = (views + virt) * n;
-        let f = flops(&cfg, views, virt, n);
+        let f = cfg.forward_flops(views, virt, n).0;
         let peak = peak_rss_mib();
         println!(
             "{name:>8}: {:8.1} ms  {:9.0} tokens/s  {:6.1} GFLOP/s ({:4.1}% of GEMM)  peak RSS {} MiB  ({} tokens, {:.2} GFLOP)",

@@ -113,6 +113,36 @@ impl ModelConfig {
         3 + 3 * ttt_scene::sh::sh_coeff_count(self.sh_degree) + 3 + 4 + 1
     }
 
+    /// Multiply-adds x2 of one full-schedule forward pass over `views` input and `virtual_views`
+    /// virtual views of `n` tokens each (matmuls only; norms and activations are small), as
+    /// `(total, newton_schulz)`: the Newton-Schulz part is the same whatever the token count
+    /// (and runs on every rank of a sharded pass).
+    pub fn forward_flops(&self, views: usize, virtual_views: usize, n: usize) -> (f64, f64) {
+        let (d, t, ti) = (self.d as f64, ((views + virtual_views) * n) as f64, (views * n) as f64);
+        let (hd, dh) = (self.lact_head_dim as f64, self.lact_hidden() as f64);
+        let heads = self.lact_heads() as f64;
+        // Per step on the wide [m, n] orientation: A = X X^T (2 m^2 n), A A (2 m^3), B X (2 m^2 n).
+        let ns = heads * 3.0 * self.muon_steps as f64 * (4.0 * hd.min(dh).powi(2) * hd.max(dh) + 2.0 * hd.min(dh).powi(3));
+        let per_block = t * (2.0 * d * 3.0 * d + 2.0 * d * d) // attention projections
+            + t * 4.0 * n as f64 * d // scores and weighted sum inside each view
+            + t * (2.0 * d * 3.0 * d + 2.0 * d * 3.0 * heads + 2.0 * d * d) // LaCT projections
+            + heads * ti * 12.0 * hd * dh // update: forward of the fast net and the three gradients
+            + heads * t * 6.0 * hd * dh // apply
+            + ns
+            + t * 2.0 * 2.0 * d * self.mlp_inter_multi as f64 * d; // MLP
+        let p2 = (self.patch * self.patch) as f64;
+        let total = self.n_layer as f64 * per_block
+            + t * 2.0 * 12.0 * p2 * d
+            + (virtual_views * n) as f64 * 2.0 * d * self.gaussian_channels() as f64 * p2;
+        (total, self.n_layer as f64 * ns)
+    }
+
+    /// Bytes of one LaCT update's gradients (the three matrices of every head, f32): what a
+    /// sharded pass all-reduces per update.
+    pub fn update_gradient_bytes(&self) -> usize {
+        4 * 3 * self.lact_heads() * self.lact_head_dim * self.lact_hidden()
+    }
+
     /// LaCT heads.
     pub fn lact_heads(&self) -> usize {
         self.d / self.lact_head_dim
