@@ -122,7 +122,8 @@ impl ModelConfig {
         let (hd, dh) = (self.lact_head_dim as f64, self.lact_hidden() as f64);
         let heads = self.lact_heads() as f64;
         // Per step on the wide [m, n] orientation: A = X X^T (2 m^2 n), A A (2 m^3), B X (2 m^2 n).
-        let ns = heads * 3.0 * self.muon_steps as f64 * (4.0 * hd.min(dh).powi(2) * hd.max(dh) + 2.0 * hd.min(dh).powi(3));
+        let ns =
+            heads * 3.0 * self.muon_steps as f64 * (4.0 * hd.min(dh).powi(2) * hd.max(dh) + 2.0 * hd.min(dh).powi(3));
         let per_block = t * (2.0 * d * 3.0 * d + 2.0 * d * d) // attention projections
             + t * 4.0 * n as f64 * d // scores and weighted sum inside each view
             + t * (2.0 * d * 3.0 * d + 2.0 * d * 3.0 * heads + 2.0 * d * d) // LaCT projections
