@@ -1,7 +1,9 @@
 //! Sequence parallelism: what the measured MPI runs cost, and a model of where it scales.
 //!
-//!     scripts/bench-sequence-parallel.sh        (runs mpirun -np 1/2/3, then this)
-//!     cargo bench -p ttt-distributed --bench scaling -- --runs DIR --out docs/bench-sequence-parallel.json
+//! ```text
+//! scripts/bench-sequence-parallel.sh        (runs mpirun -np 1/2/3, then this)
+//! cargo bench -p ttt-distributed --bench scaling -- --runs DIR --out docs/bench-sequence-parallel.json
+//! ```
 //!
 //! Measured (DIR holds `forward --distributed --report-json` files named `N-RUN.json`): per rank
 //! count, the median wall time, the largest peak RSS of a rank and the bytes all-reduced per
@@ -9,7 +11,9 @@
 //! 64 + 64 views of 536x960 (the paper's setting, 1.03 M tokens) on nodes like this machine and a
 //! 10 Gbit/s network:
 //!
-//!     time(N) = F_tokens / (N R) + F_ns / R_ns + L (2 (N-1)/N B / bw + 2 (N-1) alpha) + (N-1)/N G / bw
+//! ```text
+//! time(N) = F_tokens / (N R) + F_ns / R_ns + L (2 (N-1)/N B / bw + 2 (N-1) alpha) + (N-1)/N G / bw
+//! ```
 //!
 //! F_tokens: the forward's matmul FLOPs that scale with tokens (sharded), F_ns: Newton-Schulz's
 //! (every rank runs it), R: this machine's achieved rate on the forward (measured here on the

@@ -14,6 +14,7 @@ pub mod resolution;
 pub mod sh;
 pub mod sh_rotation;
 pub mod similarity;
+pub mod triplane;
 
 pub use camera::{Camera, Intrinsics};
 pub use gaussians::GaussianSet;

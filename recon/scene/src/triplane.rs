@@ -1,0 +1,291 @@
+//! A triplane radiance field: three axis-aligned feature planes over the box
+//! `[-extent, extent]^3` of the normalised scene frame and a small MLP from
+//! the combined feature to density and colour (tttLRM's second decoder).
+//!
+//! Layout and conventions (shared by the model's token decoder, the CPU and
+//! GPU renderers and the mesh extraction):
+//! - planes XY, XZ, YZ, in that order, each `C x R x R` (channel, row, column),
+//!   plane-major: `planes[((p * C + c) * R + row) * R + col]`. A plane's column
+//!   axis is its first letter (XY: column x, row y; XZ: x, z; YZ: y, z).
+//! - a point p maps to `s = (p / extent + 1) / 2` in [0, 1] and to cell
+//!   coordinates `s * R - 0.5` (cell centres at `(i + 0.5) / R`, as
+//!   `grid_sample(align_corners=False)`), bilinear, clamped at the border.
+//! - the feature is the **sum** of the three lookups: a sum keeps a gradient
+//!   into every plane wherever the others are small (a product vanishes there,
+//!   which stalls training from the near-zero features a fresh decoder gives);
+//!   the MLP makes the sum's interactions.
+//! - MLP: `h = relu(W1 f + b1)` (`W1` `[H, C]`, PyTorch layout), `o = W2 h + b2`
+//!   (`W2` `[4, H]`); density `softplus(o0 + DENSITY_SHIFT)`, colour `sigmoid(o1..3)`.
+//! - packed as one vector for the renderer ops: planes, W1, b1, W2, b2.
+
+use glam::Vec3;
+
+/// Added to the density pre-activation: a fresh field starts nearly empty (softplus(-4) ~ 0.018).
+pub const DENSITY_SHIFT: f32 = -4.0;
+
+/// The MLP from a feature to density and colour.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FieldMlp {
+    pub hidden: usize,
+    /// `[H, C]`.
+    pub w1: Vec<f32>,
+    pub b1: Vec<f32>,
+    /// `[4, H]`.
+    pub w2: Vec<f32>,
+    pub b2: Vec<f32>,
+}
+
+/// Three feature planes and the MLP that reads them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TriplaneField {
+    /// Cells per side, R.
+    pub resolution: usize,
+    /// Feature channels, C.
+    pub channels: usize,
+    /// Half the side of the box the planes span (normalised frame).
+    pub extent: f32,
+    /// `[3, C, R, R]`.
+    pub planes: Vec<f32>,
+    pub mlp: FieldMlp,
+}
+
+/// The (plane, column axis, row axis) of the three planes.
+pub const PLANE_AXES: [(usize, usize); 3] = [(0, 1), (0, 2), (1, 2)];
+
+/// Bilinear weights of one lookup: four cell indices (into one channel of a plane) and weights.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bilinear {
+    pub index: [usize; 4],
+    pub weight: [f32; 4],
+}
+
+/// What a point's evaluation keeps for its backward pass.
+#[derive(Clone, Debug, Default)]
+pub struct PointCache {
+    pub taps: Vec<Bilinear>,
+    pub feature: Vec<f32>,
+    /// Pre-activations of the hidden layer.
+    pub pre: Vec<f32>,
+    /// The four outputs before their activations.
+    pub out: [f32; 4],
+}
+
+/// Density and colour of one point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sample {
+    pub sigma: f32,
+    pub rgb: [f32; 3],
+}
+
+fn softplus(x: f32) -> f32 {
+    if x > 20.0 {
+        x
+    } else {
+        x.exp().ln_1p()
+    }
+}
+
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// The bilinear taps of cell coordinates (u, v) on an R x R grid (clamped at the border).
+pub fn bilinear(u: f32, v: f32, r: usize) -> Bilinear {
+    let clamp = |x: f32| x.clamp(0.0, (r - 1) as f32);
+    let (u, v) = (clamp(u), clamp(v));
+    let (u0, v0) = (u.floor() as usize, v.floor() as usize);
+    let (u1, v1) = ((u0 + 1).min(r - 1), (v0 + 1).min(r - 1));
+    let (fu, fv) = (u - u0 as f32, v - v0 as f32);
+    Bilinear {
+        index: [v0 * r + u0, v0 * r + u1, v1 * r + u0, v1 * r + u1],
+        weight: [(1.0 - fu) * (1.0 - fv), fu * (1.0 - fv), (1.0 - fu) * fv, fu * fv],
+    }
+}
+
+impl TriplaneField {
+    /// Scalars in the packed vector.
+    pub fn packed_len(resolution: usize, channels: usize, hidden: usize) -> usize {
+        3 * channels * resolution * resolution + hidden * channels + hidden + 4 * hidden + 4
+    }
+
+    /// From the packed vector (planes, W1, b1, W2, b2).
+    pub fn from_packed(packed: &[f32], resolution: usize, channels: usize, hidden: usize, extent: f32) -> Self {
+        let mut at = 0;
+        let mut take = |n: usize| {
+            let v = packed[at..at + n].to_vec();
+            at += n;
+            v
+        };
+        let planes = take(3 * channels * resolution * resolution);
+        let mlp = FieldMlp { hidden, w1: take(hidden * channels), b1: take(hidden), w2: take(4 * hidden), b2: take(4) };
+        Self { resolution, channels, extent, planes, mlp }
+    }
+
+    /// The packed vector.
+    pub fn packed(&self) -> Vec<f32> {
+        let m = &self.mlp;
+        [&self.planes[..], &m.w1, &m.b1, &m.w2, &m.b2].concat()
+    }
+
+    /// Whether `p` lies in the box.
+    pub fn contains(&self, p: Vec3) -> bool {
+        p.abs().max_element() <= self.extent
+    }
+
+    /// The bilinear taps of `p` on each plane (cell coordinates of the shared convention).
+    pub fn taps(&self, p: Vec3) -> [Bilinear; 3] {
+        let r = self.resolution;
+        let cell = |x: f32| (x / self.extent + 1.0) * 0.5 * r as f32 - 0.5;
+        let q = [cell(p.x), cell(p.y), cell(p.z)];
+        PLANE_AXES.map(|(a, b)| bilinear(q[a], q[b], r))
+    }
+
+    /// The feature at `p`: the sum of the three planes' bilinear lookups.
+    pub fn feature(&self, taps: &[Bilinear; 3], out: &mut [f32]) {
+        let (c, rr) = (self.channels, self.resolution * self.resolution);
+        out.iter_mut().for_each(|v| *v = 0.0);
+        for (plane, tap) in taps.iter().enumerate() {
+            for (ch, o) in out.iter_mut().enumerate().take(c) {
+                let base = (plane * c + ch) * rr;
+                *o += (0..4).map(|k| tap.weight[k] * self.planes[base + tap.index[k]]).sum::<f32>();
+            }
+        }
+    }
+
+    /// Density and colour at `p`; with `cache`, what the backward needs.
+    pub fn query(&self, p: Vec3, cache: Option<&mut PointCache>) -> Sample {
+        let (c, hdim) = (self.channels, self.mlp.hidden);
+        let taps = self.taps(p);
+        let mut local = PointCache::default();
+        let cache = cache.unwrap_or(&mut local);
+        cache.feature.resize(c, 0.0);
+        cache.pre.resize(hdim, 0.0);
+        self.feature(&taps, &mut cache.feature);
+        let m = &self.mlp;
+        for (j, pre) in cache.pre.iter_mut().enumerate() {
+            *pre = m.b1[j] + m.w1[j * c..(j + 1) * c].iter().zip(&cache.feature).map(|(w, f)| w * f).sum::<f32>();
+        }
+        for (k, o) in cache.out.iter_mut().enumerate() {
+            *o = m.b2[k]
+                + m.w2[k * hdim..(k + 1) * hdim].iter().zip(&cache.pre).map(|(w, h)| w * h.max(0.0)).sum::<f32>();
+        }
+        cache.taps = taps.to_vec();
+        let o = cache.out;
+        Sample { sigma: softplus(o[0] + DENSITY_SHIFT), rgb: [sigmoid(o[1]), sigmoid(o[2]), sigmoid(o[3])] }
+    }
+
+    /// Adds to `grads` (packed layout) the gradient of a loss with dL/dsigma `d_sigma` and
+    /// dL/drgb `d_rgb` at the point `cache` was evaluated at.
+    pub fn backward(&self, cache: &PointCache, d_sigma: f32, d_rgb: [f32; 3], grads: &mut [f32]) {
+        let (c, hdim, r) = (self.channels, self.mlp.hidden, self.resolution);
+        let o = cache.out;
+        // Through the output activations.
+        let d_out = [
+            d_sigma * sigmoid(o[0] + DENSITY_SHIFT),
+            d_rgb[0] * sigmoid(o[1]) * (1.0 - sigmoid(o[1])),
+            d_rgb[1] * sigmoid(o[2]) * (1.0 - sigmoid(o[2])),
+            d_rgb[2] * sigmoid(o[3]) * (1.0 - sigmoid(o[3])),
+        ];
+        let planes_len = 3 * c * r * r;
+        let (w1_at, b1_at) = (planes_len, planes_len + hdim * c);
+        let (w2_at, b2_at) = (b1_at + hdim, b1_at + hdim + 4 * hdim);
+        let m = &self.mlp;
+        let mut d_pre = vec![0f32; hdim];
+        for (k, &dk) in d_out.iter().enumerate() {
+            grads[b2_at + k] += dk;
+            for j in 0..hdim {
+                let h = cache.pre[j].max(0.0);
+                grads[w2_at + k * hdim + j] += dk * h;
+                if cache.pre[j] > 0.0 {
+                    d_pre[j] += dk * m.w2[k * hdim + j];
+                }
+            }
+        }
+        let mut d_feature = vec![0f32; c];
+        for (j, &dp) in d_pre.iter().enumerate() {
+            if dp == 0.0 {
+                continue;
+            }
+            grads[b1_at + j] += dp;
+            for ch in 0..c {
+                grads[w1_at + j * c + ch] += dp * cache.feature[ch];
+                d_feature[ch] += dp * m.w1[j * c + ch];
+            }
+        }
+        let rr = r * r;
+        for (plane, tap) in cache.taps.iter().enumerate() {
+            for (ch, &df) in d_feature.iter().enumerate() {
+                let base = (plane * c + ch) * rr;
+                for k in 0..4 {
+                    grads[base + tap.index[k]] += df * tap.weight[k];
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn field() -> TriplaneField {
+        let (r, c, h) = (4, 2, 3);
+        let n = TriplaneField::packed_len(r, c, h);
+        let packed: Vec<f32> = (0..n).map(|i| ((i * 37 % 101) as f32 / 101.0 - 0.5) * 1.5).collect();
+        TriplaneField::from_packed(&packed, r, c, h, 1.0)
+    }
+
+    #[test]
+    fn bilinear_lookups_hit_cell_centres_and_clamp_at_the_edges() {
+        // A cell centre takes that cell alone.
+        let b = bilinear(2.0, 1.0, 4);
+        assert_eq!(b.weight, [1.0, 0.0, 0.0, 0.0]);
+        assert_eq!(b.index[0], 4 + 2);
+        // Half-way between centres: an even mix of the two.
+        let b = bilinear(0.5, 3.0, 4);
+        assert_eq!((b.index[0], b.index[1], b.weight[0], b.weight[1]), (12, 13, 0.5, 0.5));
+        // Past the border: clamped to the edge cell.
+        assert_eq!(bilinear(-3.0, 7.0, 4).index[0], 12);
+        // A point at a cell centre of the box maps to it on every plane.
+        let f = field();
+        let centre = |i: usize| ((i as f32 + 0.5) / 4.0 * 2.0 - 1.0) * f.extent;
+        let taps = f.taps(Vec3::new(centre(1), centre(2), centre(3)));
+        assert_eq!(taps.map(|t| (t.index[0], t.weight[0])), [(2 * 4 + 1, 1.0), (3 * 4 + 1, 1.0), (3 * 4 + 2, 1.0)]);
+    }
+
+    #[test]
+    fn packing_round_trips() {
+        let f = field();
+        assert_eq!(TriplaneField::from_packed(&f.packed(), 4, 2, 3, 1.0), f);
+    }
+
+    #[test]
+    fn the_backward_matches_finite_differences() {
+        let f = field();
+        let p = Vec3::new(0.13, -0.42, 0.61);
+        let (ds, drgb) = (0.7f32, [0.3f32, -1.1, 0.5]);
+        let loss = |f: &TriplaneField| {
+            let s = f.query(p, None);
+            ds * s.sigma + (0..3).map(|k| drgb[k] * s.rgb[k]).sum::<f32>()
+        };
+        let mut cache = PointCache::default();
+        f.query(p, Some(&mut cache));
+        let mut grads = vec![0f32; f.packed().len()];
+        f.backward(&cache, ds, drgb, &mut grads);
+        let packed = f.packed();
+        let mut checked = 0;
+        for i in 0..packed.len() {
+            let eps = 1e-3;
+            let mut hi = packed.clone();
+            hi[i] += eps;
+            let mut lo = packed.clone();
+            lo[i] -= eps;
+            let fd = (loss(&TriplaneField::from_packed(&hi, 4, 2, 3, 1.0))
+                - loss(&TriplaneField::from_packed(&lo, 4, 2, 3, 1.0)))
+                / (2.0 * eps);
+            assert!((fd - grads[i]).abs() < 2e-3 + 2e-2 * fd.abs(), "parameter {i}: analytic {} vs {fd}", grads[i]);
+            checked += usize::from(grads[i] != 0.0);
+        }
+        assert!(checked > 20, "only {checked} non-zero gradients");
+    }
+}

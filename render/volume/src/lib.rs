@@ -1,0 +1,174 @@
+//! Volume rendering of a [`TriplaneField`] on the CPU: for each pixel's ray,
+//! the segment inside the field's box, `samples` points along it (the
+//! midpoints of equal steps when evaluating, one uniform point in each step
+//! when training with a seed), density and colour from the field, and
+//! front-to-back alpha compositing over the background:
+//!
+//! ```text
+//! alpha_i = 1 - exp(-sigma_i delta),  T_i = prod_{j<i} (1 - alpha_j),
+//! C = sum_i T_i alpha_i c_i + T_N background
+//! ```
+//!
+//! [`backward`] is its exact gradient (checked against finite differences),
+//! [`RenderFieldOp`] the candle op that training and refinement use.
+//! Multithreaded over image rows with rayon.
+
+pub mod op;
+
+use glam::Vec3;
+use rayon::prelude::*;
+use ttt_scene::camera::Camera;
+use ttt_scene::demo::SplitMix64;
+use ttt_scene::triplane::{PointCache, TriplaneField};
+
+pub use op::{render_packed, RenderFieldOp};
+
+/// How rays are sampled and what is behind the field.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VolumeSettings {
+    /// Points per ray inside the box.
+    pub samples: usize,
+    /// Stratified sampling with this seed (training); `None`: fixed midpoints (evaluation).
+    pub stratified: Option<u64>,
+    pub background: [f32; 3],
+}
+
+impl VolumeSettings {
+    /// 64 fixed samples on white (the Gaussian path's background).
+    pub const WHITE: VolumeSettings = VolumeSettings { samples: 64, stratified: None, background: [1.0; 3] };
+}
+
+/// Where a ray `o + t d` enters and leaves the box `[-e, e]^3` (t >= 0), if it meets it.
+pub fn box_span(o: Vec3, d: Vec3, e: f32) -> Option<(f32, f32)> {
+    let inv = d.recip();
+    let t0 = (Vec3::splat(-e) - o) * inv;
+    let t1 = (Vec3::splat(e) - o) * inv;
+    let (near, far) = (t0.min(t1).max_element().max(0.0), t0.max(t1).min_element());
+    (far > near).then_some((near, far))
+}
+
+/// The sample distances along one ray and the step length.
+fn sample_ts(span: (f32, f32), settings: &VolumeSettings, pixel: usize, out: &mut Vec<f32>) -> f32 {
+    let n = settings.samples.max(1);
+    let step = (span.1 - span.0) / n as f32;
+    out.clear();
+    let mut rng = settings.stratified.map(|seed| SplitMix64::new(seed ^ (pixel as u64).wrapping_mul(0x9E37_79B9)));
+    for i in 0..n {
+        let jitter = rng.as_mut().map_or(0.5, |r| r.uniform());
+        out.push(span.0 + (i as f32 + jitter) * step);
+    }
+    step
+}
+
+/// One ray's colour (and what its backward needs when `caches` is given).
+fn march(
+    field: &TriplaneField,
+    o: Vec3,
+    d: Vec3,
+    pixel: usize,
+    settings: &VolumeSettings,
+    ts: &mut Vec<f32>,
+    mut caches: Option<&mut Vec<(PointCache, f32, [f32; 3])>>,
+) -> ([f32; 3], f32) {
+    let bg = settings.background;
+    let Some(span) = box_span(o, d, field.extent) else { return (bg, 0.0) };
+    let delta = sample_ts(span, settings, pixel, ts);
+    let (mut rgb, mut t) = ([0f32; 3], 1f32);
+    if let Some(c) = caches.as_deref_mut() {
+        c.clear();
+    }
+    for &s in ts.iter() {
+        let mut cache = PointCache::default();
+        let want = caches.is_some();
+        let sample = field.query(o + d * s, want.then_some(&mut cache));
+        let alpha = 1.0 - (-sample.sigma * delta).exp();
+        for k in 0..3 {
+            rgb[k] += t * alpha * sample.rgb[k];
+        }
+        if let Some(c) = caches.as_deref_mut() {
+            c.push((cache, sample.sigma, sample.rgb));
+        }
+        t *= 1.0 - alpha;
+    }
+    for k in 0..3 {
+        rgb[k] += t * bg[k];
+    }
+    (rgb, delta)
+}
+
+/// Renders `field` from `camera`: row-major RGB, one value per pixel.
+pub fn render(field: &TriplaneField, camera: &Camera, settings: &VolumeSettings) -> Vec<[f32; 3]> {
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let mut out = vec![[0f32; 3]; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(row, line)| {
+        let mut ts = Vec::with_capacity(settings.samples);
+        for (col, px) in line.iter_mut().enumerate() {
+            let (o, d) = camera.ray(row as f32, col as f32);
+            *px = march(field, o, d, row * w + col, settings, &mut ts, None).0;
+        }
+    });
+    out
+}
+
+/// The gradient of `sum(d_rgb . render(field))` with respect to the packed field.
+pub fn backward(field: &TriplaneField, camera: &Camera, settings: &VolumeSettings, d_rgb: &[[f32; 3]]) -> Vec<f32> {
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let len = field.packed().len();
+    (0..h)
+        .into_par_iter()
+        .fold(
+            || (vec![0f32; len], Vec::new(), Vec::new()),
+            |(mut grads, mut ts, mut caches), row| {
+                for col in 0..w {
+                    let pixel = row * w + col;
+                    let g = d_rgb[pixel];
+                    if g == [0.0; 3] {
+                        continue;
+                    }
+                    let (o, d) = camera.ray(row as f32, col as f32);
+                    let (_, delta) = march(field, o, d, pixel, settings, &mut ts, Some(&mut caches));
+                    ray_backward(field, &caches, delta, g, settings.background, &mut grads);
+                }
+                (grads, ts, caches)
+            },
+        )
+        .map(|(g, _, _)| g)
+        .reduce(|| vec![0f32; len], |mut a, b| {
+            a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+            a
+        })
+}
+
+/// One ray's backward: with S_i = sum_{j>i} T_j alpha_j c_j + T_N bg (what lies behind sample i),
+/// dC/dc_i = T_i alpha_i and dC/dsigma_i = delta (T_{i+1} c_i - S_i).
+fn ray_backward(
+    field: &TriplaneField,
+    caches: &[(PointCache, f32, [f32; 3])],
+    delta: f32,
+    g: [f32; 3],
+    bg: [f32; 3],
+    grads: &mut [f32],
+) {
+    let n = caches.len();
+    let mut trans = Vec::with_capacity(n + 1);
+    let mut t = 1f32;
+    for (_, sigma, _) in caches {
+        trans.push(t);
+        t *= (-sigma * delta).exp();
+    }
+    trans.push(t);
+    let dot = |a: [f32; 3], b: [f32; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let mut behind = dot(g, bg) * trans[n];
+    for i in (0..n).rev() {
+        let (cache, sigma, rgb) = &caches[i];
+        let alpha = 1.0 - (-sigma * delta).exp();
+        let w = trans[i] * alpha;
+        let gc = dot(g, *rgb);
+        let d_sigma = delta * (trans[i + 1] * gc - behind);
+        field.backward(cache, d_sigma, [g[0] * w, g[1] * w, g[2] * w], grads);
+        behind += w * gc;
+    }
+}
+
+#[cfg(test)]
+mod tests;

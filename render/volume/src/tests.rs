@@ -1,0 +1,125 @@
+use glam::Vec3;
+use ttt_scene::camera::Camera;
+use ttt_scene::triplane::TriplaneField;
+
+use super::*;
+
+fn field(seed: u64) -> TriplaneField {
+    let (r, c, h) = (8, 4, 8);
+    let mut rng = SplitMix64::new(seed);
+    let packed: Vec<f32> = (0..TriplaneField::packed_len(r, c, h)).map(|_| rng.range(-1.5, 1.5)).collect();
+    TriplaneField::from_packed(&packed, r, c, h, 1.0)
+}
+
+fn camera(w: u32, h: u32) -> Camera {
+    Camera::look_at(w, h, 0.8, Vec3::new(0.4, -0.3, -2.5), Vec3::ZERO, Vec3::NEG_Y)
+}
+
+#[test]
+fn rays_that_miss_the_box_see_the_background_and_an_empty_field_is_transparent() {
+    assert_eq!(box_span(Vec3::new(0.0, 3.0, -3.0), Vec3::Z, 1.0), None);
+    let (near, far) = box_span(Vec3::new(0.0, 0.0, -3.0), Vec3::Z, 1.0).unwrap();
+    assert!((near - 2.0).abs() < 1e-6 && (far - 4.0).abs() < 1e-6);
+    // From inside the box the span starts at the origin.
+    assert_eq!(box_span(Vec3::ZERO, Vec3::X, 1.0).map(|s| s.0), Some(0.0));
+    let mut f = field(1);
+    let hidden = f.mlp.hidden;
+    f.mlp.w2[..hidden].iter_mut().for_each(|w| *w = 0.0);
+    f.mlp.b2[0] = -60.0; // density ~ 0 everywhere
+    let settings = VolumeSettings { background: [0.2, 0.4, 0.6], ..VolumeSettings::WHITE };
+    let img = render(&f, &camera(12, 10), &settings);
+    assert!(img.iter().all(|p| (0..3).all(|k| (p[k] - settings.background[k]).abs() < 1e-5)));
+}
+
+#[test]
+fn an_opaque_field_shows_its_colour() {
+    let mut f = field(2);
+    let hidden = f.mlp.hidden;
+    f.mlp.w2.iter_mut().for_each(|w| *w = 0.0);
+    f.mlp.b2 = [200.0, 2.0, -2.0, 0.0].to_vec(); // dense, colour sigmoid(2, -2, 0)
+    let cam = camera(9, 7);
+    let img = render(&f, &cam, &VolumeSettings::WHITE);
+    let centre = img[3 * 9 + 4];
+    let want = [2f32, -2.0, 0.0].map(|x| 1.0 / (1.0 + (-x).exp()));
+    assert!((0..3).all(|k| (centre[k] - want[k]).abs() < 1e-4), "{centre:?} vs {want:?}");
+    assert_eq!(hidden, 8);
+}
+
+/// The backward against central differences of the rendered loss, for every parameter
+/// group (planes, both layers), fixed and stratified sampling.
+#[test]
+fn the_render_backward_matches_finite_differences() {
+    let f = field(3);
+    let cam = camera(6, 5);
+    for settings in [VolumeSettings { samples: 12, ..VolumeSettings::WHITE }, VolumeSettings {
+        samples: 12,
+        stratified: Some(9),
+        ..VolumeSettings::WHITE
+    }] {
+        let pixels = (cam.width * cam.height) as usize;
+        let weights: Vec<[f32; 3]> =
+            (0..pixels).map(|i| [((i % 5) as f32 - 2.0) * 0.3, 0.5, -((i % 3) as f32) * 0.4]).collect();
+        let loss = |f: &TriplaneField| -> f64 {
+            render(f, &cam, &settings)
+                .iter()
+                .zip(&weights)
+                .map(|(p, w)| (0..3).map(|k| (p[k] * w[k]) as f64).sum::<f64>())
+                .sum()
+        };
+        let grads = backward(&f, &cam, &settings, &weights);
+        let packed = f.packed();
+        let (r, c, h) = (f.resolution, f.channels, f.mlp.hidden);
+        let mut rng = SplitMix64::new(4);
+        let planes = 3 * c * r * r;
+        // Every MLP parameter, and 60 plane values (the ones the rays touch have gradients).
+        let mut indices: Vec<usize> = (planes..packed.len()).collect();
+        indices.extend((0..60).map(|_| (rng.next_u64() as usize) % planes));
+        indices.extend((0..planes).filter(|&i| grads[i] != 0.0).take(40));
+        let mut nonzero = 0;
+        for i in indices {
+            let eps = 2e-3;
+            let (mut hi, mut lo) = (packed.clone(), packed.clone());
+            hi[i] += eps;
+            lo[i] -= eps;
+            let rebuild = |p: &[f32]| TriplaneField::from_packed(p, r, c, h, f.extent);
+            let (up, mid, down) = (loss(&rebuild(&hi)), loss(&f), loss(&rebuild(&lo)));
+            let fd = (up - down) / (2.0 * eps as f64);
+            let g = grads[i] as f64;
+            // ReLU and the cell boundaries are kinks: where a step crosses one, the gradient is
+            // the one-sided difference on the side that does not.
+            let close = |d: f64| (d - g).abs() < 3e-3 + 3e-2 * d.abs();
+            let one_sided = [(up - mid) / eps as f64, (mid - down) / eps as f64];
+            assert!(
+                close(fd) || one_sided.iter().any(|&d| close(d)),
+                "parameter {i}: analytic {g} vs finite {fd}, one-sided {one_sided:?} ({settings:?})"
+            );
+            nonzero += usize::from(g != 0.0);
+        }
+        assert!(nonzero > 50, "{nonzero} non-zero gradients checked");
+    }
+}
+
+#[test]
+fn the_op_renders_like_the_renderer_and_reaches_the_field() {
+    use candle_core::{Device, Tensor, Var};
+    let f = field(5);
+    let cam = camera(8, 6);
+    let settings = VolumeSettings { samples: 16, ..VolumeSettings::WHITE };
+    let packed = Var::from_tensor(&Tensor::new(f.packed(), &Device::Cpu).unwrap()).unwrap();
+    let op = RenderFieldOp {
+        camera: cam,
+        settings,
+        resolution: f.resolution,
+        channels: f.channels,
+        hidden: f.mlp.hidden,
+        extent: f.extent,
+    };
+    let img = render_packed(packed.as_tensor(), op).unwrap();
+    assert_eq!(img.dims(), [6, 8, 3]);
+    let direct: Vec<f32> = render(&f, &cam, &settings).into_iter().flatten().collect();
+    assert_eq!(img.flatten_all().unwrap().to_vec1::<f32>().unwrap(), direct);
+    let grads = img.sqr().unwrap().mean_all().unwrap().backward().unwrap();
+    let g = grads.get(&packed).unwrap();
+    assert!(g.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap() > 0.0);
+}
+
