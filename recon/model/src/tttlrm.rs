@@ -10,6 +10,7 @@ use super::lact::{apply, FastWeights, LactLayer, LactState};
 use super::layers::{layer_norm, linear};
 use super::novel_view::{ray_input, NovelViewHead};
 use super::rays::{posed_input, ViewCamera};
+use super::triplane::TriplaneHead;
 use super::weights::{StateDict, WeightsError};
 
 const LN_EPS: f64 = 1e-5;
@@ -173,6 +174,8 @@ pub struct TttLrm {
     pub decoder: Tensor,
     /// The direct novel-view head (TTT-LVSM pretraining), when the weights have one.
     pub novel_view: Option<NovelViewHead>,
+    /// The triplane decoder, when the weights have one.
+    pub triplane: Option<TriplaneHead>,
     pub device: Device,
 }
 
@@ -235,6 +238,7 @@ impl TttLrm {
             decoder_ln: sd.get("decoder.0.weight", &[d])?,
             decoder: sd.get("decoder.1.weight", &[c.gaussian_channels() * p * p, d])?,
             novel_view: NovelViewHead::from_state_dict(sd, d, p)?,
+            triplane: TriplaneHead::from_state_dict(sd, d)?,
             blocks,
             config,
             device: device.clone(),

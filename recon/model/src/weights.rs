@@ -16,6 +16,8 @@ pub enum WeightsError {
     Missing { path: PathBuf, name: String, expected: Vec<usize> },
     #[error("{}: tensor \"{name}\" has shape {found:?}, expected {expected:?}", path.display())]
     Shape { path: PathBuf, name: String, expected: Vec<usize>, found: Vec<usize> },
+    #[error("{}: tensor \"{name}\": {detail}", path.display())]
+    Inconsistent { path: PathBuf, name: String, detail: String },
     #[error(transparent)]
     Tensor(#[from] candle_core::Error),
 }

@@ -133,10 +133,13 @@ pub fn backward(field: &TriplaneField, camera: &Camera, settings: &VolumeSetting
             },
         )
         .map(|(g, _, _)| g)
-        .reduce(|| vec![0f32; len], |mut a, b| {
-            a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
-            a
-        })
+        .reduce(
+            || vec![0f32; len],
+            |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                a
+            },
+        )
 }
 
 /// One ray's backward: with S_i = sum_{j>i} T_j alpha_j c_j + T_N bg (what lies behind sample i),

@@ -21,8 +21,13 @@ impl RenderFieldOp {
     fn field(&self, packed: &[f32]) -> Result<TriplaneField> {
         let want = TriplaneField::packed_len(self.resolution, self.channels, self.hidden);
         if packed.len() != want {
-            candle_core::bail!("a {0}x{0}x{1} triplane with {2} hidden units packs {want} values, got {3}",
-                self.resolution, self.channels, self.hidden, packed.len());
+            candle_core::bail!(
+                "a {0}x{0}x{1} triplane with {2} hidden units packs {want} values, got {3}",
+                self.resolution,
+                self.channels,
+                self.hidden,
+                packed.len()
+            );
         }
         Ok(TriplaneField::from_packed(packed, self.resolution, self.channels, self.hidden, self.extent))
     }

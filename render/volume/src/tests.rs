@@ -51,11 +51,10 @@ fn an_opaque_field_shows_its_colour() {
 fn the_render_backward_matches_finite_differences() {
     let f = field(3);
     let cam = camera(6, 5);
-    for settings in [VolumeSettings { samples: 12, ..VolumeSettings::WHITE }, VolumeSettings {
-        samples: 12,
-        stratified: Some(9),
-        ..VolumeSettings::WHITE
-    }] {
+    for settings in [
+        VolumeSettings { samples: 12, ..VolumeSettings::WHITE },
+        VolumeSettings { samples: 12, stratified: Some(9), ..VolumeSettings::WHITE },
+    ] {
         let pixels = (cam.width * cam.height) as usize;
         let weights: Vec<[f32; 3]> =
             (0..pixels).map(|i| [((i % 5) as f32 - 2.0) * 0.3, 0.5, -((i % 3) as f32) * 0.4]).collect();
@@ -122,4 +121,3 @@ fn the_op_renders_like_the_renderer_and_reaches_the_field() {
     let g = grads.get(&packed).unwrap();
     assert!(g.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap() > 0.0);
 }
-

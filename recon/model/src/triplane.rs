@@ -1,0 +1,340 @@
+//! tttLRM's second decoder: the same fast weights read by learnable triplane
+//! tokens instead of virtual views, decoded into a triplane radiance field
+//! (`ttt_scene::triplane` fixes the field's layout and the renderer's
+//! conventions). The official release has no triplane code; this is ours.
+//!
+//! Design:
+//! - Tokens: three axis-aligned planes (XY, XZ, YZ) of `R x R` cells over the
+//!   box `[-extent, extent]^3` of the normalised scene frame, cut into patches
+//!   of `pt x pt` cells: `3 (R/pt)^2` tokens, each a learned embedding plus its
+//!   plane's learned embedding, through the input LayerNorm like view tokens.
+//! - The box: prepared scenes put the mean input camera at the origin and every
+//!   input camera within `[-1, 1]` per axis (`SceneTransform::fit`), so with
+//!   `extent` 1 an object seen from a ring of cameras sits inside the box.
+//!   Content past the box (a forward-facing capture's far background) is not
+//!   represented: rays leave the box onto the white background.
+//! - Apply-only: the tokens read each block's final fast weights and never
+//!   update them; in window attention each plane is one window; they pass the
+//!   MLPs like view tokens. Because nothing crosses windows but the fast
+//!   weights, running them after the input tokens, block by block with the
+//!   final states, equals appending them to the sequence.
+//! - Token decoder: LayerNorm + bias-free Linear to the token's `pt x pt x C`
+//!   patch of features (laid out row, column, channel like the tokenizer),
+//!   giving the three `C x R x R` planes; the field's MLP is a weight of the
+//!   model, shared by every scene.
+//!
+//! Key names: `triplane.tokens` `[3 T, d]`, `triplane.plane_embed` `[3, d]`,
+//! `triplane.decoder.0.weight` `[d]`, `triplane.decoder.1.weight`
+//! `[pt pt C, d]`, `triplane.mlp.0.weight` `[H, C]`, `triplane.mlp.0.bias`
+//! `[H]`, `triplane.mlp.2.weight` `[4, H]`, `triplane.mlp.2.bias` `[4]`,
+//! `triplane.extent` `[1]`. The sizes are read from the shapes.
+
+use std::collections::HashMap;
+
+use candle_core::{Device, Result, Tensor};
+use ttt_scene::demo::SplitMix64;
+use ttt_scene::triplane::TriplaneField;
+
+use super::lact::LactState;
+use super::layers::{layer_norm, linear};
+use super::rays::ViewCamera;
+use super::tttlrm::{TttLrm, TttOp};
+use super::weights::{StateDict, WeightsError};
+
+const LN_EPS: f64 = 1e-5;
+/// Marks a model that has the triplane decoder.
+pub const TOKENS_KEY: &str = "triplane.tokens";
+
+/// The sizes of a triplane decoder.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TriplaneShape {
+    /// Cells per plane side, R.
+    pub resolution: usize,
+    /// Cells per token side, pt (R a multiple of it).
+    pub patch: usize,
+    /// Feature channels, C.
+    pub channels: usize,
+    /// The field MLP's hidden width, H.
+    pub hidden: usize,
+    /// Half the box side in the normalised frame.
+    pub extent: f32,
+}
+
+impl Default for TriplaneShape {
+    /// R 64 in 8 x 8 patches (3 x 64 tokens), 32 channels, 64 hidden units, the unit box.
+    fn default() -> Self {
+        Self { resolution: 64, patch: 8, channels: 32, hidden: 64, extent: 1.0 }
+    }
+}
+
+impl TriplaneShape {
+    /// Tokens per plane.
+    pub fn tokens_per_plane(&self) -> usize {
+        (self.resolution / self.patch).pow(2)
+    }
+}
+
+/// The triplane tokens, their decoder and the field MLP.
+#[derive(Clone, Debug)]
+pub struct TriplaneHead {
+    pub shape: TriplaneShape,
+    pub tokens: Tensor,
+    pub plane_embed: Tensor,
+    pub ln: Tensor,
+    pub proj: Tensor,
+    pub w1: Tensor,
+    pub b1: Tensor,
+    pub w2: Tensor,
+    pub b2: Tensor,
+}
+
+impl TriplaneHead {
+    /// The head from `sd` when it has one (shapes checked against each other), `None` otherwise.
+    pub fn from_state_dict(sd: &StateDict, d: usize) -> std::result::Result<Option<Self>, WeightsError> {
+        let Some(tokens) = sd.tensors().get(TOKENS_KEY) else { return Ok(None) };
+        let bad =
+            |why: String| WeightsError::Inconsistent { path: sd.path().into(), name: TOKENS_KEY.into(), detail: why };
+        let per_plane = tokens.dims().first().copied().unwrap_or(0) / 3;
+        let w1 = sd.tensors().get("triplane.mlp.0.weight").ok_or_else(|| bad("no triplane.mlp.0.weight".into()))?;
+        let (hidden, channels) = match w1.dims() {
+            [h, c] => (*h, *c),
+            other => return Err(bad(format!("triplane.mlp.0.weight is {other:?}, expected [H, C]"))),
+        };
+        let proj_rows = sd.tensors().get("triplane.decoder.1.weight").map_or(0, |t| t.dims()[0]);
+        let patch = ((proj_rows / channels.max(1)) as f64).sqrt().round() as usize;
+        let side = (per_plane as f64).sqrt().round() as usize;
+        if side * side != per_plane || patch * patch * channels != proj_rows || patch == 0 {
+            return Err(bad(format!(
+                "{per_plane} tokens a plane and a {proj_rows}-row decoder do not make square patches of {channels} channels"
+            )));
+        }
+        let extent_t = sd.get("triplane.extent", &[1])?;
+        let extent = extent_t.to_vec1::<f32>().map_err(|e| bad(e.to_string()))?[0];
+        let shape = TriplaneShape { resolution: side * patch, patch, channels, hidden, extent };
+        Ok(Some(Self {
+            tokens: sd.get(TOKENS_KEY, &[3 * per_plane, d])?,
+            plane_embed: sd.get("triplane.plane_embed", &[3, d])?,
+            ln: sd.get("triplane.decoder.0.weight", &[d])?,
+            proj: sd.get("triplane.decoder.1.weight", &[patch * patch * channels, d])?,
+            w1: sd.get("triplane.mlp.0.weight", &[hidden, channels])?,
+            b1: sd.get("triplane.mlp.0.bias", &[hidden])?,
+            w2: sd.get("triplane.mlp.2.weight", &[4, hidden])?,
+            b2: sd.get("triplane.mlp.2.bias", &[4])?,
+            shape,
+        }))
+    }
+
+    /// The token inputs `[3 T, d]`: embedding plus plane embedding (before the input LayerNorm).
+    fn token_inputs(&self) -> Result<Tensor> {
+        let t = self.shape.tokens_per_plane();
+        let d = self.tokens.dim(1)?;
+        let planes = self.plane_embed.unsqueeze(1)?.broadcast_as((3, t, d))?.reshape((3 * t, d))?;
+        &self.tokens + planes
+    }
+
+    /// Output tokens `[3 T, d]` to the packed field vector (planes, then the MLP), tracked.
+    pub fn decode(&self, out: &Tensor) -> Result<Tensor> {
+        let TriplaneShape { resolution: r, patch: p, channels: c, .. } = self.shape;
+        let g = r / p;
+        let feats = linear(&layer_norm(out, &self.ln, LN_EPS)?, &self.proj)?; // [3 g g, p p C]
+                                                                              // [3, g, g, p, p, C] -> [3, C, g, p, g, p] = [3, C, R, R]
+        let planes = feats.reshape((3, g, g, p, p, c))?.permute((0, 5, 1, 3, 2, 4))?.reshape((3 * c * r * r,))?;
+        Tensor::cat(
+            &[
+                &planes,
+                &self.w1.flatten_all()?,
+                &self.b1.flatten_all()?,
+                &self.w2.flatten_all()?,
+                &self.b2.flatten_all()?,
+            ],
+            0,
+        )
+    }
+
+    /// A packed vector (from [`TriplaneHead::decode`]) as a field.
+    pub fn field(&self, packed: &Tensor) -> Result<TriplaneField> {
+        let s = self.shape;
+        Ok(TriplaneField::from_packed(&packed.to_vec1::<f32>()?, s.resolution, s.channels, s.hidden, s.extent))
+    }
+}
+
+/// The error of a pass that asks a model without the decoder for a triplane.
+pub(crate) fn missing_head() -> candle_core::Error {
+    candle_core::Error::Msg(format!("this model has no triplane decoder (its weights lack {TOKENS_KEY})"))
+}
+
+impl TttLrm {
+    /// The field of `images` `[v, 3, H, W]` seen from `cameras`: the input views through the
+    /// blocks with `schedule`'s updates (no virtual views), then the triplane tokens read the
+    /// final fast weights. The packed field `[P]`, tracked for training.
+    pub fn forward_triplane(
+        &self,
+        images: &Tensor,
+        cameras: &[ViewCamera],
+        schedule: crate::config::Schedule,
+    ) -> Result<Tensor> {
+        if self.triplane.is_none() {
+            return Err(missing_head());
+        }
+        let (v, _, h, w) = images.dims4()?;
+        let p = self.config.patch;
+        if h % p != 0 || w % p != 0 {
+            candle_core::bail!("image size {h}x{w} is not a multiple of the patch size {p}");
+        }
+        let idx: Vec<usize> = (0..v).collect();
+        let x = self.embed(&self.posed(images, cameras, &idx)?, &mut None)?;
+        let n = (h / p) * (w / p);
+        let mut ops = crate::tttlrm::schedule_ops(schedule, v * n, v * n, n, self.config.miniupdate_views);
+        // The schedule's apply over virtual views has nothing to apply to here.
+        ops.retain(|op| op.update || op.start < op.end);
+        let mut states = self.initial_states()?;
+        self.run_blocks(x, v, &mut states, &ops, &mut None)?;
+        self.read_triplane(&states)
+    }
+
+    /// The triplane tokens through every block with `states` (each block's final fast
+    /// weights, left unchanged), decoded: the packed field `[P]`, tracked for training.
+    pub fn read_triplane(&self, states: &[LactState]) -> Result<Tensor> {
+        let head = self.triplane.as_ref().ok_or_else(missing_head)?;
+        let x = layer_norm(&head.token_inputs()?, &self.input_ln, LN_EPS)?;
+        let n = x.dim(0)?;
+        let ops = [TttOp { start: 0, end: n, update: false, apply: true }];
+        let mut states = states.to_vec();
+        let out = self.run_blocks(x, 3, &mut states, &ops, &mut None)?;
+        head.decode(&out)
+    }
+}
+
+/// Random weights for a triplane decoder of `shape` on a model of width `d` (tokens and
+/// embeddings N(0, 0.02), decoder LayerNorm 1 and Linear N(0, 0.02), MLP He-initialised
+/// first layer, small second layer, zero biases), from their own seeded stream.
+pub fn random_triplane(d: usize, shape: TriplaneShape, seed: u64, device: &Device) -> Result<HashMap<String, Tensor>> {
+    let mut rng = SplitMix64::new(seed ^ 0x5452_4950_4c41_4e45);
+    let mut normal = |n: usize, std: f32| -> Vec<f32> {
+        (0..n)
+            .map(|_| {
+                let (u1, u2) = (rng.uniform().max(1e-7), rng.uniform());
+                std * (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+            })
+            .collect()
+    };
+    let TriplaneShape { patch: p, channels: c, hidden: h, .. } = shape;
+    let t = shape.tokens_per_plane();
+    let mut out = HashMap::new();
+    let mut put = |name: &str, data: Vec<f32>, dims: &[usize]| -> Result<()> {
+        out.insert(name.to_string(), Tensor::from_vec(data, dims, device)?);
+        Ok(())
+    };
+    put(TOKENS_KEY, normal(3 * t * d, 0.02), &[3 * t, d])?;
+    put("triplane.plane_embed", normal(3 * d, 0.02), &[3, d])?;
+    put("triplane.decoder.0.weight", vec![1.0; d], &[d])?;
+    put("triplane.decoder.1.weight", normal(p * p * c * d, 0.02), &[p * p * c, d])?;
+    put("triplane.mlp.0.weight", normal(h * c, (2.0 / c as f32).sqrt()), &[h, c])?;
+    put("triplane.mlp.0.bias", vec![0.0; h], &[h])?;
+    put("triplane.mlp.2.weight", normal(4 * h, 0.05), &[4, h])?;
+    put("triplane.mlp.2.bias", vec![0.0; 4], &[4])?;
+    put("triplane.extent", vec![shape.extent], &[1])?;
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{ModelConfig, Schedule};
+    use crate::random_init::random_state_dict;
+
+    fn camera(i: usize) -> ViewCamera {
+        let (s, c) = (0.5 * i as f32).sin_cos();
+        ViewCamera {
+            fxfycxcy: [30.0, 30.0, 16.0, 16.0],
+            c2w: [[c, 0.0, -s, 2.0 * s], [0.0, 1.0, 0.0, 0.1], [s, 0.0, c, -2.0 * c], [0.0, 0.0, 0.0, 1.0]],
+        }
+    }
+
+    /// 32x32 views of patch 8 (16 tokens) and planes of 16 cells in patches of 4 (16 tokens):
+    /// equal windows, so the triplane tokens can also be appended to the sequence in one pass.
+    fn model() -> TttLrm {
+        let cfg = ModelConfig { miniupdate_views: 1, ..ModelConfig::new(32, 2, 8, 16, 2) };
+        let mut sd = random_state_dict(&cfg, 3, &Device::Cpu).unwrap().tensors().clone();
+        let shape = TriplaneShape { resolution: 16, patch: 4, channels: 4, hidden: 8, extent: 1.0 };
+        sd.extend(random_triplane(32, shape, 3, &Device::Cpu).unwrap());
+        let sd = StateDict::from_tensors("<test>".into(), sd);
+        TttLrm::from_state_dict(cfg, &sd, &Device::Cpu).unwrap()
+    }
+
+    #[test]
+    fn the_layout_is_read_from_the_shapes_and_a_model_without_it_says_so() {
+        let m = model();
+        let head = m.triplane.as_ref().unwrap();
+        assert_eq!(head.shape, TriplaneShape { resolution: 16, patch: 4, channels: 4, hidden: 8, extent: 1.0 });
+        assert_eq!(head.tokens.dims(), [3 * 16, 32]);
+        let cfg = ModelConfig::new(32, 2, 8, 16, 2);
+        let plain =
+            TttLrm::from_state_dict(cfg.clone(), &random_state_dict(&cfg, 3, &Device::Cpu).unwrap(), &Device::Cpu)
+                .unwrap();
+        assert!(plain.triplane.is_none());
+        let e = plain.read_triplane(&plain.initial_states().unwrap()).unwrap_err().to_string();
+        assert!(e.contains("no triplane decoder"), "{e}");
+    }
+
+    #[test]
+    fn triplane_tokens_are_apply_only_and_equal_appending_them_to_the_sequence() {
+        let m = model();
+        let images = Tensor::rand(0f32, 1.0, (3, 3, 32, 32), &Device::Cpu).unwrap();
+        let cams: Vec<ViewCamera> = (0..3).map(camera).collect();
+        for schedule in [Schedule::Full, Schedule::Ar] {
+            // The inputs alone: the final fast weights.
+            let x = m.embed(&m.posed(&images, &cams, &[0, 1, 2]).unwrap(), &mut None).unwrap();
+            let ops = crate::tttlrm::schedule_ops(schedule, 48, 48, 16, 1);
+            let mut states = m.initial_states().unwrap();
+            m.run_blocks(x.clone(), 3, &mut states, &ops, &mut None).unwrap();
+            let before: Vec<Vec<f32>> =
+                states.iter().map(|s| s.weights.w0.flatten_all().unwrap().to_vec1().unwrap()).collect();
+            let packed = m.read_triplane(&states).unwrap();
+            let after: Vec<Vec<f32>> =
+                states.iter().map(|s| s.weights.w0.flatten_all().unwrap().to_vec1().unwrap()).collect();
+            assert_eq!(before, after, "reading the triplane leaves the fast weights bit-identical");
+            assert_eq!(
+                packed.to_vec1::<f32>().unwrap(),
+                m.forward_triplane(&images, &cams, schedule).unwrap().to_vec1::<f32>().unwrap()
+            );
+            // One pass with the triplane tokens appended (apply-only, three more windows).
+            let head = m.triplane.as_ref().unwrap();
+            let t = layer_norm(&head.token_inputs().unwrap(), &m.input_ln, LN_EPS).unwrap();
+            let all = Tensor::cat(&[&x, &t], 0).unwrap();
+            let ops = crate::tttlrm::schedule_ops(schedule, 48, 96, 16, 1);
+            let mut fresh = m.initial_states().unwrap();
+            let out = m.run_blocks(all, 6, &mut fresh, &ops, &mut None).unwrap();
+            let joint = head.decode(&out.narrow(0, 48, 48).unwrap()).unwrap();
+            let (a, b): (Vec<f32>, Vec<f32>) = (packed.to_vec1().unwrap(), joint.to_vec1().unwrap());
+            let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+            assert!(worst < 1e-5, "{schedule:?}: separate and appended passes differ by {worst}");
+        }
+    }
+
+    #[test]
+    fn the_decoder_lays_each_token_out_as_its_patch_of_the_plane() {
+        let m = model();
+        let head = m.triplane.as_ref().unwrap();
+        let TriplaneShape { resolution: r, patch: p, channels: c, .. } = head.shape;
+        let g = r / p;
+        // Token (plane 1, row 2, col 3) made to stand out: only its patch of plane 1 changes.
+        let out = Tensor::zeros((3 * g * g, 32), candle_core::DType::F32, &Device::Cpu).unwrap();
+        let base = head.field(&head.decode(&out).unwrap()).unwrap();
+        let mut rows = vec![vec![0f32; 32]; 3 * g * g];
+        rows[g * g + 2 * g + 3] = (0..32).map(|i| i as f32 - 16.0).collect();
+        let out = Tensor::new(rows, &Device::Cpu).unwrap();
+        let f = head.field(&head.decode(&out).unwrap()).unwrap();
+        for plane in 0..3 {
+            for ch in 0..c {
+                for y in 0..r {
+                    for x in 0..r {
+                        let i = ((plane * c + ch) * r + y) * r + x;
+                        let inside = plane == 1 && (2 * p..3 * p).contains(&y) && (3 * p..4 * p).contains(&x);
+                        assert_eq!(f.planes[i] != base.planes[i], inside, "plane {plane} ch {ch} ({y}, {x})");
+                    }
+                }
+            }
+        }
+    }
+}
