@@ -107,6 +107,19 @@ pub struct TrainArgs {
     /// On --resume, train every weight again (after a --train-only run).
     #[arg(long, conflicts_with = "train_only", requires = "resume")]
     pub train_all: bool,
+    /// Which decoder the steps train: `triplane` renders the triplane decoder's field at the
+    /// targets (the decoder is added, randomly initialised, to --init weights that lack it;
+    /// shape R 64 in 8x8 patches, 32 channels, 64 hidden units, the unit box) and sets the
+    /// objective; `gaussian` (default) keeps --objective.
+    #[arg(long, value_enum, conflicts_with = "objective")]
+    pub decoder: Option<DecoderArg>,
+}
+
+/// The decoder a run trains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum DecoderArg {
+    Gaussian,
+    Triplane,
 }
 
 /// The training objective.
@@ -127,15 +140,20 @@ impl From<ObjectiveArg> for Objective {
     }
 }
 
-/// The weights of `dir` with any tensor of `config`'s random init that they lack.
-fn init_weights(dir: &std::path::Path, seed: u64) -> Result<(ModelConfig, StateDict)> {
+/// The weights of `dir` with any tensor of `config`'s random init that they lack (and a
+/// random triplane decoder when `triplane` and they have none).
+fn init_weights(dir: &std::path::Path, seed: u64, triplane: bool) -> Result<(ModelConfig, StateDict)> {
     let config = ModelConfig::from_file(&dir.join("config.json"))
         .with_context(|| format!("{}: cannot read the config to start from", dir.display()))?;
     let loaded = StateDict::load(&dir.join("model.safetensors"), &candle_core::Device::Cpu)
         .with_context(|| format!("{}: cannot read the weights to start from", dir.display()))?;
-    let random = random_state_dict(&config, seed, &candle_core::Device::Cpu)?;
+    let mut random = random_state_dict(&config, seed, &candle_core::Device::Cpu)?.tensors().clone();
+    if triplane && !loaded.tensors().contains_key(ttt_model::triplane::TOKENS_KEY) {
+        let shape = ttt_model::triplane::TriplaneShape::default();
+        random.extend(ttt_model::triplane::random_triplane(config.d, shape, seed, &candle_core::Device::Cpu)?);
+    }
     let mut tensors = loaded.tensors().clone();
-    for (name, t) in random.tensors() {
+    for (name, t) in &random {
         match tensors.get(name) {
             Some(have) if have.dims() != t.dims() => {
                 bail!("{}: {name} has shape {:?}, the config needs {:?}", dir.display(), have.dims(), t.dims())
@@ -173,7 +191,7 @@ impl TrainArgs {
                 );
             }
             let (config, weights) = match (&c.init, &c.config) {
-                (Some(dir), _) => init_weights(dir, c.seed)?,
+                (Some(dir), _) => init_weights(dir, c.seed, c.decoder == Some(DecoderArg::Triplane))?,
                 (None, Some(p)) => {
                     let config = ModelConfig::from_file(p)?;
                     let w = random_state_dict(&config, c.seed, &candle_core::Device::Cpu)?;
@@ -198,6 +216,24 @@ impl TrainArgs {
         };
         if let Some(o) = c.objective {
             trainer.state.objective = o.into();
+        }
+        match c.decoder {
+            Some(DecoderArg::Triplane) => {
+                if trainer
+                    .model
+                    .vars
+                    .keys()
+                    .chain(trainer.model.frozen.keys())
+                    .all(|k| k != ttt_model::triplane::TOKENS_KEY)
+                {
+                    bail!("--decoder triplane needs weights with the triplane decoder: start from --init DIR (it is added) or resume such a run");
+                }
+                trainer.state.objective = Objective::Triplane;
+            }
+            Some(DecoderArg::Gaussian) if trainer.state.objective == Objective::Triplane => {
+                trainer.state.objective = Objective::Gaussians;
+            }
+            _ => {}
         }
         if let (true, Some(total)) = (c.resume, c.total_steps) {
             trainer.state.options.total_steps = total.max(1);

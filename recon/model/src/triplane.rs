@@ -20,7 +20,7 @@
 //!   final states, equals appending them to the sequence.
 //! - Token decoder: LayerNorm + bias-free Linear to the token's `pt x pt x C`
 //!   patch of features (laid out row, column, channel like the tokenizer),
-//!   giving the three `C x R x R` planes; the field's MLP is a weight of the
+//!   giving the three `R x R x C` planes; the field's MLP is a weight of the
 //!   model, shared by every scene.
 //!
 //! Key names: `triplane.tokens` `[3 T, d]`, `triplane.plane_embed` `[3, d]`,
@@ -137,8 +137,8 @@ impl TriplaneHead {
         let TriplaneShape { resolution: r, patch: p, channels: c, .. } = self.shape;
         let g = r / p;
         let feats = linear(&layer_norm(out, &self.ln, LN_EPS)?, &self.proj)?; // [3 g g, p p C]
-                                                                              // [3, g, g, p, p, C] -> [3, C, g, p, g, p] = [3, C, R, R]
-        let planes = feats.reshape((3, g, g, p, p, c))?.permute((0, 5, 1, 3, 2, 4))?.reshape((3 * c * r * r,))?;
+                                                                              // [3, g, g, p, p, C] -> [3, g, p, g, p, C] = [3, R, R, C]
+        let planes = feats.reshape((3, g, g, p, p, c))?.permute((0, 1, 3, 2, 4, 5))?.reshape((3 * c * r * r,))?;
         Tensor::cat(
             &[
                 &planes,
@@ -329,7 +329,7 @@ mod tests {
             for ch in 0..c {
                 for y in 0..r {
                     for x in 0..r {
-                        let i = ((plane * c + ch) * r + y) * r + x;
+                        let i = ((plane * r + y) * r + x) * c + ch;
                         let inside = plane == 1 && (2 * p..3 * p).contains(&y) && (3 * p..4 * p).contains(&x);
                         assert_eq!(f.planes[i] != base.planes[i], inside, "plane {plane} ch {ch} ({y}, {x})");
                     }

@@ -4,9 +4,10 @@
 //!
 //! Layout and conventions (shared by the model's token decoder, the CPU and
 //! GPU renderers and the mesh extraction):
-//! - planes XY, XZ, YZ, in that order, each `C x R x R` (channel, row, column),
-//!   plane-major: `planes[((p * C + c) * R + row) * R + col]`. A plane's column
-//!   axis is its first letter (XY: column x, row y; XZ: x, z; YZ: y, z).
+//! - planes XY, XZ, YZ, in that order, each `R x R x C` (row, column, channel:
+//!   a cell's features are contiguous, for the renderers' gathers):
+//!   `planes[((p * R + row) * R + col) * C + c]`. A plane's column axis is its
+//!   first letter (XY: column x, row y; XZ: x, z; YZ: y, z).
 //! - a point p maps to `s = (p / extent + 1) / 2` in [0, 1] and to cell
 //!   coordinates `s * R - 0.5` (cell centres at `(i + 0.5) / R`, as
 //!   `grid_sample(align_corners=False)`), bilinear, clamped at the border.
@@ -44,7 +45,7 @@ pub struct TriplaneField {
     pub channels: usize,
     /// Half the side of the box the planes span (normalised frame).
     pub extent: f32,
-    /// `[3, C, R, R]`.
+    /// `[3, R, R, C]`.
     pub planes: Vec<f32>,
     pub mlp: FieldMlp,
 }
@@ -52,17 +53,17 @@ pub struct TriplaneField {
 /// The (plane, column axis, row axis) of the three planes.
 pub const PLANE_AXES: [(usize, usize); 3] = [(0, 1), (0, 2), (1, 2)];
 
-/// Bilinear weights of one lookup: four cell indices (into one channel of a plane) and weights.
+/// Bilinear weights of one lookup: four cell indices (row * R + col within a plane) and weights.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Bilinear {
     pub index: [usize; 4],
     pub weight: [f32; 4],
 }
 
-/// What a point's evaluation keeps for its backward pass.
+/// What a point's evaluation keeps for its backward pass (buffers reused from point to point).
 #[derive(Clone, Debug, Default)]
 pub struct PointCache {
-    pub taps: Vec<Bilinear>,
+    pub taps: [Option<Bilinear>; 3],
     pub feature: Vec<f32>,
     /// Pre-activations of the hidden layer.
     pub pre: Vec<f32>,
@@ -142,41 +143,79 @@ impl TriplaneField {
 
     /// The feature at `p`: the sum of the three planes' bilinear lookups.
     pub fn feature(&self, taps: &[Bilinear; 3], out: &mut [f32]) {
-        let (c, rr) = (self.channels, self.resolution * self.resolution);
+        let (c, r) = (self.channels, self.resolution);
         out.iter_mut().for_each(|v| *v = 0.0);
         for (plane, tap) in taps.iter().enumerate() {
-            for (ch, o) in out.iter_mut().enumerate().take(c) {
-                let base = (plane * c + ch) * rr;
-                *o += (0..4).map(|k| tap.weight[k] * self.planes[base + tap.index[k]]).sum::<f32>();
+            for k in 0..4 {
+                let at = (plane * r * r + tap.index[k]) * c;
+                let w = tap.weight[k];
+                for (o, v) in out.iter_mut().zip(&self.planes[at..at + c]) {
+                    *o += w * v;
+                }
             }
         }
     }
 
+    /// `W1` as `[C, H]` (the layout the per-point loops vectorise over), for [`TriplaneField::query_with`].
+    pub fn w1_by_channel(&self) -> Vec<f32> {
+        let (c, h) = (self.channels, self.mlp.hidden);
+        let mut t = vec![0f32; c * h];
+        for j in 0..h {
+            for ch in 0..c {
+                t[ch * h + j] = self.mlp.w1[j * c + ch];
+            }
+        }
+        t
+    }
+
     /// Density and colour at `p`; with `cache`, what the backward needs.
     pub fn query(&self, p: Vec3, cache: Option<&mut PointCache>) -> Sample {
+        let mut local = PointCache::default();
+        self.query_with(&self.w1_by_channel(), p, cache.unwrap_or(&mut local))
+    }
+
+    /// [`TriplaneField::query`] with `W1` as [`TriplaneField::w1_by_channel`] gives it and the
+    /// point's values left in `cache` (no allocation once its buffers have grown).
+    pub fn query_with(&self, w1t: &[f32], p: Vec3, cache: &mut PointCache) -> Sample {
         let (c, hdim) = (self.channels, self.mlp.hidden);
         let taps = self.taps(p);
-        let mut local = PointCache::default();
-        let cache = cache.unwrap_or(&mut local);
         cache.feature.resize(c, 0.0);
-        cache.pre.resize(hdim, 0.0);
         self.feature(&taps, &mut cache.feature);
         let m = &self.mlp;
-        for (j, pre) in cache.pre.iter_mut().enumerate() {
-            *pre = m.b1[j] + m.w1[j * c..(j + 1) * c].iter().zip(&cache.feature).map(|(w, f)| w * f).sum::<f32>();
+        cache.pre.clear();
+        cache.pre.extend_from_slice(&m.b1);
+        for (ch, &f) in cache.feature.iter().enumerate() {
+            for (pre, w) in cache.pre.iter_mut().zip(&w1t[ch * hdim..(ch + 1) * hdim]) {
+                *pre += f * w;
+            }
         }
-        for (k, o) in cache.out.iter_mut().enumerate() {
-            *o = m.b2[k]
-                + m.w2[k * hdim..(k + 1) * hdim].iter().zip(&cache.pre).map(|(w, h)| w * h.max(0.0)).sum::<f32>();
+        let mut o = [m.b2[0], m.b2[1], m.b2[2], m.b2[3]];
+        for (j, &pre) in cache.pre.iter().enumerate() {
+            let h = pre.max(0.0);
+            for (k, ok) in o.iter_mut().enumerate() {
+                *ok += m.w2[k * hdim + j] * h;
+            }
         }
-        cache.taps = taps.to_vec();
-        let o = cache.out;
+        cache.out = o;
+        cache.taps = taps.map(Some);
         Sample { sigma: softplus(o[0] + DENSITY_SHIFT), rgb: [sigmoid(o[1]), sigmoid(o[2]), sigmoid(o[3])] }
     }
 
     /// Adds to `grads` (packed layout) the gradient of a loss with dL/dsigma `d_sigma` and
-    /// dL/drgb `d_rgb` at the point `cache` was evaluated at.
+    /// dL/drgb `d_rgb` at the point `cache` was evaluated at; `scratch` is reused.
     pub fn backward(&self, cache: &PointCache, d_sigma: f32, d_rgb: [f32; 3], grads: &mut [f32]) {
+        self.backward_with(cache, d_sigma, d_rgb, grads, &mut Vec::new());
+    }
+
+    /// [`TriplaneField::backward`] with a reusable scratch buffer.
+    pub fn backward_with(
+        &self,
+        cache: &PointCache,
+        d_sigma: f32,
+        d_rgb: [f32; 3],
+        grads: &mut [f32],
+        scratch: &mut Vec<f32>,
+    ) {
         let (c, hdim, r) = (self.channels, self.mlp.hidden, self.resolution);
         let o = cache.out;
         // Through the output activations.
@@ -190,34 +229,43 @@ impl TriplaneField {
         let (w1_at, b1_at) = (planes_len, planes_len + hdim * c);
         let (w2_at, b2_at) = (b1_at + hdim, b1_at + hdim + 4 * hdim);
         let m = &self.mlp;
-        let mut d_pre = vec![0f32; hdim];
+        scratch.clear();
+        scratch.resize(hdim + c, 0.0);
+        let (d_pre, d_feature) = scratch.split_at_mut(hdim);
         for (k, &dk) in d_out.iter().enumerate() {
             grads[b2_at + k] += dk;
+            let w2 = &m.w2[k * hdim..(k + 1) * hdim];
+            let g2 = &mut grads[w2_at + k * hdim..w2_at + (k + 1) * hdim];
             for j in 0..hdim {
-                let h = cache.pre[j].max(0.0);
-                grads[w2_at + k * hdim + j] += dk * h;
-                if cache.pre[j] > 0.0 {
-                    d_pre[j] += dk * m.w2[k * hdim + j];
-                }
+                g2[j] += dk * cache.pre[j].max(0.0);
+                d_pre[j] += dk * w2[j];
             }
         }
-        let mut d_feature = vec![0f32; c];
+        for (j, dp) in d_pre.iter_mut().enumerate() {
+            if cache.pre[j] <= 0.0 {
+                *dp = 0.0;
+            }
+        }
         for (j, &dp) in d_pre.iter().enumerate() {
             if dp == 0.0 {
                 continue;
             }
             grads[b1_at + j] += dp;
-            for ch in 0..c {
-                grads[w1_at + j * c + ch] += dp * cache.feature[ch];
-                d_feature[ch] += dp * m.w1[j * c + ch];
+            let g1 = &mut grads[w1_at + j * c..w1_at + (j + 1) * c];
+            for (g, f) in g1.iter_mut().zip(&cache.feature) {
+                *g += dp * f;
+            }
+            for (df, w) in d_feature.iter_mut().zip(&m.w1[j * c..(j + 1) * c]) {
+                *df += dp * w;
             }
         }
-        let rr = r * r;
         for (plane, tap) in cache.taps.iter().enumerate() {
-            for (ch, &df) in d_feature.iter().enumerate() {
-                let base = (plane * c + ch) * rr;
-                for k in 0..4 {
-                    grads[base + tap.index[k]] += df * tap.weight[k];
+            let Some(tap) = tap else { continue };
+            for k in 0..4 {
+                let at = (plane * r * r + tap.index[k]) * c;
+                let w = tap.weight[k];
+                for (g, df) in grads[at..at + c].iter_mut().zip(d_feature.iter()) {
+                    *g += df * w;
                 }
             }
         }

@@ -137,6 +137,8 @@ pub enum Objective {
     /// Both losses, summed, from one pass (the novel-view tokens are apply-only
     /// so they do not change the Gaussians): fine-tuning that keeps the head usable.
     Both,
+    /// The triplane decoder's field volume-rendered at the targets (no virtual views).
+    Triplane,
 }
 
 impl Objective {
@@ -146,6 +148,7 @@ impl Objective {
             Objective::Gaussians => "gaussians",
             Objective::NovelView => "novel-view",
             Objective::Both => "gaussians + novel-view",
+            Objective::Triplane => "triplane",
         }
     }
 }
@@ -165,6 +168,9 @@ pub fn sample_loss(
 ) -> Result<(Tensor, Vec<Tensor>)> {
     if sample.targets.is_empty() {
         candle_core::bail!("a training sample needs target views");
+    }
+    if objective == Objective::Triplane {
+        return triplane_loss(model, sample, schedule, weights);
     }
     let v = sample.cameras.len();
     let gaussians_wanted = objective != Objective::NovelView;
@@ -233,4 +239,48 @@ pub fn sample_loss(
         Some(t) => Ok((t, renders)),
         None => candle_core::bail!("the objective produced no loss"),
     }
+}
+
+/// Ray samples per target pixel when training the triplane (stratified; evaluation uses 64 fixed).
+pub const TRIPLANE_TRAIN_SAMPLES: usize = 48;
+
+/// The triplane objective: the field of the input views rendered at every target (stratified
+/// samples seeded by the target's pose, so a step's forward and backward agree), averaged.
+fn triplane_loss(
+    model: &TttLrm,
+    sample: &TrainSample,
+    schedule: Schedule,
+    weights: &LossWeights,
+) -> Result<(Tensor, Vec<Tensor>)> {
+    let head = model.triplane.as_ref().ok_or_else(|| {
+        candle_core::Error::Msg("the triplane objective needs a model with the triplane decoder".into())
+    })?;
+    let packed = model.forward_triplane(&sample.images, &sample.cameras, schedule)?;
+    let s = head.shape;
+    let mut total: Option<Tensor> = None;
+    let mut renders = Vec::new();
+    for (cam, target) in &sample.targets {
+        let seed = cam.w2c.to_cols_array().iter().fold(0u64, |h, v| h.rotate_left(5) ^ v.to_bits() as u64);
+        let op = ttt_volume::RenderFieldOp {
+            camera: *cam,
+            settings: ttt_volume::VolumeSettings {
+                samples: TRIPLANE_TRAIN_SAMPLES,
+                stratified: Some(seed),
+                background: [1.0; 3],
+            },
+            resolution: s.resolution,
+            channels: s.channels,
+            hidden: s.hidden,
+            extent: s.extent,
+        };
+        let img = ttt_volume::render_packed(&packed, op)?;
+        let l = weighted(&img, target, weights)?;
+        total = Some(match total {
+            None => l,
+            Some(t) => (t + l)?,
+        });
+        renders.push(img);
+    }
+    let total = total.expect("targets checked non-empty") / sample.targets.len() as f64;
+    Ok((total?, renders))
 }

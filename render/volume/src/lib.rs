@@ -60,51 +60,64 @@ fn sample_ts(span: (f32, f32), settings: &VolumeSettings, pixel: usize, out: &mu
     step
 }
 
-/// One ray's colour (and what its backward needs when `caches` is given).
+/// What one thread reuses from ray to ray.
+#[derive(Default)]
+struct RayScratch {
+    ts: Vec<f32>,
+    point: PointCache,
+    /// Per sample: its cache, density and colour (the backward's).
+    samples: Vec<(PointCache, f32, [f32; 3])>,
+    grad: Vec<f32>,
+}
+
+/// One ray's colour and step; with `keep`, every sample's values stay in `scratch.samples`.
 fn march(
     field: &TriplaneField,
+    w1t: &[f32],
     o: Vec3,
     d: Vec3,
     pixel: usize,
     settings: &VolumeSettings,
-    ts: &mut Vec<f32>,
-    mut caches: Option<&mut Vec<(PointCache, f32, [f32; 3])>>,
-) -> ([f32; 3], f32) {
+    scratch: &mut RayScratch,
+    keep: bool,
+) -> ([f32; 3], f32, usize) {
     let bg = settings.background;
-    let Some(span) = box_span(o, d, field.extent) else { return (bg, 0.0) };
-    let delta = sample_ts(span, settings, pixel, ts);
+    let Some(span) = box_span(o, d, field.extent) else { return (bg, 0.0, 0) };
+    let delta = sample_ts(span, settings, pixel, &mut scratch.ts);
     let (mut rgb, mut t) = ([0f32; 3], 1f32);
-    if let Some(c) = caches.as_deref_mut() {
-        c.clear();
-    }
-    for &s in ts.iter() {
-        let mut cache = PointCache::default();
-        let want = caches.is_some();
-        let sample = field.query(o + d * s, want.then_some(&mut cache));
+    for i in 0..scratch.ts.len() {
+        let p = o + d * scratch.ts[i];
+        let sample = if keep {
+            if scratch.samples.len() <= i {
+                scratch.samples.push(Default::default());
+            }
+            let s = field.query_with(w1t, p, &mut scratch.samples[i].0);
+            (scratch.samples[i].1, scratch.samples[i].2) = (s.sigma, s.rgb);
+            s
+        } else {
+            field.query_with(w1t, p, &mut scratch.point)
+        };
         let alpha = 1.0 - (-sample.sigma * delta).exp();
         for k in 0..3 {
             rgb[k] += t * alpha * sample.rgb[k];
-        }
-        if let Some(c) = caches.as_deref_mut() {
-            c.push((cache, sample.sigma, sample.rgb));
         }
         t *= 1.0 - alpha;
     }
     for k in 0..3 {
         rgb[k] += t * bg[k];
     }
-    (rgb, delta)
+    (rgb, delta, scratch.ts.len())
 }
 
 /// Renders `field` from `camera`: row-major RGB, one value per pixel.
 pub fn render(field: &TriplaneField, camera: &Camera, settings: &VolumeSettings) -> Vec<[f32; 3]> {
     let (w, h) = (camera.width as usize, camera.height as usize);
+    let w1t = field.w1_by_channel();
     let mut out = vec![[0f32; 3]; w * h];
-    out.par_chunks_mut(w).enumerate().for_each(|(row, line)| {
-        let mut ts = Vec::with_capacity(settings.samples);
+    out.par_chunks_mut(w).enumerate().for_each_init(RayScratch::default, |scratch, (row, line)| {
         for (col, px) in line.iter_mut().enumerate() {
             let (o, d) = camera.ray(row as f32, col as f32);
-            *px = march(field, o, d, row * w + col, settings, &mut ts, None).0;
+            *px = march(field, &w1t, o, d, row * w + col, settings, scratch, false).0;
         }
     });
     out
@@ -114,11 +127,12 @@ pub fn render(field: &TriplaneField, camera: &Camera, settings: &VolumeSettings)
 pub fn backward(field: &TriplaneField, camera: &Camera, settings: &VolumeSettings, d_rgb: &[[f32; 3]]) -> Vec<f32> {
     let (w, h) = (camera.width as usize, camera.height as usize);
     let len = field.packed().len();
+    let w1t = field.w1_by_channel();
     (0..h)
         .into_par_iter()
         .fold(
-            || (vec![0f32; len], Vec::new(), Vec::new()),
-            |(mut grads, mut ts, mut caches), row| {
+            || (vec![0f32; len], RayScratch::default()),
+            |(mut grads, mut scratch), row| {
                 for col in 0..w {
                     let pixel = row * w + col;
                     let g = d_rgb[pixel];
@@ -126,13 +140,13 @@ pub fn backward(field: &TriplaneField, camera: &Camera, settings: &VolumeSetting
                         continue;
                     }
                     let (o, d) = camera.ray(row as f32, col as f32);
-                    let (_, delta) = march(field, o, d, pixel, settings, &mut ts, Some(&mut caches));
-                    ray_backward(field, &caches, delta, g, settings.background, &mut grads);
+                    let (_, delta, n) = march(field, &w1t, o, d, pixel, settings, &mut scratch, true);
+                    ray_backward(field, &mut scratch, n, delta, g, settings.background, &mut grads);
                 }
-                (grads, ts, caches)
+                (grads, scratch)
             },
         )
-        .map(|(g, _, _)| g)
+        .map(|(g, _)| g)
         .reduce(
             || vec![0f32; len],
             |mut a, b| {
@@ -142,20 +156,24 @@ pub fn backward(field: &TriplaneField, camera: &Camera, settings: &VolumeSetting
         )
 }
 
-/// One ray's backward: with S_i = sum_{j>i} T_j alpha_j c_j + T_N bg (what lies behind sample i),
-/// dC/dc_i = T_i alpha_i and dC/dsigma_i = delta (T_{i+1} c_i - S_i).
+/// One ray's backward over its first `n` kept samples: with S_i = sum_{j>i} T_j alpha_j c_j
+/// + T_N bg (what lies behind sample i), dC/dc_i = T_i alpha_i and
+/// dC/dsigma_i = delta (T_{i+1} c_i - S_i).
 fn ray_backward(
     field: &TriplaneField,
-    caches: &[(PointCache, f32, [f32; 3])],
+    scratch: &mut RayScratch,
+    n: usize,
     delta: f32,
     g: [f32; 3],
     bg: [f32; 3],
     grads: &mut [f32],
 ) {
-    let n = caches.len();
-    let mut trans = Vec::with_capacity(n + 1);
+    let samples = &scratch.samples[..n];
+    // Transmittance before each sample (reusing the ts buffer).
+    let trans = &mut scratch.ts;
+    trans.clear();
     let mut t = 1f32;
-    for (_, sigma, _) in caches {
+    for (_, sigma, _) in samples {
         trans.push(t);
         t *= (-sigma * delta).exp();
     }
@@ -163,12 +181,12 @@ fn ray_backward(
     let dot = |a: [f32; 3], b: [f32; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
     let mut behind = dot(g, bg) * trans[n];
     for i in (0..n).rev() {
-        let (cache, sigma, rgb) = &caches[i];
+        let (cache, sigma, rgb) = &samples[i];
         let alpha = 1.0 - (-sigma * delta).exp();
         let w = trans[i] * alpha;
         let gc = dot(g, *rgb);
         let d_sigma = delta * (trans[i + 1] * gc - behind);
-        field.backward(cache, d_sigma, [g[0] * w, g[1] * w, g[2] * w], grads);
+        field.backward_with(cache, d_sigma, [g[0] * w, g[1] * w, g[2] * w], grads, &mut scratch.grad);
         behind += w * gc;
     }
 }
