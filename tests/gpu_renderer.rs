@@ -77,3 +77,42 @@ fn gpu_handles_empty_scenes() {
     .unwrap();
     assert!(img.rgb.iter().all(|c| *c == [0.5, 0.25, 1.0]));
 }
+
+/// The triplane field on the GPU against the CPU volume renderer: the same samples and
+/// maths in float32; exp, log and the summation order differ (lavapipe's are not the CPU's),
+/// so the bound is 1e-5 mean and 1e-4 max over RGB (measured on lavapipe: 4e-7 and 2.4e-6).
+/// The field is 32 channels by 64 hidden units at 64 samples: past llvmpipe's limit of 65,535
+/// loop iterations for one pass, so this also checks the multi-pass split.
+#[test]
+fn gpu_field_renderer_matches_the_cpu_volume_renderer() {
+    use ttt_scene::demo::SplitMix64;
+    use ttt_scene::triplane::TriplaneField;
+    let ctx = context();
+    let (r, c, h) = (16, 32, 64);
+    let mut rng = SplitMix64::new(11);
+    let packed: Vec<f32> = (0..TriplaneField::packed_len(r, c, h)).map(|_| rng.range(-0.6, 0.6)).collect();
+    let mut field = TriplaneField::from_packed(&packed, r, c, h, 1.0);
+    field.mlp.b2[0] = 3.0; // dense enough that the field, not the background, fills the image
+    for (cam, what) in [
+        (Camera::look_at(48, 36, 0.9, Vec3::new(0.5, -0.4, -2.6), Vec3::ZERO, Vec3::NEG_Y), "outside the box"),
+        (Camera::look_at(40, 30, 1.2, Vec3::new(0.1, 0.2, -0.3), Vec3::new(0.0, 0.0, 1.0), Vec3::NEG_Y), "inside it"),
+    ] {
+        let settings = ttt_volume::VolumeSettings::WHITE;
+        let cpu_img = ttt_volume::render(&field, &cam, &settings);
+        let gpu_img =
+            ttt_render::render_field_offscreen(&ctx, &field, &cam, settings.samples as u32, settings.background)
+                .expect("GPU field render");
+        let diffs: Vec<f32> =
+            cpu_img.iter().zip(&gpu_img).flat_map(|(a, b)| (0..3).map(move |k| (a[k] - b[k]).abs())).collect();
+        let mean = diffs.iter().sum::<f32>() / diffs.len() as f32;
+        let max = diffs.iter().copied().fold(0.0, f32::max);
+        let spread =
+            cpu_img.iter().map(|p| p[0]).fold(0f32, f32::max) - cpu_img.iter().map(|p| p[0]).fold(1f32, f32::min);
+        println!(
+            "field {what} on {}: mean |gpu - cpu| = {mean:.2e}, max = {max:.2e} (red spans {spread:.2})",
+            ctx.adapter_info.name
+        );
+        assert!(spread > 0.05, "{what}: the test image is flat");
+        assert!(mean <= 1e-5 && max <= 1e-4, "{what}: mean {mean:e}, max {max:e}");
+    }
+}

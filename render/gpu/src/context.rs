@@ -11,6 +11,10 @@ pub enum GpuError {
     TooLarge { needed: u64, allowed: u64 },
     #[error("{0} Gaussians exceed what one projection dispatch covers (16,776,960)")]
     TooMany(usize),
+    #[error(
+        "a triplane of {channels} channels and {hidden} hidden units is wider than the GPU renderer takes (64, 128)"
+    )]
+    FieldTooWide { channels: usize, hidden: usize },
     #[error("reading the rendered image back failed: {0}")]
     Readback(String),
 }

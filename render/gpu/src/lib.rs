@@ -18,10 +18,12 @@
 //! the camera moves (rayon, about 30-60 ms per 1M Gaussians on 2 cores).
 
 mod context;
+mod field;
 mod offscreen;
 mod renderer;
 
 pub use context::{wanted_features, wanted_limits, GpuContext, GpuError};
+pub use field::{render_field_offscreen, FieldRenderer, MAX_FIELD_CHANNELS, MAX_FIELD_HIDDEN};
 pub use offscreen::render_offscreen;
 pub use renderer::SplatRenderer;
 pub use wgpu::Features;
