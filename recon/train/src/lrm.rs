@@ -157,7 +157,8 @@ impl Objective {
 /// every target and/or the targets rendered by the novel-view head, averaged
 /// over targets; virtual views are the input views (the official training
 /// setup). Also returns the images the loss compared (Gaussian renders when
-/// there are any, else the novel views), `[H, W, 3]` each.
+/// there are any, else the novel views, else the triplane's pixels), each with
+/// what it was compared against.
 pub fn sample_loss(
     model: &TttLrm,
     sample: &TrainSample,
@@ -165,7 +166,7 @@ pub fn sample_loss(
     renderer: &dyn DifferentiableRenderer,
     weights: &LossWeights,
     objective: Objective,
-) -> Result<(Tensor, Vec<Tensor>)> {
+) -> Result<(Tensor, Vec<(Tensor, Tensor)>)> {
     if sample.targets.is_empty() {
         candle_core::bail!("a training sample needs target views");
     }
@@ -235,23 +236,29 @@ pub fn sample_loss(
             renders = images;
         }
     }
+    let pairs = renders.into_iter().zip(sample.targets.iter().map(|(_, t)| t.clone())).collect();
     match total {
-        Some(t) => Ok((t, renders)),
+        Some(t) => Ok((t, pairs)),
         None => candle_core::bail!("the objective produced no loss"),
     }
 }
 
 /// Ray samples per target pixel when training the triplane (stratified; evaluation uses 64 fixed).
 pub const TRIPLANE_TRAIN_SAMPLES: usize = 48;
+/// Of every target's pixels, one in this many is rendered per step (a random subset, as
+/// NeRFs train on rays: the L2 loss over it is the image's in expectation).
+pub const TRIPLANE_RAY_FRACTION: usize = 4;
 
-/// The triplane objective: the field of the input views rendered at every target (stratified
-/// samples seeded by the target's pose, so a step's forward and backward agree), averaged.
+/// The triplane objective: the field of the input views rendered at a random quarter of every
+/// target's pixels (stratified samples and the subset seeded by the target's pose, so a step's
+/// forward and backward agree), L2 (the only term of `weights` used: the subset has no
+/// neighbourhoods for SSIM), averaged over targets. The returned renders are those pixels `[n, 3]`.
 fn triplane_loss(
     model: &TttLrm,
     sample: &TrainSample,
     schedule: Schedule,
     weights: &LossWeights,
-) -> Result<(Tensor, Vec<Tensor>)> {
+) -> Result<(Tensor, Vec<(Tensor, Tensor)>)> {
     let head = model.triplane.as_ref().ok_or_else(|| {
         candle_core::Error::Msg("the triplane objective needs a model with the triplane decoder".into())
     })?;
@@ -261,7 +268,14 @@ fn triplane_loss(
     let mut renders = Vec::new();
     for (cam, target) in &sample.targets {
         let seed = cam.w2c.to_cols_array().iter().fold(0u64, |h, v| h.rotate_left(5) ^ v.to_bits() as u64);
+        let (h, w) = (cam.height as usize, cam.width as usize);
+        let mut rng = ttt_scene::demo::SplitMix64::new(seed);
+        let pixels: Vec<u32> =
+            (0..h * w).filter(|_| rng.next_u64() % TRIPLANE_RAY_FRACTION as u64 == 0).map(|p| p as u32).collect();
+        let index = Tensor::new(pixels.as_slice(), target.device())?;
+        let target = target.reshape((h * w, 3))?.index_select(&index, 0)?;
         let op = ttt_volume::RenderFieldOp {
+            pixels: Some(std::sync::Arc::new(pixels)),
             camera: *cam,
             settings: ttt_volume::VolumeSettings {
                 samples: TRIPLANE_TRAIN_SAMPLES,
@@ -274,12 +288,12 @@ fn triplane_loss(
             extent: s.extent,
         };
         let img = ttt_volume::render_packed(&packed, op)?;
-        let l = weighted(&img, target, weights)?;
+        let l = ((&img - &target)?.sqr()?.mean_all()? * weights.l2 as f64)?;
         total = Some(match total {
             None => l,
             Some(t) => (t + l)?,
         });
-        renders.push(img);
+        renders.push((img, target));
     }
     let total = total.expect("targets checked non-empty") / sample.targets.len() as f64;
     Ok((total?, renders))

@@ -268,7 +268,7 @@ impl Trainer {
             let lr_scale = self.state.options.lr_scale(step);
             self.opt.step_scaled(&grads, lr_scale, clip)?;
             let mut mse = 0.0f64;
-            for (img, (_, target)) in renders.iter().zip(&sample.targets) {
+            for (img, target) in &renders {
                 mse += (img - target)?.sqr()?.mean_all()?.to_scalar::<f32>()? as f64;
             }
             mse /= renders.len().max(1) as f64;

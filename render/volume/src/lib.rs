@@ -156,6 +156,66 @@ pub fn backward(field: &TriplaneField, camera: &Camera, settings: &VolumeSetting
         )
 }
 
+/// Renders only `pixels` (row-major indices) of `camera`'s image: one RGB each, in order
+/// (training on a random subset of rays, as NeRFs are trained).
+pub fn render_pixels(
+    field: &TriplaneField,
+    camera: &Camera,
+    settings: &VolumeSettings,
+    pixels: &[u32],
+) -> Vec<[f32; 3]> {
+    let w = camera.width as usize;
+    let w1t = field.w1_by_channel();
+    let mut out = vec![[0f32; 3]; pixels.len()];
+    out.par_chunks_mut(256).zip(pixels.par_chunks(256)).for_each_init(RayScratch::default, |scratch, (dst, src)| {
+        for (px, &p) in dst.iter_mut().zip(src) {
+            let p = p as usize;
+            let (o, d) = camera.ray((p / w) as f32, (p % w) as f32);
+            *px = march(field, &w1t, o, d, p, settings, scratch, false).0;
+        }
+    });
+    out
+}
+
+/// The gradient of `sum(d_rgb . render_pixels(field, .., pixels))` for the packed field.
+pub fn backward_pixels(
+    field: &TriplaneField,
+    camera: &Camera,
+    settings: &VolumeSettings,
+    pixels: &[u32],
+    d_rgb: &[[f32; 3]],
+) -> Vec<f32> {
+    let w = camera.width as usize;
+    let len = field.packed().len();
+    let w1t = field.w1_by_channel();
+    pixels
+        .par_chunks(256)
+        .zip(d_rgb.par_chunks(256))
+        .fold(
+            || (vec![0f32; len], RayScratch::default()),
+            |(mut grads, mut scratch), (src, gs)| {
+                for (&p, &g) in src.iter().zip(gs) {
+                    if g == [0.0; 3] {
+                        continue;
+                    }
+                    let p = p as usize;
+                    let (o, d) = camera.ray((p / w) as f32, (p % w) as f32);
+                    let (_, delta, n) = march(field, &w1t, o, d, p, settings, &mut scratch, true);
+                    ray_backward(field, &mut scratch, n, delta, g, settings.background, &mut grads);
+                }
+                (grads, scratch)
+            },
+        )
+        .map(|(g, _)| g)
+        .reduce(
+            || vec![0f32; len],
+            |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                a
+            },
+        )
+}
+
 /// One ray's backward over its first `n` kept samples: with S_i = sum_{j>i} T_j alpha_j c_j
 /// + T_N bg (what lies behind sample i), dC/dc_i = T_i alpha_i and
 /// dC/dsigma_i = delta (T_{i+1} c_i - S_i).

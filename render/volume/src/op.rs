@@ -15,6 +15,8 @@ pub struct RenderFieldOp {
     pub channels: usize,
     pub hidden: usize,
     pub extent: f32,
+    /// Render only these pixels (row-major indices; output `[n, 3]`); the whole image when `None`.
+    pub pixels: Option<std::sync::Arc<Vec<u32>>>,
 }
 
 impl RenderFieldOp {
@@ -47,6 +49,11 @@ impl CustomOp1 for RenderFieldOp {
             candle_core::bail!("the volume renderer expects contiguous parameters")
         };
         let field = self.field(&data[a..b])?;
+        if let Some(pixels) = &self.pixels {
+            let rgb: Vec<f32> =
+                crate::render_pixels(&field, &self.camera, &self.settings, pixels).into_iter().flatten().collect();
+            return Ok((CpuStorage::F32(rgb), Shape::from((pixels.len(), 3))));
+        }
         let rgb: Vec<f32> = crate::render(&field, &self.camera, &self.settings).into_iter().flatten().collect();
         Ok((CpuStorage::F32(rgb), Shape::from((self.camera.height as usize, self.camera.width as usize, 3))))
     }
@@ -55,7 +62,10 @@ impl CustomOp1 for RenderFieldOp {
         let field = self.field(&arg.flatten_all()?.to_vec1::<f32>()?)?;
         let d: Vec<[f32; 3]> =
             grad_res.flatten_all()?.to_vec1::<f32>()?.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-        let grads = crate::backward(&field, &self.camera, &self.settings, &d);
+        let grads = match &self.pixels {
+            Some(pixels) => crate::backward_pixels(&field, &self.camera, &self.settings, pixels, &d),
+            None => crate::backward(&field, &self.camera, &self.settings, &d),
+        };
         Ok(Some(Tensor::from_vec(grads, arg.dims(), arg.device())?))
     }
 }

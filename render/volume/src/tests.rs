@@ -112,6 +112,7 @@ fn the_op_renders_like_the_renderer_and_reaches_the_field() {
         channels: f.channels,
         hidden: f.mlp.hidden,
         extent: f.extent,
+        pixels: None,
     };
     let img = render_packed(packed.as_tensor(), op).unwrap();
     assert_eq!(img.dims(), [6, 8, 3]);
@@ -120,4 +121,27 @@ fn the_op_renders_like_the_renderer_and_reaches_the_field() {
     let grads = img.sqr().unwrap().mean_all().unwrap().backward().unwrap();
     let g = grads.get(&packed).unwrap();
     assert!(g.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap() > 0.0);
+}
+
+/// A subset of pixels renders and differentiates like the same pixels of the whole image.
+#[test]
+fn a_pixel_subset_matches_the_whole_image() {
+    let f = field(6);
+    let cam = camera(10, 8);
+    let settings = VolumeSettings { samples: 16, stratified: Some(3), ..VolumeSettings::WHITE };
+    let full = render(&f, &cam, &settings);
+    let pixels: Vec<u32> = vec![0, 7, 13, 42, 79, 55];
+    let some = render_pixels(&f, &cam, &settings, &pixels);
+    for (k, &p) in pixels.iter().enumerate() {
+        assert_eq!(some[k], full[p as usize]);
+    }
+    let d: Vec<[f32; 3]> = pixels.iter().map(|&p| [p as f32 * 0.01, -0.3, 0.2]).collect();
+    let mut dense = vec![[0f32; 3]; 80];
+    for (k, &p) in pixels.iter().enumerate() {
+        dense[p as usize] = d[k];
+    }
+    let a = backward_pixels(&f, &cam, &settings, &pixels, &d);
+    let b = backward(&f, &cam, &settings, &dense);
+    let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+    assert!(worst < 1e-5, "{worst}");
 }
