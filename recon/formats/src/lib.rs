@@ -7,6 +7,7 @@
 #[cfg(test)]
 mod arbitrary;
 pub mod glb;
+pub mod mesh_file;
 pub mod ply;
 pub mod scene_file;
 pub mod splat;

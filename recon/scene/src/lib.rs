@@ -8,6 +8,7 @@ pub mod atomic_write;
 pub mod camera;
 pub mod demo;
 pub mod gaussians;
+pub mod mesh;
 pub mod metrics;
 pub mod pose_selection;
 pub mod resolution;

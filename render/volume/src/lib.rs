@@ -13,6 +13,7 @@
 //! [`RenderFieldOp`] the candle op that training and refinement use.
 //! Multithreaded over image rows with rayon.
 
+pub mod mesh;
 pub mod op;
 
 use glam::Vec3;
@@ -21,6 +22,7 @@ use ttt_scene::camera::Camera;
 use ttt_scene::demo::SplitMix64;
 use ttt_scene::triplane::{PointCache, TriplaneField};
 
+pub use mesh::{extract_mesh, MeshSettings};
 pub use op::{render_packed, RenderFieldOp};
 
 /// How rays are sampled and what is behind the field.
