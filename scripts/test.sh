@@ -18,8 +18,10 @@ cargo test --workspace --locked
 # Sequence parallelism under mpirun -np 1/2/3 (Open MPI and libclang from the system
 # packages; the default build above needs no MPI).
 bash scripts/setup-system.sh --mpi
-cargo clippy -p ttt-studio -p ttt-distributed --features ttt-studio/mpi,ttt-distributed/mpi --all-targets --locked -- -D warnings
-cargo test -p ttt-studio --features mpi --locked --test distributed
+# (--workspace, so that every shared crate keeps the features of the builds above and
+# only the crates behind the feature are compiled again.)
+cargo clippy --workspace --all-targets --features ttt-studio/mpi --locked -- -D warnings
+cargo test --workspace --features ttt-studio/mpi --locked --test distributed
 # Every parser under libFuzzer for a fixed number of runs (and the committed
 # regression inputs): a new panic, hang or runaway allocation fails here.
 ./scripts/fuzz.sh 2000

@@ -197,6 +197,19 @@ pub struct ModelArgs {
     pub composite: bool,
     #[command(flatten)]
     pub composite_flags: super::composite::CompositeFlags,
+    /// Which decoder reads the fast weights: `gaussian` (pixel-aligned Gaussians from virtual
+    /// views) or `triplane` (a triplane radiance field; without --checkpoint the bundled
+    /// tttlrm-small-triplane).
+    #[arg(long, value_enum, default_value_t = DecoderChoice::Gaussian)]
+    pub decoder: DecoderChoice,
+}
+
+/// The decoder of `--decoder`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum DecoderChoice {
+    #[default]
+    Gaussian,
+    Triplane,
 }
 
 /// Parses "HxW" (height first, as the model's image_size).

@@ -8,9 +8,9 @@ use ttt_formats::scene_file::read_scene;
 use ttt_pipeline::reconstruct::Timings;
 use ttt_scene::Resolution;
 
-use super::args::ModelArgs;
-use super::reconstruct::{prepare_options, refine_settings, run_reconstruction};
-use super::support::{bar, cameras_dir_for, mean, name_of, open_or_estimate, refine, score, write_json};
+use super::args::{DecoderChoice, ModelArgs};
+use super::reconstruct::{prepare_options, refine_settings, run_field_reconstruction, run_reconstruction};
+use super::support::{bar, cameras_dir_for, mean, name_of, open_or_estimate, refine, score, score_with, write_json};
 
 /// Score a reconstruction (or an existing scene) on a dataset's held-out views.
 #[derive(clap::Args, Debug)]
@@ -37,6 +37,22 @@ impl EvalArgs {
             bail!("eval scores the held-out views; --no-holdout leaves none");
         }
         let dataset = open_or_estimate(args, &cameras_dir_for(&self.json))?;
+        if args.decoder == DecoderChoice::Triplane && self.scene.is_none() {
+            let rec = run_field_reconstruction(args, &dataset)?;
+            if rec.prepared.tests.is_empty() {
+                bail!("{}: no held-out views to score", dataset.source.display());
+            }
+            let field = &rec.field;
+            let scores = score_with(&rec.prepared.tests, self.renders.as_deref(), |v| {
+                ttt_train::held_out::score_field_view(field, &v.camera, v)
+            })?;
+            let first = &rec.prepared.inputs[0].camera;
+            let resolution = Resolution::new(first.width, first.height);
+            let f = &field.field;
+            let decoder = serde_json::json!({"triplane": {"resolution": f.resolution, "channels": f.channels,
+                "hidden": f.mlp.hidden, "extent": f.extent, "samples": ttt_volume::VolumeSettings::WHITE.samples}});
+            return self.report(&dataset, &rec.prepared, &scores, rec.timings, resolution, decoder, total);
+        }
         let (scene, prepared, timings, resolution) = match &self.scene {
             Some(path) => {
                 let scene = read_scene(path)?;
@@ -70,16 +86,37 @@ impl EvalArgs {
             bail!("{}: no held-out views to score", dataset.source.display());
         }
         let scores = score(&scene, &prepared.tests, self.renders.as_deref())?;
-        let (mean_psnr, mean_ssim) = (mean(&scores, |s| s.psnr), mean(&scores, |s| s.ssim));
+        let decoder = serde_json::json!({"gaussian": {"gaussians": scene.len()}});
+        self.report(&dataset, &prepared, &scores, timings, resolution, decoder, total)
+    }
+
+    /// Writes the metrics file and prints each view's scores.
+    #[allow(clippy::too_many_arguments)]
+    fn report(
+        &self,
+        dataset: &ttt_datasets::Dataset,
+        prepared: &ttt_datasets::prepare::PreparedScene,
+        scores: &[super::support::Scored],
+        timings: Timings,
+        resolution: Resolution,
+        decoder: serde_json::Value,
+        total: Instant,
+    ) -> Result<()> {
+        let args = &self.model;
+        let (mean_psnr, mean_ssim) = (mean(scores, |s| s.psnr), mean(scores, |s| s.ssim));
         let render_s: f64 = scores.iter().map(|s| s.score.render_s).sum();
         let report = serde_json::json!({
             "dataset": dataset.source.display().to_string(),
             "format": dataset.format.to_string(),
-            "checkpoint": self.scene.is_none().then(|| args.checkpoint.as_ref().map_or_else(|| "bundled:tttlrm-small".to_string(), |p| p.display().to_string())),
+            "checkpoint": self.scene.is_none().then(|| args.checkpoint.as_ref().map_or_else(|| match args.decoder {
+                DecoderChoice::Gaussian => "bundled:tttlrm-small".to_string(),
+                DecoderChoice::Triplane => "bundled:tttlrm-small-triplane".to_string(),
+            }, |p| p.display().to_string())),
             "scene": self.scene.as_ref().map(|p| p.display().to_string()),
             "resolution": {"width": resolution.width, "height": resolution.height},
             "background": ttt_raster::RenderSettings::WHITE.background,
-            "gaussians": scene.len(),
+            "gaussians": decoder.get("gaussian").map(|g| g["gaussians"].clone()),
+            "decoder": decoder,
             "input_views": prepared.inputs.iter().map(name_of).collect::<Vec<_>>(),
             "views": scores.iter().map(|s| serde_json::json!({
                 "image": name_of(&s.view), "frame": s.view.frame, "psnr": s.score.psnr, "ssim": s.score.ssim, "render_s": s.score.render_s,
@@ -89,7 +126,7 @@ impl EvalArgs {
             "timings": {"prepare_s": timings.prepare_s, "model_s": timings.model_s, "render_s": render_s, "total_s": total.elapsed().as_secs_f64()},
         });
         write_json(&self.json, &report)?;
-        for s in &scores {
+        for s in scores {
             eprintln!("  {:<24} PSNR {:6.2} dB  SSIM {:.4}", name_of(&s.view), s.score.psnr, s.score.ssim);
         }
         eprintln!(

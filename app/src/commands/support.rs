@@ -96,10 +96,19 @@ pub struct Scored {
 /// Scores `scene` on every view (original world frame, white background) with
 /// a progress bar; writes each render and its ground truth as PNGs to `renders`.
 pub fn score(scene: &GaussianSet, views: &[PreparedView], renders: Option<&Path>) -> Result<Vec<Scored>> {
+    score_with(views, renders, |v| score_view(scene, &v.camera, v))
+}
+
+/// [`score`] with each view's render and score made by `render`.
+pub fn score_with(
+    views: &[PreparedView],
+    renders: Option<&Path>,
+    render: impl Fn(&PreparedView) -> ViewScore,
+) -> Result<Vec<Scored>> {
     let pb = bar(views.len() as u64, "rendering");
     let mut out = Vec::with_capacity(views.len());
     for v in views {
-        let score = score_view(scene, &v.camera, v);
+        let score = render(v);
         if let Some(dir) = renders {
             std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create the folder", dir.display()))?;
             let stem = v

@@ -6,6 +6,7 @@
 
 #[cfg(test)]
 mod arbitrary;
+pub mod field_file;
 pub mod glb;
 pub mod mesh_file;
 pub mod ply;

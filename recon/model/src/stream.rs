@@ -322,6 +322,33 @@ impl StreamSession {
         m.decode_novel_views(&out, cameras.len(), self.height, self.width)
     }
 
+    /// The triplane decoder's field from the current state: the packed field (the same fast
+    /// weights the Gaussians are read from, queried by the triplane tokens instead).
+    pub fn triplane(&self) -> Result<Tensor> {
+        match self.mode {
+            StreamMode::Causal => self.model.read_triplane(&self.states),
+            StreamMode::Replay => {
+                // The ar schedule over the cached chunks gives the final states.
+                let m = &self.model;
+                let mut ops = Vec::new();
+                let mut start = 0;
+                for t in &self.input_tokens {
+                    let len = t.dims2()?.0;
+                    ops.push(TttOp { start, end: start + len, update: true, apply: false });
+                    start += len;
+                }
+                ops.push(TttOp { start: 0, end: start, update: false, apply: true });
+                let mut states = m.initial_states()?;
+                if !self.input_tokens.is_empty() {
+                    let all: Vec<&Tensor> = self.input_tokens.iter().collect();
+                    let n = self.tokens_per_view();
+                    m.run_blocks(Tensor::cat(&all, 0)?, start / n, &mut states, &ops, &mut None)?;
+                }
+                m.read_triplane(&states)
+            }
+        }
+    }
+
     /// A sharded replay stream with nothing to decode on this rank: the replayed updates are
     /// collectives, so the rank runs them with no virtual tokens.
     fn join_replay(&self) -> Result<()> {

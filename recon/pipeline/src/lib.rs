@@ -7,6 +7,7 @@
 
 pub mod composite;
 pub mod distributed;
+pub mod field;
 pub mod inputs;
 pub mod poses;
 pub mod reconstruct;

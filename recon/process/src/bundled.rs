@@ -26,6 +26,9 @@ macro_rules! asset {
 
 const WEIGHTS: &[u8] = include_bytes!("../../../assets/models/tttlrm-small/model.safetensors");
 const CONFIG: &str = include_str!("../../../assets/models/tttlrm-small/config.json");
+/// The bundled triplane model (the same backbone fine-tuned with the triplane decoder).
+const TRIPLANE_WEIGHTS: &[u8] = include_bytes!("../../../assets/models/tttlrm-small-triplane/model.safetensors");
+const TRIPLANE_CONFIG: &str = include_str!("../../../assets/models/tttlrm-small-triplane/config.json");
 
 /// The checkpoint folder's files (weights and config are the ones above).
 const CHECKPOINT: &[(&str, &[u8])] = &[
@@ -76,6 +79,20 @@ pub fn load(adjust: impl FnOnce(&mut ModelConfig)) -> Result<Arc<TttLrm>> {
     adjust(&mut config);
     let tensors: HashMap<String, candle_core::Tensor> = candle_core::safetensors::load_buffer(WEIGHTS, &device)?;
     let sd = StateDict::from_tensors(PathBuf::from("<bundled tttlrm-small>"), tensors);
+    Ok(Arc::new(TttLrm::from_state_dict(config, &sd, &device)?))
+}
+
+/// The bundled triplane model (`assets/models/tttlrm-small-triplane`), config adjusted by the caller.
+pub fn load_triplane(adjust: impl FnOnce(&mut ModelConfig)) -> Result<Arc<TttLrm>> {
+    let device = candle_core::Device::Cpu;
+    let value: serde_json::Value =
+        serde_json::from_str(TRIPLANE_CONFIG).context("the bundled triplane config is not JSON")?;
+    let mut config =
+        ModelConfig::from_value(&value).map_err(|e| anyhow::anyhow!("the bundled triplane config: {e}"))?;
+    adjust(&mut config);
+    let tensors: HashMap<String, candle_core::Tensor> =
+        candle_core::safetensors::load_buffer(TRIPLANE_WEIGHTS, &device)?;
+    let sd = StateDict::from_tensors(PathBuf::from("<bundled tttlrm-small-triplane>"), tensors);
     Ok(Arc::new(TttLrm::from_state_dict(config, &sd, &device)?))
 }
 

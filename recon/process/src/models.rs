@@ -13,6 +13,8 @@ pub enum ModelChoice {
     /// The bundled tttlrm-small (assets/models/tttlrm-small).
     #[default]
     Bundled,
+    /// The bundled tttlrm-small-triplane (assets/models/tttlrm-small-triplane): the triplane decoder.
+    BundledTriplane,
     /// A checkpoint; its config is `config`, else config.json / config.yaml beside it.
     Checkpoint { weights: PathBuf, config: Option<PathBuf> },
 }
@@ -22,6 +24,7 @@ impl ModelChoice {
     pub fn label(&self) -> String {
         match self {
             ModelChoice::Bundled => "bundled tttlrm-small".into(),
+            ModelChoice::BundledTriplane => "bundled tttlrm-small-triplane".into(),
             ModelChoice::Checkpoint { weights, .. } => {
                 weights.file_name().map_or_else(|| weights.display().to_string(), |n| n.to_string_lossy().into_owned())
             }
@@ -42,8 +45,10 @@ pub fn find_config(checkpoint: &Path, given: Option<&Path>) -> Result<PathBuf> {
 
 /// Loads the chosen model, with `adjust` applied to its config first.
 pub fn load(choice: &ModelChoice, adjust: impl FnOnce(&mut ModelConfig)) -> Result<Arc<TttLrm>> {
-    let ModelChoice::Checkpoint { weights, config } = choice else {
-        return crate::bundled::load(adjust);
+    let (weights, config) = match choice {
+        ModelChoice::Bundled => return crate::bundled::load(adjust),
+        ModelChoice::BundledTriplane => return crate::bundled::load_triplane(adjust),
+        ModelChoice::Checkpoint { weights, config } => (weights, config),
     };
     let _span = tracing::info_span!("load_model", checkpoint = %weights.display()).entered();
     let device = candle_core::Device::Cpu;

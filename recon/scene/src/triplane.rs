@@ -19,7 +19,10 @@
 //!   (`W2` `[4, H]`); density `softplus(o0 + DENSITY_SHIFT)`, colour `sigmoid(o1..3)`.
 //! - packed as one vector for the renderer ops: planes, W1, b1, W2, b2.
 
-use glam::Vec3;
+use glam::{DMat4, Vec3};
+
+use crate::camera::Camera;
+use crate::mesh::TriangleMesh;
 
 /// Added to the density pre-activation: a fresh field starts nearly empty (softplus(-4) ~ 0.018).
 pub const DENSITY_SHIFT: f32 = -4.0;
@@ -48,6 +51,40 @@ pub struct TriplaneField {
     /// `[3, R, R, C]`.
     pub planes: Vec<f32>,
     pub mlp: FieldMlp,
+}
+
+/// A field with where it sits: its box lives in a normalised frame whose pose in the
+/// original world is `frame` (rigid) with `scale` original units per normalised unit
+/// (the prepared scene's transform), so it renders from the dataset's own cameras and
+/// exports in the dataset's own frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlacedField {
+    pub field: TriplaneField,
+    pub frame: DMat4,
+    pub scale: f64,
+}
+
+impl PlacedField {
+    /// A camera of the original world in the field's frame.
+    pub fn camera_in_field(&self, cam: &Camera) -> Camera {
+        let mut c2w = self.frame.inverse() * cam.c2w().as_dmat4();
+        c2w.w_axis = (c2w.w_axis.truncate() / self.scale).extend(1.0);
+        Camera::new(cam.width, cam.height, cam.intrinsics, c2w.inverse().as_mat4())
+    }
+
+    /// A mesh of the field's frame in the original world (positions scaled and moved,
+    /// normals turned).
+    pub fn mesh_to_world(&self, mesh: &TriangleMesh) -> TriangleMesh {
+        let rot = glam::DMat3::from_mat4(self.frame);
+        let mut out = mesh.clone();
+        for p in &mut out.positions {
+            *p = self.frame.transform_point3(glam::DVec3::from(p.map(f64::from)) * self.scale).as_vec3().to_array();
+        }
+        for n in &mut out.normals {
+            *n = (rot * glam::DVec3::from(n.map(f64::from))).normalize_or_zero().as_vec3().to_array();
+        }
+        out
+    }
 }
 
 /// The (plane, column axis, row axis) of the three planes.

@@ -39,6 +39,24 @@ pub fn score_view(set: &GaussianSet, camera: &Camera, truth: &PreparedView) -> V
     }
 }
 
+/// Volume-renders `field` (64 fixed samples on white) from `camera` (original world) and
+/// scores it against `truth`'s image.
+pub fn score_field_view(field: &ttt_scene::triplane::PlacedField, camera: &Camera, truth: &PreparedView) -> ViewScore {
+    let start = Instant::now();
+    let cam = field.camera_in_field(camera);
+    let rgb = ttt_volume::render(&field.field, &cam, &ttt_volume::VolumeSettings::WHITE);
+    let render_s = start.elapsed().as_secs_f64();
+    let flat: Vec<f32> = rgb.iter().flatten().map(|c| c.clamp(0.0, 1.0)).collect();
+    let (w, h) = truth.rgb.dimensions();
+    let n = rgb.len();
+    ViewScore {
+        psnr: psnr(&flat, truth.rgb.as_raw()),
+        ssim: ssim(&flat, truth.rgb.as_raw(), w as usize, h as usize),
+        render_s,
+        render: Image { width: camera.width, height: camera.height, rgb, alpha: vec![1.0; n], depth: Vec::new() },
+    }
+}
+
 /// Renders of the held-out views with their mean PSNR (dB) and SSIM; `None` scores without targets.
 pub struct HeldOutScores {
     pub renders: Vec<Image>,

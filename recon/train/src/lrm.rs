@@ -270,8 +270,10 @@ fn triplane_loss(
         let seed = cam.w2c.to_cols_array().iter().fold(0u64, |h, v| h.rotate_left(5) ^ v.to_bits() as u64);
         let (h, w) = (cam.height as usize, cam.width as usize);
         let mut rng = ttt_scene::demo::SplitMix64::new(seed);
-        let pixels: Vec<u32> =
-            (0..h * w).filter(|_| rng.next_u64() % TRIPLANE_RAY_FRACTION as u64 == 0).map(|p| p as u32).collect();
+        let pixels: Vec<u32> = (0..h * w)
+            .filter(|_| rng.next_u64().is_multiple_of(TRIPLANE_RAY_FRACTION as u64))
+            .map(|p| p as u32)
+            .collect();
         let index = Tensor::new(pixels.as_slice(), target.device())?;
         let target = target.reshape((h * w, 3))?.index_select(&index, 0)?;
         let op = ttt_volume::RenderFieldOp {

@@ -218,9 +218,9 @@ pub fn backward_pixels(
         )
 }
 
-/// One ray's backward over its first `n` kept samples: with S_i = sum_{j>i} T_j alpha_j c_j
-/// + T_N bg (what lies behind sample i), dC/dc_i = T_i alpha_i and
-/// dC/dsigma_i = delta (T_{i+1} c_i - S_i).
+/// One ray's backward over its first `n` kept samples: with `S_i = sum_{j>i} T_j alpha_j c_j
+/// + T_N bg` (what lies behind sample i), `dC/dc_i = T_i alpha_i` and
+/// `dC/dsigma_i = delta (T_{i+1} c_i - S_i)`.
 fn ray_backward(
     field: &TriplaneField,
     scratch: &mut RayScratch,
