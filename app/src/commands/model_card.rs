@@ -139,6 +139,12 @@ fn score_and_append(dir: &Path, scenes: usize, refine_steps: usize, real: Option
     if let Some((p, q)) = s.novel_streaming {
         text.push_str(&format!("| novel-view head, streaming, 4-view chunks | {p:.2} dB | {q:.4} |\n"));
     }
+    if let Some((p, q)) = s.triplane_feed_forward {
+        text.push_str(&format!("| triplane decoder, feed-forward (full) | {p:.2} dB | {q:.4} |\n"));
+    }
+    if let Some((p, q)) = s.triplane_streaming {
+        text.push_str(&format!("| triplane decoder, streaming, 4-view chunks | {p:.2} dB | {q:.4} |\n"));
+    }
     if let Some(real) = real {
         let ds = super::support::open(real)?;
         let resolution = model.config.resolution();

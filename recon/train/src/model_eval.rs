@@ -28,6 +28,55 @@ pub struct Scores {
     /// The novel-view head's renders after the feed-forward pass and after the regenerate stream.
     pub novel_feed_forward: Option<(f64, f64)>,
     pub novel_streaming: Option<(f64, f64)>,
+    /// The triplane decoder's field after the feed-forward pass and after the regenerate
+    /// stream (volume-rendered, 64 fixed samples), for a model that has it.
+    pub triplane_feed_forward: Option<(f64, f64)>,
+    pub triplane_streaming: Option<(f64, f64)>,
+}
+
+/// PSNR / SSIM of the packed field `packed` rendered at the targets (their cameras in the field's frame).
+fn score_field(
+    model: &TttLrm,
+    packed: &candle_core::Tensor,
+    targets: &[(ttt_scene::Camera, &PreparedView)],
+) -> Result<(f64, f64)> {
+    let head = model.triplane.as_ref().ok_or_else(|| anyhow::anyhow!("the model has no triplane decoder"))?;
+    let placed =
+        ttt_scene::triplane::PlacedField { field: head.field(packed)?, frame: glam::DMat4::IDENTITY, scale: 1.0 };
+    let scores: Vec<crate::held_out::ViewScore> =
+        targets.iter().map(|(cam, view)| crate::held_out::score_field_view(&placed, cam, view)).collect();
+    Ok((
+        crate::held_out::mean(&scores, |s| s.psnr).unwrap_or(f64::NAN),
+        crate::held_out::mean(&scores, |s| s.ssim).unwrap_or(f64::NAN),
+    ))
+}
+
+/// The triplane decoder on one scene: feed-forward (the full schedule) and streamed in chunks.
+fn triplane_scores(
+    model: &Arc<TttLrm>,
+    prepared: &PreparedScene,
+    targets: &[(ttt_scene::Camera, &PreparedView)],
+) -> Result<((f64, f64), (f64, f64))> {
+    use ttt_pipeline::ModelInputs;
+    let device = candle_core::Device::Cpu;
+    let images = prepared.input_images(&device)?;
+    let cameras = prepared.input_cameras();
+    let ff = model.forward_triplane(&images, &cameras, ttt_model::Schedule::Full)?;
+    let (w, h) = prepared.inputs[0].rgb.dimensions();
+    let mut session = ttt_model::StreamSession::new(
+        model.clone(),
+        h as usize,
+        w as usize,
+        MergePolicy::Regenerate,
+        StreamMode::Causal,
+    )?;
+    let chunk = model.config.miniupdate_views.max(1);
+    for begin in (0..prepared.inputs.len()).step_by(chunk) {
+        let end = (begin + chunk).min(prepared.inputs.len());
+        let views = &prepared.inputs[begin..end];
+        session.push(&ttt_pipeline::images_tensor(views, &device)?, &cameras[begin..end], &[])?;
+    }
+    Ok((score_field(model, &ff, targets)?, score_field(model, &session.triplane()?, targets)?))
 }
 
 fn score(set: &GaussianSet, targets: &[(ttt_scene::Camera, &PreparedView)]) -> (f64, f64) {
@@ -70,6 +119,10 @@ pub fn score_scene(
     s.regenerate = score(&regen, &tg);
     s.novel_streaming = novel_stream;
     s.predict_merge = score(&run(true, MergePolicy::PredictMerge)?.0, &tg);
+    if model.triplane.is_some() {
+        let (ff, streamed) = triplane_scores(model, &prepared, &tg)?;
+        (s.triplane_feed_forward, s.triplane_streaming) = (Some(ff), Some(streamed));
+    }
     if refine_steps > 0 {
         let r = crate::held_out::refine_on_inputs(
             &ff,
@@ -101,9 +154,12 @@ pub fn procedural_test_set(model: &Arc<TttLrm>, scenes: usize, refine_steps: usi
             t.0 += v.0 / scenes as f64;
             t.1 += v.1 / scenes as f64;
         }
-        for (t, v) in
-            [(&mut total.novel_feed_forward, s.novel_feed_forward), (&mut total.novel_streaming, s.novel_streaming)]
-        {
+        for (t, v) in [
+            (&mut total.novel_feed_forward, s.novel_feed_forward),
+            (&mut total.novel_streaming, s.novel_streaming),
+            (&mut total.triplane_feed_forward, s.triplane_feed_forward),
+            (&mut total.triplane_streaming, s.triplane_streaming),
+        ] {
             if let Some(v) = v {
                 let t = t.get_or_insert((0.0, 0.0));
                 t.0 += v.0 / scenes as f64;
