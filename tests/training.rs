@@ -210,3 +210,34 @@ fn a_head_added_on_resume_trains_alone() {
     assert_eq!(all.model.vars.len(), before.tensors().len() + 2);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The triplane objective reaches the backbone and every triplane weight (not the virtual-view
+/// decoder or the novel-view head, which it never reads), and a short run lowers its loss.
+#[test]
+fn the_triplane_objective_trains_the_backbone_and_the_triplane_decoder() {
+    use ttt_model::triplane::{random_triplane, TriplaneShape};
+    let config = tiny_config();
+    let mut tensors = random_state_dict(&config, 1, &candle_core::Device::Cpu).unwrap().tensors().clone();
+    let shape = TriplaneShape { resolution: 16, patch: 4, channels: 8, hidden: 16, extent: 1.0 };
+    tensors.extend(random_triplane(config.d, shape, 1, &candle_core::Device::Cpu).unwrap());
+    let weights = ttt_model::StateDict::from_tensors("<test>".into(), tensors);
+    let model = TrainableModel::from_state_dict(config.clone(), &weights).unwrap();
+    let data = TrainData::Procedural { seed: 5 };
+    let sample = data.sample(0, 4, 2, ttt_scene::Resolution::new(24, 16), 8).unwrap();
+    for schedule in [Schedule::Full, Schedule::Ar] {
+        let dead = dead_weights(&model, &sample, schedule, Objective::Triplane);
+        // (The box extent is frozen: a constant of the layout.)
+        let expected = ["decoder.0.weight", "decoder.1.weight", "novel_view.0.weight", "novel_view.1.weight"];
+        assert_eq!(dead, expected, "{schedule:?}");
+    }
+    let options = TrainOptions { total_steps: 25, peak_lr: 3e-3, warmup_steps: 3, ..TrainOptions::default() };
+    let renderer = CpuDiffRenderer { settings: RenderSettings::WHITE };
+    let loss = LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0, points: 0.0 };
+    let mut fixed = |_step: usize| data.sample(0, 4, 2, ttt_scene::Resolution::new(24, 16), 8);
+    let mut t = Trainer::new(config, &weights, options).unwrap();
+    t.state.objective = Objective::Triplane;
+    t.train(25, &mut |_| Schedule::Full, &mut fixed, &renderer, &loss, &mut |_| {}, &AtomicBool::new(false)).unwrap();
+    let h = &t.state.history;
+    let (first, last): (f32, f32) = (h[..3].iter().map(|e| e.loss).sum(), h[22..].iter().map(|e| e.loss).sum());
+    assert!(last < 0.8 * first, "triplane loss {first} -> {last}");
+}

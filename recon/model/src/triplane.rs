@@ -312,6 +312,30 @@ mod tests {
         }
     }
 
+    /// A stream's triplane: causal over one chunk is the full schedule's; replay over chunks of
+    /// one view is the ar schedule's.
+    #[test]
+    fn a_streams_triplane_is_the_schedules() {
+        use crate::stream::{MergePolicy, StreamMode, StreamSession};
+        let m = std::sync::Arc::new(model());
+        let images = Tensor::rand(0f32, 1.0, (3, 3, 32, 32), &Device::Cpu).unwrap();
+        let cams: Vec<ViewCamera> = (0..3).map(camera).collect();
+        let close = |a: &Tensor, b: &Tensor| {
+            let (a, b): (Vec<f32>, Vec<f32>) = (a.to_vec1().unwrap(), b.to_vec1().unwrap());
+            a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max)
+        };
+        let mut causal = StreamSession::new(m.clone(), 32, 32, MergePolicy::Regenerate, StreamMode::Causal).unwrap();
+        causal.push(&images, &cams, &[]).unwrap();
+        let full = m.forward_triplane(&images, &cams, Schedule::Full).unwrap();
+        assert!(close(&causal.triplane().unwrap(), &full) < 1e-5);
+        let mut replay = StreamSession::new(m.clone(), 32, 32, MergePolicy::Regenerate, StreamMode::Replay).unwrap();
+        for i in 0..3 {
+            replay.push(&images.narrow(0, i, 1).unwrap(), &cams[i..i + 1], &[]).unwrap();
+        }
+        let ar = m.forward_triplane(&images, &cams, Schedule::Ar).unwrap();
+        assert!(close(&replay.triplane().unwrap(), &ar) < 1e-5);
+    }
+
     #[test]
     fn the_decoder_lays_each_token_out_as_its_patch_of_the_plane() {
         let m = model();

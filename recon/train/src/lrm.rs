@@ -36,7 +36,9 @@ impl TrainableModel {
     ) -> Result<Self> {
         // Training runs in float32: the bf16 emulation rounds values, which has no gradient.
         config.ns_precision = NsPrecision::F32;
-        let trains = |k: &str| trainable.is_none_or(|p| p.iter().any(|p| k.starts_with(p.as_str())));
+        // The triplane's box is a constant of its layout, never a weight to learn.
+        let trains =
+            |k: &str| k != "triplane.extent" && trainable.is_none_or(|p| p.iter().any(|p| k.starts_with(p.as_str())));
         let mut vars = BTreeMap::new();
         let mut frozen = BTreeMap::new();
         for (k, t) in sd.tensors() {
