@@ -52,6 +52,23 @@ pub(crate) fn recent_psnr(t: &Trainer, step: usize) -> f64 {
     recent.iter().map(|e| e.psnr as f64).sum::<f64>() / recent.len().max(1) as f64
 }
 
+/// The card's paragraph on the triplane decoder, for a model that has one.
+fn triplane_paragraph(t: &Trainer) -> String {
+    let has = t.model.vars.keys().chain(t.model.frozen.keys()).any(|k| k == ttt_model::triplane::TOKENS_KEY);
+    if !has {
+        return String::new();
+    }
+    "- Triplane decoder (`recon/model/src/triplane.rs`, ours; the release has none): 3 x 64 learnable plane tokens \
+     (XY, XZ, YZ; 64x64 cells in 8x8 patches over the box [-1, 1]^3 of the normalised frame), apply-only through the \
+     backbone, decoded into 32-channel planes; summed bilinear features through a 64-unit ReLU MLP to density and \
+     colour, volume-rendered on white (`render/volume`). Runs whose recipe starts with `triplane` train it and the \
+     backbone together: L2 on a random quarter of every target's pixels, 48 stratified samples a ray; the backbone \
+     starts from the bundled Gaussian model (`--init`), the virtual-view decoder is carried along untrained.\n\
+     - Continue training: `ttt-studio train --out assets/models/tttlrm-small-triplane --resume --decoder triplane \
+     --steps N` from the source tree.\n\n"
+        .into()
+}
+
 /// Rewrites MODEL_CARD.md: the model's description and the runs table from
 /// the training state; metrics sections already in the card are kept.
 pub(crate) fn write_card(dir: &Path, t: &Trainer) -> Result<()> {
@@ -81,12 +98,14 @@ pub(crate) fn write_card(dir: &Path, t: &Trainer) -> Result<()> {
          weight decay {}, global-norm clip {}). Schedules: `mixed` alternates `full` steps and `ar` steps, which cycle through 4 and 8 input views in 4-view chunks. Runs whose recipe reads plain `mixed` (every run to step 11200) used an earlier recipe in which every `ar` step took all 8 input views, so `ar` never trained with 4.\n\
          - Novel-view head (TTT-LVSM, the paper's pretraining; `recon/model/src/novel_view.rs`): target views enter as their rays alone, apply-only, and a linear head makes each token's patch of RGB. Runs whose recipe starts with `novel-view` trained only it (L2 against the target images, no rasterizer); `gaussians + novel-view` runs sum both losses.\n\
          - Continue training: `ttt-studio train --out assets/models/tttlrm-small --resume --train-all --objective gaussians --steps N --point-loss 0.01` from the source tree (appends a row below; `--total-steps` sets a new cosine length; `--train-all` and `--objective` matter after a run that trained one head, which a resume otherwise continues).\n\n\
+         {}\
          ## Runs\n\n| from step | to step | recipe | wall | hardware | train PSNR (last 50 steps) |\n| ---: | ---: | --- | ---: | --- | ---: |\n",
         cfg.d, cfg.n_layer, cfg.attn_head_dim, cfg.lact_head_dim, cfg.lact_inter_multi, cfg.patch, cfg.sh_degree, w, h,
         t.model.parameter_count(), t.model.parameter_count() as f64 * 4.0 / 1e6,
         2.0 * tokens as f64 * per_token as f64 / 1e6, tokens, per_token,
         t.state.options.peak_lr, t.state.options.warmup_steps, t.state.options.min_lr_ratio, t.state.options.total_steps,
         t.state.options.weight_decay, t.state.options.clip_norm,
+        triplane_paragraph(t),
     );
     for r in &t.state.runs {
         text.push_str(&format!(
