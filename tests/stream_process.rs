@@ -213,3 +213,49 @@ fn replies_of_other_runs_are_dropped() {
     client.close();
     assert!(!client.is_current(&failed(next_run)), "nothing counts after a close");
 }
+
+/// The triplane decoder over the channels: a model without it says so; the bundled triplane
+/// model's field is read from the same stream after each chunk, placed in the dataset's world,
+/// and scored on the held-out views.
+#[test]
+fn the_worker_reads_the_triplane_field_of_the_stream() {
+    let (tx, rx) = channel();
+    let mut client = StreamClient::new(tx);
+    let settings = StreamSettings { chunk: 5, policy: MergePolicy::Regenerate, streaming: true, selective: None };
+    client.open(scene(), ModelChoice::Bundled, None, settings);
+    match next_event(&mut client, &rx) {
+        StreamMsg::Opened { scene, .. } => assert!(!scene.has_triplane),
+        other => panic!("unexpected {other:?}"),
+    }
+    client.send(StreamCommand::Step);
+    assert!(matches!(next_event(&mut client, &rx), StreamMsg::Chunk { .. }));
+    client.send(StreamCommand::Triplane);
+    match next_event(&mut client, &rx) {
+        StreamMsg::Failed { error, .. } => assert!(error.contains("no triplane decoder"), "{error}"),
+        other => panic!("unexpected {other:?}"),
+    }
+    let (tx, rx) = channel();
+    let mut client = StreamClient::new(tx);
+    client.open(scene(), ModelChoice::BundledTriplane, None, settings);
+    match next_event(&mut client, &rx) {
+        StreamMsg::Opened { scene, .. } => assert!(scene.has_triplane),
+        other => panic!("unexpected {other:?}"),
+    }
+    let mut fields = Vec::new();
+    for _ in 0..2 {
+        client.send(StreamCommand::Step);
+        assert!(matches!(next_event(&mut client, &rx), StreamMsg::Chunk { .. }));
+        client.send(StreamCommand::Triplane);
+        match next_event(&mut client, &rx) {
+            StreamMsg::Triplane { outcome, .. } => {
+                assert_eq!(outcome.renders.len(), 2);
+                assert!(outcome.psnr.is_some_and(|p| p.is_finite() && p > 5.0), "{:?}", outcome.psnr);
+                fields.push((outcome.views, outcome.field));
+            }
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    assert_eq!((fields[0].0, fields[1].0), (5, 10));
+    assert_ne!(fields[0].1.field.planes, fields[1].1.field.planes, "the second chunk changes the field");
+    assert!(fields[1].1.scale > 0.0);
+}

@@ -80,6 +80,8 @@ pub struct Workbench {
     pub refining: Option<(usize, usize)>,
     /// The novel-view decoder's requests and image.
     pub(crate) novel: NovelViewState,
+    /// The last triplane readout of this run (the worker's answer to `StreamCommand::Triplane`).
+    pub(crate) triplane: Option<Box<ttt_process::stream::TriplaneOutcome>>,
     cancel: Arc<AtomicBool>,
     pub(crate) model: ModelChoice,
     /// Press Play once the opened set is ready (`ttt-studio view DIR --play`).
@@ -125,6 +127,7 @@ impl Workbench {
             refine_start: RefineStart::Streamed,
             refining: None,
             novel: NovelViewState::default(),
+            triplane: None,
             cancel: Arc::new(AtomicBool::new(false)),
             model: ModelChoice::Bundled,
             play_when_open: false,
@@ -399,6 +402,10 @@ impl Workbench {
             }
             StreamMsg::NovelView { camera, image, .. } => {
                 self.novel.receive(ctx, camera, &image);
+                None
+            }
+            StreamMsg::Triplane { outcome, .. } => {
+                self.triplane = Some(outcome);
                 None
             }
             StreamMsg::InputsChanged { scene, composites, .. } => {

@@ -192,6 +192,16 @@ impl StreamRun {
     }
 
     /// The model's image size (width, height): novel views come out at it.
+    /// The triplane decoder's field of the views streamed so far (the same fast weights,
+    /// read by the triplane tokens), placed in the dataset's world; `None` for a model
+    /// without the decoder.
+    pub fn triplane(&self) -> Result<Option<ttt_scene::triplane::PlacedField>, PipelineError> {
+        let Some(head) = self.model.triplane.as_ref() else { return Ok(None) };
+        let field = head.field(&self.session.triplane()?)?;
+        let t = &self.prepared.transform;
+        Ok(Some(ttt_scene::triplane::PlacedField { field, frame: t.frame, scale: t.scale }))
+    }
+
     pub fn image_size(&self) -> (u32, u32) {
         self.prepared.inputs.first().map_or((0, 0), |v| v.rgb.dimensions())
     }

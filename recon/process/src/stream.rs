@@ -17,6 +17,7 @@ use ttt_model::TttLrm;
 use ttt_pipeline::reconstruct::ReconstructOptions;
 use ttt_pipeline::streaming::{ChunkStats, StreamRun, StreamSettings};
 use ttt_raster::Image;
+use ttt_scene::triplane::PlacedField;
 use ttt_scene::{Camera, GaussianSet};
 use ttt_train::held_out::render_and_score;
 
@@ -44,6 +45,9 @@ pub enum StreamCommand {
     Refine(RefineRequest),
     /// Render this camera (original frame) with the novel-view head; answered by `NovelView`.
     NovelView { camera: Camera },
+    /// Read the triplane decoder's field from the current fast weights and score it on the
+    /// held-out views; answered by `Triplane`.
+    Triplane,
     /// Start a new run on the raw frames or on their composites (built on first use);
     /// answered by `InputsChanged`, later messages carry `run`.
     SetInputs { run: u64, settings: StreamSettings, composite: bool },
@@ -61,6 +65,8 @@ pub struct StreamScene {
     pub summary: String,
     /// The model has the direct novel-view head (the "Novel view" decoder).
     pub has_novel_view: bool,
+    /// The model has the triplane decoder.
+    pub has_triplane: bool,
     /// The dataset has sparse points to refine from.
     pub has_points: bool,
     /// Set when the folder had no cameras and the geometry model estimated them.
@@ -77,6 +83,22 @@ pub struct StreamOutcome {
     pub renders: Vec<Image>,
     /// Set when this outcome is a refine: steps done and whether it was cancelled.
     pub refined: Option<(usize, bool)>,
+}
+
+/// What reading the triplane decoder gave.
+#[derive(Debug)]
+pub struct TriplaneOutcome {
+    /// The field, placed in the dataset's world.
+    pub field: PlacedField,
+    /// Views pushed when it was read.
+    pub views: usize,
+    /// Volume renders of the held-out views (64 samples on white, model resolution).
+    pub renders: Vec<Image>,
+    /// Mean held-out PSNR (dB) and SSIM, when there are held-out views.
+    pub psnr: Option<f64>,
+    pub ssim: Option<f64>,
+    /// Seconds the readout and the renders took.
+    pub seconds: f64,
 }
 
 /// Everything a streaming worker tells its client; every message carries its run id.
@@ -96,6 +118,8 @@ pub enum StreamMsg {
     RefineProgress { run: u64, progress: Box<RefineSnapshot> },
     /// A novel view rendered for `camera` (the model's image size).
     NovelView { run: u64, camera: Camera, image: Image },
+    /// The triplane field of the views streamed so far, its held-out renders and scores.
+    Triplane { run: u64, outcome: Box<TriplaneOutcome> },
     /// A command failed; the stream stays open.
     Failed { run: u64, error: String },
     /// A `SetInputs` was done: the run streams these inputs from the first view; `composites`
@@ -114,6 +138,7 @@ impl StreamMsg {
             | StreamMsg::Chunk { run, .. }
             | StreamMsg::RefineProgress { run, .. }
             | StreamMsg::NovelView { run, .. }
+            | StreamMsg::Triplane { run, .. }
             | StreamMsg::Failed { run, .. }
             | StreamMsg::InputsChanged { run, .. } => *run,
         }
@@ -237,6 +262,7 @@ fn open(
         model_selective: model.config.elastic.map(|e| e.lambda),
         summary,
         has_novel_view: model.novel_view.is_some(),
+        has_triplane: model.triplane.is_some(),
         has_points: !dataset.points.is_empty(),
         geometry: estimated,
     };
@@ -371,6 +397,30 @@ fn serve(
                     );
                 }
                 send(StreamMsg::InputsChanged { run, scene: Box::new(scene), composites: summary });
+            }
+            StreamCommand::Triplane => {
+                let Ok(s) = &stream else { continue };
+                let start = std::time::Instant::now();
+                match s.triplane() {
+                    Ok(Some(field)) => {
+                        let scores: Vec<ttt_train::held_out::ViewScore> = prepared
+                            .tests
+                            .iter()
+                            .map(|v| ttt_train::held_out::score_field_view(&field, &v.camera, v))
+                            .collect();
+                        let outcome = TriplaneOutcome {
+                            views: s.views_done(),
+                            psnr: ttt_train::held_out::mean(&scores, |v| v.psnr),
+                            ssim: ttt_train::held_out::mean(&scores, |v| v.ssim),
+                            renders: scores.into_iter().map(|v| v.render).collect(),
+                            seconds: start.elapsed().as_secs_f64(),
+                            field,
+                        };
+                        send(StreamMsg::Triplane { run, outcome: Box::new(outcome) });
+                    }
+                    Ok(None) => fail(run, &"this model has no triplane decoder"),
+                    Err(e) => fail(run, &format!("triplane: {e}")),
+                }
             }
             StreamCommand::NovelView { camera } => {
                 let Ok(s) = &stream else { continue };
