@@ -205,7 +205,7 @@ pub fn encode_glb(set: &GaussianSet) -> Result<Vec<u8>, GlbProblem> {
 }
 
 /// The binary container of a JSON document and its buffer.
-fn container(doc: &Value, bin: Vec<u8>) -> Result<Vec<u8>, GlbProblem> {
+pub(crate) fn container(doc: &Value, bin: Vec<u8>) -> Result<Vec<u8>, GlbProblem> {
     let json_bytes = serde_json::to_vec(doc).map_err(|e| problem(e.to_string()))?;
     let glb = gltf::binary::Glb {
         header: gltf::binary::Header { magic: *b"glTF", version: 2, length: 0 },

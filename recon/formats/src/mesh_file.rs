@@ -7,7 +7,6 @@
 //! green blue` (colours as sRGB bytes, as mesh viewers read them) and faces
 //! `list uchar int vertex_indices`, in our own frame like the Gaussian PLYs.
 
-use std::borrow::Cow;
 use std::io::{BufRead, Read, Write};
 use std::path::Path;
 
@@ -134,13 +133,7 @@ pub fn encode_mesh_glb(mesh: &TriangleMesh) -> Result<Vec<u8>, String> {
     let map: serde_json::Map<String, Value> =
         attrs.iter().zip(&ids).map(|((name, _), id)| (name.to_string(), Value::from(id.value()))).collect();
     doc["meshes"][0]["primitives"][0]["attributes"] = Value::Object(map);
-    let json_bytes = serde_json::to_vec(&doc).map_err(|e| e.to_string())?;
-    let glb = gltf::binary::Glb {
-        header: gltf::binary::Header { magic: *b"glTF", version: 2, length: 0 },
-        json: Cow::Owned(json_bytes),
-        bin: Some(Cow::Owned(bin)),
-    };
-    glb.to_vec().map_err(|e| e.to_string())
+    crate::glb::container(&doc, bin).map_err(|e| e.0)
 }
 
 /// A mesh `.glb` back (the first triangle primitive of the file), in our frame.

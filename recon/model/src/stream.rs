@@ -330,14 +330,7 @@ impl StreamSession {
             StreamMode::Replay => {
                 // The ar schedule over the cached chunks gives the final states.
                 let m = &self.model;
-                let mut ops = Vec::new();
-                let mut start = 0;
-                for t in &self.input_tokens {
-                    let len = t.dims2()?.0;
-                    ops.push(TttOp { start, end: start + len, update: true, apply: false });
-                    start += len;
-                }
-                ops.push(TttOp { start: 0, end: start, update: false, apply: true });
+                let (ops, start) = self.replay_ops(0)?;
                 let mut states = m.initial_states()?;
                 if !self.input_tokens.is_empty() {
                     let all: Vec<&Tensor> = self.input_tokens.iter().collect();
@@ -347,6 +340,20 @@ impl StreamSession {
                 m.read_triplane(&states)
             }
         }
+    }
+
+    /// Replay's op list: one update per cached chunk, then one apply over the cached tokens
+    /// and `extra` more; with the number of cached tokens.
+    fn replay_ops(&self, extra: usize) -> Result<(Vec<TttOp>, usize)> {
+        let mut ops = Vec::new();
+        let mut start = 0;
+        for t in &self.input_tokens {
+            let len = t.dims2()?.0;
+            ops.push(TttOp { start, end: start + len, update: true, apply: false });
+            start += len;
+        }
+        ops.push(TttOp { start: 0, end: start + extra, update: false, apply: true });
+        Ok((ops, start))
     }
 
     /// A sharded replay stream with nothing to decode on this rank: the replayed updates are
@@ -377,15 +384,8 @@ impl StreamSession {
             }
             StreamMode::Replay => {
                 // The ar schedule over the cached chunks, then one apply over everything.
-                let mut ops = Vec::new();
-                let mut start = 0;
-                for t in &self.input_tokens {
-                    let len = t.dims2()?.0;
-                    ops.push(TttOp { start, end: start + len, update: true, apply: false });
-                    start += len;
-                }
+                let (ops, start) = self.replay_ops(u * n)?;
                 let total = start + u * n;
-                ops.push(TttOp { start: 0, end: total, update: false, apply: true });
                 let mut all: Vec<&Tensor> = self.input_tokens.iter().collect();
                 all.push(vt);
                 let mut states = m.initial_states()?;

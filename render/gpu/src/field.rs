@@ -220,14 +220,7 @@ pub fn render_field_offscreen(
     });
     encoder.copy_buffer_to_buffer(output, 0, &readback, 0, size);
     ctx.queue.submit([encoder.finish()]);
-    let slice = readback.slice(..);
-    let (tx, rx) = std::sync::mpsc::channel();
-    slice.map_async(wgpu::MapMode::Read, move |r| {
-        let _ = tx.send(r);
-    });
-    ctx.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::Readback(e.to_string()))?;
-    rx.recv().map_err(|e| GpuError::Readback(e.to_string()))?.map_err(|e| GpuError::Readback(e.to_string()))?;
-    let data = slice.get_mapped_range().map_err(|e| GpuError::Readback(e.to_string()))?;
+    let data = super::offscreen::map_read(ctx, &readback)?;
     let rgba: &[f32] = bytemuck::cast_slice(&data);
     let n = (camera.width * camera.height) as usize;
     Ok(rgba[..4 * n].chunks_exact(4).map(|p| [0, 1, 2].map(|c| p[c] + (1.0 - p[3]) * background[c])).collect())

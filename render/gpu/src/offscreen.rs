@@ -35,14 +35,7 @@ pub fn render_offscreen(
         wgpu::Extent3d { width: w, height: h, depth_or_array_layers: 1 },
     );
     ctx.queue.submit([encoder.finish()]);
-    let slice = readback.slice(..);
-    let (tx, rx) = std::sync::mpsc::channel();
-    slice.map_async(wgpu::MapMode::Read, move |r| {
-        let _ = tx.send(r);
-    });
-    ctx.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::Readback(e.to_string()))?;
-    rx.recv().map_err(|e| GpuError::Readback(e.to_string()))?.map_err(|e| GpuError::Readback(e.to_string()))?;
-    let data = slice.get_mapped_range().map_err(|e| GpuError::Readback(e.to_string()))?;
+    let data = map_read(ctx, &readback)?;
     let n = (w * h) as usize;
     let mut img = Image { width: w, height: h, rgb: vec![[0.0; 3]; n], alpha: vec![0.0; n], depth: Vec::new() };
     let bg = settings.background;
@@ -56,6 +49,18 @@ pub fn render_offscreen(
         }
     }
     Ok(img)
+}
+
+/// Waits for the device and maps `buffer` (MAP_READ, its copy submitted) for reading.
+pub(crate) fn map_read(ctx: &GpuContext, buffer: &wgpu::Buffer) -> Result<wgpu::BufferView, GpuError> {
+    let slice = buffer.slice(..);
+    let (tx, rx) = std::sync::mpsc::channel();
+    slice.map_async(wgpu::MapMode::Read, move |r| {
+        let _ = tx.send(r);
+    });
+    ctx.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::Readback(e.to_string()))?;
+    rx.recv().map_err(|e| GpuError::Readback(e.to_string()))?.map_err(|e| GpuError::Readback(e.to_string()))?;
+    slice.get_mapped_range().map_err(|e| GpuError::Readback(e.to_string()))
 }
 
 /// Decodes one Rgba32Float or Rgba16Float texel.

@@ -113,49 +113,17 @@ fn march(
 
 /// Renders `field` from `camera`: row-major RGB, one value per pixel.
 pub fn render(field: &TriplaneField, camera: &Camera, settings: &VolumeSettings) -> Vec<[f32; 3]> {
-    let (w, h) = (camera.width as usize, camera.height as usize);
-    let w1t = field.w1_by_channel();
-    let mut out = vec![[0f32; 3]; w * h];
-    out.par_chunks_mut(w).enumerate().for_each_init(RayScratch::default, |scratch, (row, line)| {
-        for (col, px) in line.iter_mut().enumerate() {
-            let (o, d) = camera.ray(row as f32, col as f32);
-            *px = march(field, &w1t, o, d, row * w + col, settings, scratch, false).0;
-        }
-    });
-    out
+    render_pixels(field, camera, settings, &all_pixels(camera))
 }
 
 /// The gradient of `sum(d_rgb . render(field))` with respect to the packed field.
 pub fn backward(field: &TriplaneField, camera: &Camera, settings: &VolumeSettings, d_rgb: &[[f32; 3]]) -> Vec<f32> {
-    let (w, h) = (camera.width as usize, camera.height as usize);
-    let len = field.packed().len();
-    let w1t = field.w1_by_channel();
-    (0..h)
-        .into_par_iter()
-        .fold(
-            || (vec![0f32; len], RayScratch::default()),
-            |(mut grads, mut scratch), row| {
-                for col in 0..w {
-                    let pixel = row * w + col;
-                    let g = d_rgb[pixel];
-                    if g == [0.0; 3] {
-                        continue;
-                    }
-                    let (o, d) = camera.ray(row as f32, col as f32);
-                    let (_, delta, n) = march(field, &w1t, o, d, pixel, settings, &mut scratch, true);
-                    ray_backward(field, &mut scratch, n, delta, g, settings.background, &mut grads);
-                }
-                (grads, scratch)
-            },
-        )
-        .map(|(g, _)| g)
-        .reduce(
-            || vec![0f32; len],
-            |mut a, b| {
-                a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
-                a
-            },
-        )
+    backward_pixels(field, camera, settings, &all_pixels(camera), d_rgb)
+}
+
+/// Every pixel index of `camera`'s image, row-major.
+fn all_pixels(camera: &Camera) -> Vec<u32> {
+    (0..camera.width * camera.height).collect()
 }
 
 /// Renders only `pixels` (row-major indices) of `camera`'s image: one RGB each, in order
