@@ -13,10 +13,10 @@ use ttt_datasets::prepare::{prepare, PreparedScene};
 use ttt_datasets::Dataset;
 use ttt_model::collective::{even_range, gather_gaussians, per_view, Collective};
 use ttt_model::stream::StreamMode;
-use ttt_model::{prune, GaussianTensors, MergePolicy, SceneViews, Schedule, StreamSession, TttLrm, ViewCamera};
+use ttt_model::{GaussianTensors, MergePolicy, SceneViews, Schedule, StreamSession, TttLrm, ViewCamera};
 
 use crate::inputs::{images_tensor, ModelInputs};
-use crate::reconstruct::{PipelineError, Progress, ReconstructOptions, Reconstruction, Timings};
+use crate::reconstruct::{pruned, PipelineError, Progress, ReconstructOptions, Reconstruction, Timings};
 
 /// [`crate::reconstruct::reconstruct`] over `comm`'s ranks: `Some` on rank 0, `None` on the
 /// others. Composite inputs are not sharded (an error).
@@ -40,12 +40,7 @@ pub fn reconstruct_sharded(
         Some(policy) => stream(model, &prepared, opts.schedule, policy, comm, progress)?,
     };
     let Some(gaussians) = gathered else { return Ok(None) };
-    let normalised = gaussians.to_gaussian_set()?;
-    let normalised = if opts.prune {
-        prune::prune_by_opacity(&normalised, model.config.prune_keep, model.config.prune_random, opts.prepare.seed)
-    } else {
-        normalised
-    };
+    let normalised = pruned(model, opts, gaussians.to_gaussian_set()?);
     let model_s = start.elapsed().as_secs_f64();
     let scene = prepared.transform.gaussians_to_original(&normalised);
     Ok(Some(Reconstruction { scene, prepared, timings: Timings { prepare_s, model_s } }))

@@ -118,18 +118,23 @@ pub fn reconstruct(
     let prepared = Arc::new(prepared);
     let prepare_s = start.elapsed().as_secs_f64();
     let start = Instant::now();
-    let normalised = run_model(model, &prepared, opts, progress)?;
-    let normalised = if opts.prune {
-        prune::prune_by_opacity(&normalised, model.config.prune_keep, model.config.prune_random, opts.prepare.seed)
-    } else {
-        normalised
-    };
+    let normalised = pruned(model, opts, run_model(model, &prepared, opts, progress)?);
     let model_s = start.elapsed().as_secs_f64();
     let scene = prepared.transform.gaussians_to_original(&normalised);
     // The streaming run has let go of its handle by now.
     let prepared = Arc::try_unwrap(prepared).unwrap_or_else(|shared| (*shared).clone());
     tracing::info!(gaussians = scene.len(), prepare_s, model_s, "reconstructed");
     Ok(Reconstruction { scene, prepared, timings: Timings { prepare_s, model_s } })
+}
+
+/// `set` with the config's opacity pruning applied when `opts` asks for it (the official code
+/// prunes before export).
+pub(crate) fn pruned(model: &TttLrm, opts: &ReconstructOptions, set: GaussianSet) -> GaussianSet {
+    if opts.prune {
+        prune::prune_by_opacity(&set, model.config.prune_keep, model.config.prune_random, opts.prepare.seed)
+    } else {
+        set
+    }
 }
 
 /// The model on prepared views; Gaussians in the normalised frame.

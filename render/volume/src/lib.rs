@@ -156,7 +156,8 @@ pub fn backward_pixels(
     d_rgb: &[[f32; 3]],
 ) -> Vec<f32> {
     let w = camera.width as usize;
-    let len = field.packed().len();
+    // The gradient's length, without building the packed vector itself.
+    let len = TriplaneField::packed_len(field.resolution, field.channels, field.mlp.hidden);
     let w1t = field.w1_by_channel();
     pixels
         .par_chunks(256)
