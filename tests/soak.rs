@@ -88,6 +88,7 @@ fn a_long_stream_keeps_memory_flat_and_every_export_readable() {
                 steps: 4,
                 max_size: 128,
                 start: RefineStart::Streamed,
+                triplane: false,
                 cancel,
             }));
             match next(&mut client, &rx) {

@@ -95,8 +95,13 @@ fn a_whole_stream_runs_over_the_channels() {
     };
     assert_eq!(before.views, INPUTS, "feed-forward pushes every view at once");
     // A procedural set has no sparse points: that start is refused, clearly, and the stream stays open.
-    let request =
-        |steps, start| RefineRequest { steps, max_size: 512, start, cancel: Arc::new(AtomicBool::new(false)) };
+    let request = |steps, start| RefineRequest {
+        steps,
+        max_size: 512,
+        start,
+        triplane: false,
+        cancel: Arc::new(AtomicBool::new(false)),
+    };
     client.send(StreamCommand::Refine(request(30, RefineStart::SparsePoints)));
     match next_event(&mut client, &rx) {
         StreamMsg::Failed { error, .. } => assert!(error.contains("no sparse points"), "{error}"),

@@ -11,8 +11,9 @@ use ttt_ui::{OrbitCamera, SceneHandle, Viewport};
 
 use ttt_ui::stream_controls::{Decoder, StreamAction};
 
+use crate::field_view::FieldView;
 use crate::workbench::{Workbench, WorkbenchEvent};
-use crate::worker::{spawn_dialog, spawn_export, spawn_load, Pick, WorkerMsg};
+use crate::worker::{spawn_dialog, spawn_export, spawn_export_field, spawn_load, Pick, WorkerMsg};
 
 /// How the window starts.
 #[derive(Default)]
@@ -30,6 +31,8 @@ pub struct StudioOptions {
     pub model: Option<ttt_process::models::ModelChoice>,
     /// The geometry model that estimates cameras for image folders without any.
     pub geometry: Option<ttt_process::GeometryChoice>,
+    /// The decoder to show (`view --decoder triplane`: the triplane field once a chunk is in).
+    pub decoder: Decoder,
 }
 
 /// The ttt-studio viewer application.
@@ -49,6 +52,12 @@ pub struct StudioApp {
     /// The last export's result, shown until the next.
     exported: Option<String>,
     workbench: Workbench,
+    /// The triplane field in the viewport: the stream's readout, or an opened .triplane file.
+    field_view: FieldView,
+    /// The .triplane file on screen, when one was opened (no stream then).
+    field_file: Option<PathBuf>,
+    /// Grid and density of a mesh export of the triplane.
+    pub mesh_settings: ttt_volume::MeshSettings,
     tx: Sender<WorkerMsg>,
     rx: Receiver<WorkerMsg>,
 }
@@ -70,6 +79,9 @@ impl StudioApp {
             dialog_open: false,
             exported: None,
             workbench: Workbench::new(tx.clone()),
+            field_view: FieldView::default(),
+            field_file: None,
+            mesh_settings: ttt_volume::MeshSettings::default(),
             tx,
             rx,
         };
@@ -77,6 +89,7 @@ impl StudioApp {
             app.set_scene(scene, name);
         }
         app.workbench.geometry = options.geometry;
+        app.workbench.set_decoder(options.decoder);
         if let Some(model) = options.model {
             app.workbench.model = model;
         }
@@ -99,6 +112,8 @@ impl StudioApp {
         }
         self.loading = Some(path.clone());
         self.status.loading = Some((0.0, display_name(&path)));
+        self.field_file = None;
+        self.field_view.clear();
         if is_image_set(&path) {
             self.workbench.open(path);
         } else {
@@ -129,12 +144,26 @@ impl StudioApp {
     }
 
     /// Writes the scene on screen to `path` (format by extension) on a worker;
-    /// the result appears in the window.
+    /// the result appears in the window. While the triplane is shown, its mesh
+    /// (.glb, .ply) or the field itself (.triplane).
     pub fn export(&mut self, path: PathBuf) {
-        if let Some(scene) = self.scene.as_ref() {
-            self.exported = None;
+        self.exported = None;
+        if let Some(field) = self.shown_field() {
+            spawn_export_field(path, field.clone(), self.mesh_settings, self.tx.clone());
+        } else if let Some(scene) = self.scene.as_ref() {
             spawn_export(path, scene.set.clone(), self.tx.clone());
         }
+    }
+
+    /// The triplane field the viewport shows, if it shows one.
+    pub fn shown_field(&self) -> Option<&ttt_scene::triplane::PlacedField> {
+        let streamed = self.workbench.decoder() == Decoder::Triplane && self.workbench.triplane_views().is_some();
+        (streamed || self.field_file.is_some()).then(|| self.field_view.field()).flatten()
+    }
+
+    /// True while the viewport's triplane render is on its way.
+    pub fn is_rendering_field(&self) -> bool {
+        self.field_view.is_rendering()
     }
 
     /// The last export's result line, if one finished.
@@ -193,7 +222,7 @@ impl StudioApp {
                     let Some(path) = path else { continue };
                     match pick {
                         Pick::Scene | Pick::ImageSet => self.open(path),
-                        Pick::Export => self.export(path),
+                        Pick::Export | Pick::ExportField => self.export(path),
                         Pick::Checkpoint | Pick::Config => self.workbench.picked_model_file(pick, path),
                         Pick::Geometry => {
                             let memory = self.workbench.geometry().map(|g| g.memory).unwrap_or_default();
@@ -208,13 +237,17 @@ impl StudioApp {
                         self.status.loading = Some((fraction, display_name(&path)));
                     }
                 }
-                WorkerMsg::Loaded { path, scene, seconds } => {
+                WorkerMsg::Loaded { path, scene, seconds, mesh } => {
                     if self.loading.as_ref() != Some(&path) {
                         continue; // superseded by a later open
                     }
-                    tracing::info!(path = %path.display(), gaussians = scene.len(), seconds, "loaded");
+                    tracing::info!(path = %path.display(), gaussians = scene.len(), seconds, ?mesh, "loaded");
                     self.finish_loading();
-                    self.set_scene(scene, display_name(&path));
+                    let name = match mesh {
+                        Some(t) => format!("{} (mesh: {t} triangles, drawn as flat splats)", display_name(&path)),
+                        None => display_name(&path),
+                    };
+                    self.set_scene(scene, name);
                 }
                 WorkerMsg::LoadFailed { path, error } => {
                     if self.loading.as_ref() == Some(&path) {
@@ -222,9 +255,25 @@ impl StudioApp {
                     }
                 }
                 WorkerMsg::Exported { path, result } => match result {
-                    Ok(()) => self.exported = Some(format!("exported {}", path.display())),
+                    Ok(line) => {
+                        tracing::info!(path = %path.display(), "exported");
+                        self.exported = Some(line);
+                    }
                     Err(e) => self.error = Some(e),
                 },
+                WorkerMsg::FieldLoaded { path, field } => {
+                    if self.loading.as_ref() != Some(&path) {
+                        continue;
+                    }
+                    self.finish_loading();
+                    self.scene = None;
+                    self.status.splats = None;
+                    self.status.file_name = Some(display_name(&path));
+                    self.viewport.orbit = framing_field(&field, self.viewport.orbit.up);
+                    self.field_view.set_field(field, display_name(&path));
+                    self.field_file = Some(path);
+                }
+                WorkerMsg::FieldView(image) => self.field_view.receive(ctx, image),
                 WorkerMsg::Stream(msg) => {
                     if let Some(event) = self.workbench.handle(msg, ctx) {
                         self.on_workbench(event);
@@ -275,6 +324,7 @@ impl StudioApp {
                 }
                 self.show_scene(scene, name);
             }
+            WorkbenchEvent::Field { field, label } => self.field_view.set_field(field, label),
             WorkbenchEvent::Error(e) => self.error = Some(e),
         }
     }
@@ -364,13 +414,15 @@ impl StudioApp {
                         Err(e) => self.error = Some(format!("{e:#}")),
                     }
                 }
-                let can_export = self.scene.is_some() && !self.dialog_open;
-                if ui
-                    .add_enabled(can_export, egui::Button::new("Export..."))
-                    .on_hover_text("PLY, compressed PLY, .glb, .splat or .spz, in the dataset's original world frame")
-                    .clicked()
-                {
-                    self.dialog(Pick::Export);
+                let field = self.shown_field().is_some();
+                let can_export = (self.scene.is_some() || field) && !self.dialog_open;
+                let hover = if field {
+                    "The triplane on screen: its surface as a mesh (.glb or .ply; marching cubes with the side panel's grid and density) or the field itself (.triplane), in the dataset's original world frame"
+                } else {
+                    "PLY, compressed PLY, .glb, .splat or .spz, in the dataset's original world frame"
+                };
+                if ui.add_enabled(can_export, egui::Button::new("Export...")).on_hover_text(hover).clicked() {
+                    self.dialog(if field { Pick::ExportField } else { Pick::Export });
                 }
                 ui.separator();
                 if ui.button("Quit").clicked() {
@@ -393,6 +445,23 @@ impl StudioApp {
         });
     }
 
+    /// The triplane's mesh export settings (File > Export... writes the mesh).
+    fn mesh_ui(&mut self, ui: &mut egui::Ui) {
+        ui.heading("Triplane mesh");
+        let m = &mut self.mesh_settings;
+        ui.horizontal(|ui| {
+            ui.label("grid");
+            ui.add(egui::DragValue::new(&mut m.resolution).range(16..=512).suffix("^3"))
+                .on_hover_text("Marching cubes samples the density on this grid over the field's box");
+        });
+        ui.horizontal(|ui| {
+            ui.label("density");
+            ui.add(egui::DragValue::new(&mut m.threshold).range(0.01..=1000.0).speed(0.1))
+                .on_hover_text("The surface is where the density crosses this (the default 5: one of 64 steps across the box absorbs 15 %)");
+        });
+        ui.weak("File > Export... writes the mesh (.glb, .ply) or the field (.triplane).");
+    }
+
     fn error_banner(&mut self, ui: &mut egui::Ui) {
         let Some(error) = self.error.clone().or_else(|| self.viewport.render_error()) else { return };
         egui::Frame::new()
@@ -413,6 +482,16 @@ impl StudioApp {
     }
 }
 
+/// An orbit camera around a field's box (its centre, from far enough to see the whole box).
+fn framing_field(field: &ttt_scene::triplane::PlacedField, up: ttt_ui::UpAxis) -> OrbitCamera {
+    let centre = field.frame.transform_point3(glam::DVec3::ZERO).as_vec3();
+    let radius = field.scale as f32 * field.field.extent * 3f32.sqrt();
+    let fov_y = OrbitCamera::default().fov_y;
+    let mut cam = OrbitCamera::new(centre, 1.3 * radius / (0.5 * fov_y).tan());
+    cam.up = up;
+    cam
+}
+
 /// Folders and camera files are image sets; everything else is a scene file.
 fn is_image_set(path: &Path) -> bool {
     path.is_dir() || path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json"))
@@ -431,6 +510,14 @@ impl StudioApp {
         }
         let response = self.viewport.ui(ui, self.scene.as_ref());
         let painter = ui.painter_at(response.rect);
+        if self.shown_field().is_some() {
+            let ppp = ctx.pixels_per_point();
+            let (w, h) = ((response.rect.width() * ppp).round() as u32, (response.rect.height() * ppp).round() as u32);
+            if w > 0 && h > 0 {
+                self.field_view.request(self.viewport.orbit.camera(w, h), &self.tx);
+            }
+            self.field_view.paint(&painter, response.rect, self.hide_frame_time);
+        }
         if self.workbench.decoder == Decoder::NovelView && !self.workbench.series().points.is_empty() {
             let ppp = ctx.pixels_per_point();
             let (w, h) = ((response.rect.width() * ppp).round() as u32, (response.rect.height() * ppp).round() as u32);
@@ -460,6 +547,8 @@ impl StudioApp {
         };
         if let Some((fraction, name)) = &self.status.loading {
             centre_text(&format!("Loading {name}... {:.0}%", fraction * 100.0), ui.visuals().strong_text_color());
+        } else if self.scene.is_none() && self.field_file.is_some() {
+            // The field paints itself.
         } else if self.scene.is_none() && self.workbench.scene.is_some() {
             centre_text("Press Play (or Step) to stream the views into the model", ui.visuals().strong_text_color());
         } else if self.scene.is_none() {
@@ -504,7 +593,7 @@ impl eframe::App for StudioApp {
         if let (false, Some(seconds)) = (self.hide_frame_time, frame.info().cpu_usage) {
             self.status.record_frame(seconds);
         }
-        if self.loading.is_some() || self.dialog_open || self.workbench.is_active() {
+        if self.loading.is_some() || self.dialog_open || self.workbench.is_active() || self.field_view.is_rendering() {
             // Workers never touch egui, so poll their channel while they run.
             ctx.request_repaint_after(self.workbench.next_tick().max(std::time::Duration::from_millis(15)));
         }
@@ -523,6 +612,10 @@ impl eframe::App for StudioApp {
                 egui::ScrollArea::vertical().show(ui, |ui| {
                     if let Some(pick) = self.workbench.controls_ui(ui) {
                         self.dialog(pick);
+                    }
+                    if self.shown_field().is_some() {
+                        ui.separator();
+                        self.mesh_ui(ui);
                     }
                     ui.separator();
                     ui.heading("View");

@@ -3,6 +3,7 @@
 pub mod app;
 pub mod cli;
 pub mod commands;
+pub mod field_view;
 mod novel_view;
 pub mod workbench;
 mod workbench_panels;

@@ -10,8 +10,9 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use ttt_pipeline::streaming::StreamSettings;
+use ttt_scene::triplane::PlacedField;
 use ttt_scene::{Camera, GaussianSet};
-use ttt_ui::chunk_plots::{RefinePoint, RunSeries};
+use ttt_ui::chunk_plots::{DecoderPoint, RefinePoint, RunSeries};
 use ttt_ui::comparison::CompareMode;
 use ttt_ui::stream_controls::{Decoder, StreamAction, StreamStatus};
 
@@ -24,10 +25,12 @@ use ttt_process::{
 use crate::novel_view::NovelViewState;
 use crate::worker::WorkerMsg;
 
-/// Textures of the opened set: thumbnails (inputs, then held-out views) and the latest held-out renders.
+/// Textures of the opened set: thumbnails (inputs, then held-out views) and the latest
+/// held-out renders of the Gaussians and of the triplane field.
 pub(crate) struct Textures {
     pub thumbs: Vec<egui::TextureHandle>,
     pub renders: Vec<egui::TextureHandle>,
+    pub triplane_renders: Vec<egui::TextureHandle>,
 }
 
 /// What the app should do after a worker message.
@@ -40,6 +43,8 @@ pub(crate) enum WorkbenchEvent {
     OpenFailed { input: PathBuf, error: String },
     /// New Gaussians to show (original world frame); `frame` when the viewport should frame them.
     Scene { scene: GaussianSet, frame: bool },
+    /// The triplane field read from the fast weights (original world frame), with what it is.
+    Field { field: PlacedField, label: String },
     /// An error to show.
     Error(String),
 }
@@ -80,8 +85,10 @@ pub struct Workbench {
     pub refining: Option<(usize, usize)>,
     /// The novel-view decoder's requests and image.
     pub(crate) novel: NovelViewState,
-    /// The last triplane readout of this run (the worker's answer to `StreamCommand::Triplane`).
-    pub(crate) triplane: Option<Box<ttt_process::stream::TriplaneOutcome>>,
+    /// Views pushed when the triplane field on hand was read (`None`: none read this run).
+    triplane_views: Option<usize>,
+    /// A triplane readout is on its way.
+    triplane_pending: bool,
     cancel: Arc<AtomicBool>,
     pub(crate) model: ModelChoice,
     /// Press Play once the opened set is ready (`ttt-studio view DIR --play`).
@@ -127,7 +134,8 @@ impl Workbench {
             refine_start: RefineStart::Streamed,
             refining: None,
             novel: NovelViewState::default(),
-            triplane: None,
+            triplane_views: None,
+            triplane_pending: false,
             cancel: Arc::new(AtomicBool::new(false)),
             model: ModelChoice::Bundled,
             play_when_open: false,
@@ -166,6 +174,8 @@ impl Workbench {
         self.novel.clear();
         self.composites = None;
         self.geometry_textures = None;
+        self.triplane_views = None;
+        self.triplane_pending = false;
     }
 
     /// Chooses the geometry model for folders without cameras; the last set reopens with it.
@@ -205,7 +215,7 @@ impl Workbench {
 
     /// True while a chunk or refine runs, or Play waits for the next chunk.
     pub fn is_active(&self) -> bool {
-        self.busy || self.playing || self.refining.is_some()
+        self.busy || self.playing || self.refining.is_some() || self.triplane_pending
     }
 
     /// The chunks of the current run.
@@ -269,11 +279,45 @@ impl Workbench {
         self.busy = false;
         self.refining = None;
         self.novel.clear();
+        self.triplane_views = None;
+        self.triplane_pending = false;
+    }
+
+    /// Chooses the decoder the viewport, the held-out view and the plots show; the triplane
+    /// is read from the fast weights as they are now (nothing is pushed again).
+    pub fn set_decoder(&mut self, decoder: Decoder) {
+        self.decoder = decoder;
+        if decoder == Decoder::Triplane {
+            self.read_triplane();
+        }
+    }
+
+    /// The decoder shown.
+    pub fn decoder(&self) -> Decoder {
+        self.decoder
+    }
+
+    /// Views pushed when the triplane field on hand was read, if one was this run.
+    pub fn triplane_views(&self) -> Option<usize> {
+        self.triplane_views
+    }
+
+    /// Asks the worker for the triplane field of the views streamed so far, unless the one on
+    /// hand is of them or the model has no triplane decoder.
+    fn read_triplane(&mut self) {
+        let has = self.scene.as_ref().is_some_and(|s| s.has_triplane);
+        let views = self.status().views_done;
+        if !has || views == 0 || self.triplane_pending || self.triplane_views == Some(views) {
+            return;
+        }
+        self.triplane_pending = true;
+        self.send(StreamCommand::Triplane);
     }
 
     /// Refines for `refine_steps` steps from the chosen start (the Gaussians on screen by default).
     pub fn refine(&mut self) {
-        let nothing = self.refine_start == RefineStart::Streamed && self.series.points.is_empty();
+        let triplane = self.decoder == Decoder::Triplane;
+        let nothing = (triplane || self.refine_start == RefineStart::Streamed) && self.series.points.is_empty();
         if nothing || self.scene.is_none() || self.busy || self.refining.is_some() {
             return;
         }
@@ -287,6 +331,7 @@ impl Workbench {
             steps: self.refine_steps,
             max_size: self.refine_max_size,
             start: self.refine_start,
+            triplane,
             cancel: self.cancel.clone(),
         }));
     }
@@ -364,7 +409,11 @@ impl Workbench {
                     self.settings.selective = Some(l);
                     self.send(StreamCommand::Apply(self.settings));
                 }
-                self.textures = Some(Textures { thumbs: thumbnails(ctx, &scene), renders: Vec::new() });
+                self.textures = Some(Textures {
+                    thumbs: thumbnails(ctx, &scene),
+                    renders: Vec::new(),
+                    triplane_renders: Vec::new(),
+                });
                 self.geometry_textures = scene.geometry.as_ref().map(|g| {
                     let load = |kind: &str, imgs: &[image::Rgb32FImage]| -> Vec<egui::TextureHandle> {
                         imgs.iter()
@@ -405,13 +454,46 @@ impl Workbench {
                 None
             }
             StreamMsg::Triplane { outcome, .. } => {
-                self.triplane = Some(outcome);
-                None
+                let o = *outcome;
+                match o.refine {
+                    // A refine's snapshot: the field follows, the point waits for the end.
+                    Some(m) if !m.finished => {}
+                    Some(m) => {
+                        self.busy = false;
+                        self.refining = None;
+                        self.last_chunk = Some(Instant::now());
+                        let point = DecoderPoint { views: o.views, psnr: o.psnr, ssim: o.ssim, refined: Some(m.steps) };
+                        self.series.triplane.push(point);
+                    }
+                    None => {
+                        self.triplane_pending = false;
+                        let point = DecoderPoint { views: o.views, psnr: o.psnr, ssim: o.ssim, refined: None };
+                        // One point per readout of new views (switching back and forth reads nothing new).
+                        if self.series.triplane.last().is_some_and(|p| p.views == o.views) {
+                            self.series.triplane.pop();
+                        }
+                        self.series.triplane.push(point);
+                    }
+                }
+                self.triplane_views = Some(o.views);
+                if let Some(t) = &mut self.textures {
+                    t.triplane_renders = load_renders(ctx, "triplane-render", &o.renders);
+                }
+                tracing::info!(views = o.views, psnr = ?o.psnr, seconds = o.seconds, "triplane read");
+                let label = match o.refine {
+                    Some(m) => format!("{} views, refined {} steps", o.views, m.steps),
+                    None => format!("{} views", o.views),
+                };
+                Some(WorkbenchEvent::Field { field: o.field, label })
             }
             StreamMsg::InputsChanged { scene, composites, .. } => {
                 self.busy = false;
                 self.selected = None;
-                self.textures = Some(Textures { thumbs: thumbnails(ctx, &scene), renders: Vec::new() });
+                self.textures = Some(Textures {
+                    thumbs: thumbnails(ctx, &scene),
+                    renders: Vec::new(),
+                    triplane_renders: Vec::new(),
+                });
                 self.scene = Some(scene);
                 self.composites = composites.map(|c| {
                     let textures = c
@@ -433,6 +515,7 @@ impl Workbench {
             }
             StreamMsg::Failed { error, .. } => {
                 self.busy = false;
+                self.triplane_pending = false;
                 self.playing = false;
                 self.refining = None;
                 self.novel.clear();
@@ -458,18 +541,11 @@ impl Workbench {
             }
         }
         if let Some(t) = &mut self.textures {
-            t.renders = o
-                .renders
-                .iter()
-                .enumerate()
-                .map(|(i, img)| {
-                    ctx.load_texture(
-                        format!("held-out-render-{i}"),
-                        color_image(img.width, img.height, img.rgb.iter().copied()),
-                        egui::TextureOptions::LINEAR,
-                    )
-                })
-                .collect();
+            t.renders = load_renders(ctx, "held-out-render", &o.renders);
+        }
+        if self.decoder == Decoder::Triplane && o.refined.is_none() {
+            // The new chunk changed the fast weights: read the field again.
+            self.read_triplane();
         }
         let frame = !self.framed;
         self.framed = true;
@@ -481,6 +557,21 @@ impl Workbench {
         let s = self.scene.as_ref()?;
         s.prepared.inputs.iter().chain(&s.prepared.tests).nth(index).map(|v| v.camera)
     }
+}
+
+/// Textures of held-out renders, named `{name}-{i}`.
+fn load_renders(ctx: &egui::Context, name: &str, renders: &[ttt_raster::Image]) -> Vec<egui::TextureHandle> {
+    renders
+        .iter()
+        .enumerate()
+        .map(|(i, img)| {
+            ctx.load_texture(
+                format!("{name}-{i}"),
+                color_image(img.width, img.height, img.rgb.iter().copied()),
+                egui::TextureOptions::LINEAR,
+            )
+        })
+        .collect()
 }
 
 /// An egui image from float RGB in [0, 1].

@@ -23,16 +23,21 @@ impl Workbench {
         if !status.open {
             ui.weak("Open an image set (File > Open scene folder..., or File > Open bundled scene) to stream it.");
         }
+        let mut decoder = self.decoder;
         let action = StreamControls {
             settings: &mut self.settings,
-            decoder: &mut self.decoder,
+            decoder: &mut decoder,
             lambda: &mut self.lambda,
             chunks_per_second: &mut self.chunks_per_second,
             status,
             novel_view_available: self.scene.as_ref().is_some_and(|s| s.has_novel_view),
+            triplane_available: self.scene.as_ref().is_some_and(|s| s.has_triplane),
             composite: &mut self.composite,
         }
         .ui(ui);
+        if decoder != self.decoder {
+            self.set_decoder(decoder);
+        }
         if let Some(a) = action {
             self.act(a);
         }
@@ -53,15 +58,21 @@ impl Workbench {
                 if !has_points {
                     self.refine_start = RefineStart::Streamed;
                 }
-                ui.horizontal(|ui| {
-                    ui.label("Start from");
-                    ui.radio_value(&mut self.refine_start, RefineStart::Streamed, "streamed")
-                        .on_hover_text("The Gaussians on screen");
-                    ui.add_enabled_ui(has_points, |ui| {
-                        ui.radio_value(&mut self.refine_start, RefineStart::SparsePoints, "sparse points")
-                            .on_hover_text("The dataset's COLMAP points, as 3DGS starts")
-                            .on_disabled_hover_text("Only COLMAP datasets carry sparse points");
-                    });
+                let triplane = self.decoder == ttt_ui::stream_controls::Decoder::Triplane;
+                if triplane {
+                    ui.weak("Triplane: the planes and the field MLP are optimised against the views streamed so far (4096 rays a step).");
+                }
+                ui.add_enabled_ui(!triplane, |ui| {
+                    ui.horizontal(|ui| {
+                        ui.label("Start from");
+                        ui.radio_value(&mut self.refine_start, RefineStart::Streamed, "streamed")
+                            .on_hover_text("The Gaussians on screen");
+                        ui.add_enabled_ui(has_points, |ui| {
+                            ui.radio_value(&mut self.refine_start, RefineStart::SparsePoints, "sparse points")
+                                .on_hover_text("The dataset's COLMAP points, as 3DGS starts")
+                                .on_disabled_hover_text("Only COLMAP datasets carry sparse points");
+                        });
+                    })
                 });
                 ui.horizontal(|ui| {
                     ui.add(
@@ -75,12 +86,18 @@ impl Workbench {
                 ui.horizontal(|ui| {
                     ui.add(egui::DragValue::new(&mut self.refine_steps).range(1..=20000).suffix(" steps"));
                     let start_ok = match self.refine_start {
+                        _ if triplane => !self.series.points.is_empty() && self.triplane_views().is_some(),
                         RefineStart::Streamed => !self.series.points.is_empty(),
                         RefineStart::SparsePoints => status.open,
                     };
+                    let hover = if triplane {
+                        "Optimise the triplane field (planes and MLP) against the views streamed so far at full resolution; the viewport follows every 25 steps (the next chunk reads the field afresh)"
+                    } else {
+                        "Optimise against the views streamed so far at full resolution, with 3DGS densification and a growing SH degree; the viewport follows every few steps (the next chunk decodes afresh)"
+                    };
                     if ui
                         .add_enabled(start_ok && !status.busy, egui::Button::new("Refine"))
-                        .on_hover_text("Optimise against the views streamed so far at full resolution, with 3DGS densification and a growing SH degree; the viewport follows every few steps (the next chunk decodes afresh)")
+                        .on_hover_text(hover)
                         .clicked()
                     {
                         self.refine();
@@ -96,16 +113,23 @@ impl Workbench {
     fn model_ui(&mut self, ui: &mut egui::Ui) -> Option<Pick> {
         ui.heading("Model");
         let mut pick = None;
-        let mut bundled = self.model == ModelChoice::Bundled;
+        let checkpoint = matches!(self.model, ModelChoice::Checkpoint { .. });
         ui.horizontal(|ui| {
             if ui
-                .radio_value(&mut bundled, true, "Bundled")
+                .radio(self.model == ModelChoice::Bundled, "Bundled")
                 .on_hover_text("tttlrm-small, trained by ttt-studio (assets/models/tttlrm-small)")
                 .clicked()
             {
                 self.set_model(ModelChoice::Bundled);
             }
-            if ui.radio_value(&mut bundled, false, "Checkpoint").clicked() && self.model == ModelChoice::Bundled {
+            if ui
+                .radio(self.model == ModelChoice::BundledTriplane, "Bundled triplane")
+                .on_hover_text("tttlrm-small-triplane: the bundled backbone fine-tuned with the triplane decoder (assets/models/tttlrm-small-triplane)")
+                .clicked()
+            {
+                self.set_model(ModelChoice::BundledTriplane);
+            }
+            if ui.radio(checkpoint, "Checkpoint").clicked() && !checkpoint {
                 pick = Some(Pick::Checkpoint);
             }
         });
@@ -276,12 +300,19 @@ impl Workbench {
         // The selected held-out view, else the first.
         let n_in = scene.prepared.inputs.len();
         let t = self.selected.filter(|&i| i >= n_in).map_or(0, |i| i - n_in);
-        let Some(rendered) = tex.renders.get(t) else {
-            ui.weak("Rendered after the first chunk.");
+        let triplane = self.decoder == ttt_ui::stream_controls::Decoder::Triplane;
+        let renders = if triplane { &tex.triplane_renders } else { &tex.renders };
+        let Some(rendered) = renders.get(t) else {
+            ui.weak(if triplane {
+                "The triplane's renders appear once the field is read (after the first chunk)."
+            } else {
+                "Rendered after the first chunk."
+            });
             return;
         };
         let caption = format!(
-            "frame {} ({}), {}",
+            "{}frame {} ({}), {}",
+            if triplane { "triplane: " } else { "" },
             scene.prepared.tests[t].frame,
             file_name(&scene.prepared.tests[t].image_path),
             if self.selected.is_some_and(|i| i >= n_in) { "selected" } else { "click a held-out thumbnail to choose" }

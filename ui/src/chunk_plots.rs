@@ -2,8 +2,9 @@
 //! fast-weight state bytes) against views pushed, with the current values in a
 //! table; a second run on the same stream can be overlaid (dashed). The
 //! novel-view decoder's scores, when the model has it, are a second series
-//! (violet) in the PSNR and SSIM plots; a refine's held-out curve against its
-//! steps and seconds gets a plot of its own.
+//! (violet) in the PSNR and SSIM plots, and so are the triplane decoder's
+//! (teal squares: one per readout, made when that decoder is shown); a
+//! refine's held-out curve against its steps and seconds gets a plot of its own.
 
 use egui_plot::{Line, LineStyle, Plot, PlotPoints, Points};
 use ttt_model::MergePolicy;
@@ -18,6 +19,18 @@ pub struct RunSeries {
     pub refined: Option<(ChunkStats, usize)>,
     /// The held-out scores of the last refine as it ran.
     pub refine_curve: Vec<RefinePoint>,
+    /// The triplane decoder's held-out scores, one per readout (views pushed when read).
+    pub triplane: Vec<DecoderPoint>,
+}
+
+/// Held-out scores of a decoder other than the Gaussians at some point of the stream.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DecoderPoint {
+    pub views: usize,
+    pub psnr: Option<f64>,
+    pub ssim: Option<f64>,
+    /// Set when the scores are of a refined field: its steps.
+    pub refined: Option<usize>,
 }
 
 /// One point of a refine's held-out curve.
@@ -57,7 +70,7 @@ pub struct ChunkPlots<'a> {
 type Metric = (&'static str, fn(&ChunkStats) -> Option<f64>);
 
 const METRICS: [Metric; 6] = [
-    ("held-out PSNR (dB): Gaussians (blue), novel view (violet)", |c| c.psnr),
+    ("held-out PSNR (dB): Gaussians (blue), triplane (teal), novel view (violet)", |c| c.psnr),
     ("held-out SSIM", |c| c.ssim),
     ("Gaussians", |c| Some(c.gaussians as f64)),
     ("chunk latency (ms)", |c| Some(1e3 * c.latency_s)),
@@ -72,6 +85,7 @@ const RAW_FRAMES: egui::Color32 = egui::Color32::from_rgb(150, 150, 150);
 const CURRENT: egui::Color32 = egui::Color32::from_rgb(90, 170, 255);
 const NOVEL: egui::Color32 = egui::Color32::from_rgb(190, 110, 255);
 const REFINE: egui::Color32 = egui::Color32::from_rgb(120, 220, 120);
+const TRIPLANE: egui::Color32 = egui::Color32::from_rgb(40, 200, 190);
 
 /// The novel-view decoder's value of the PSNR (0) and SSIM (1) plots.
 fn novel_metric(i: usize, c: &ChunkStats) -> Option<f64> {
@@ -125,6 +139,53 @@ impl ChunkPlots<'_> {
                 if !novel.is_empty() {
                     p.line(Line::new("novel view", PlotPoints::from(novel.clone())).color(NOVEL).width(1.5));
                     p.points(Points::new("novel view chunks", PlotPoints::from(novel)).color(NOVEL).radius(2.5));
+                }
+                let triplane: Vec<[f64; 2]> = self
+                    .current
+                    .triplane
+                    .iter()
+                    .filter(|t| t.refined.is_none())
+                    .filter_map(|t| {
+                        match i {
+                            0 => t.psnr,
+                            1 => t.ssim,
+                            _ => None,
+                        }
+                        .map(|v| [t.views as f64, v])
+                    })
+                    .collect();
+                if !triplane.is_empty() {
+                    p.line(Line::new("triplane", PlotPoints::from(triplane.clone())).color(TRIPLANE).width(1.5));
+                    p.points(
+                        Points::new("triplane readouts", PlotPoints::from(triplane))
+                            .color(TRIPLANE)
+                            .radius(3.5)
+                            .shape(egui_plot::MarkerShape::Square),
+                    );
+                }
+                let refined: Vec<[f64; 2]> = self
+                    .current
+                    .triplane
+                    .iter()
+                    .filter(|t| t.refined.is_some())
+                    .filter_map(|t| {
+                        if i == 0 {
+                            t.psnr
+                        } else if i == 1 {
+                            t.ssim
+                        } else {
+                            None
+                        }
+                        .map(|v| [t.views as f64, v])
+                    })
+                    .collect();
+                if !refined.is_empty() {
+                    p.points(
+                        Points::new("triplane refined", PlotPoints::from(refined))
+                            .color(TRIPLANE)
+                            .radius(4.5)
+                            .shape(egui_plot::MarkerShape::Diamond),
+                    );
                 }
                 let raw: Vec<[f64; 2]> =
                     self.current.points.iter().map(|c| [c.views as f64, c.frame_tokens as f64]).collect();
@@ -220,6 +281,15 @@ impl ChunkPlots<'_> {
             if let Some(c) = cur.filter(|c| c.novel_psnr.is_some()) {
                 ui.label(egui::RichText::new("novel view").color(NOVEL));
                 ui.label(format!("{} dB / {}", fmt(c.novel_psnr, 2), fmt(c.novel_ssim, 3)));
+                ui.end_row();
+            }
+            if let Some(t) = self.current.triplane.last() {
+                let what = match t.refined {
+                    Some(steps) => format!("triplane (refined, {steps} steps)"),
+                    None => format!("triplane ({} views)", t.views),
+                };
+                ui.label(egui::RichText::new(what).color(TRIPLANE));
+                ui.label(format!("{} dB / {}", fmt(t.psnr, 2), fmt(t.ssim, 3)));
                 ui.end_row();
             }
             if let Some((r, steps)) = &self.current.refined {

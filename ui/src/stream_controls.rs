@@ -9,11 +9,15 @@ use ttt_pipeline::streaming::StreamSettings;
 pub enum Decoder {
     #[default]
     Gaussian,
-    /// The paper's triplane NeRF decoder (not in the official release, not built yet).
+    /// The paper's triplane NeRF decoder (ours: the official release has none): the same
+    /// fast weights read by the triplane tokens into a field, volume-rendered.
     Triplane,
     /// TTT-LVSM's direct head: the viewport camera rendered straight from the fast weights.
     NovelView,
 }
+
+/// Why Predict&Merge is off while the triplane decoder is shown.
+pub const PREDICT_MERGE_FIELD_NOTE: &str = "Predict&Merge appends the new chunk's Gaussians to the old ones; a triplane is one field of the whole scene, read afresh from the fast weights after every chunk, so there is nothing to merge (the triplane is always regenerated).";
 
 /// What the user asked for this frame.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -61,6 +65,8 @@ pub struct StreamControls<'a> {
     pub status: StreamStatus,
     /// The model has the novel-view head.
     pub novel_view_available: bool,
+    /// The model has the triplane decoder.
+    pub triplane_available: bool,
     /// Stream composite views (IncVGGT's registration and composition) instead of the frames.
     pub composite: &'a mut bool,
 }
@@ -109,8 +115,16 @@ impl StreamControls<'_> {
         ui.label(egui::RichText::new("Decoder").strong());
         ui.horizontal(|ui| {
             ui.radio_value(self.decoder, Decoder::Gaussian, "Gaussians");
-            ui.add_enabled(false, egui::RadioButton::new(*self.decoder == Decoder::Triplane, "Triplane"))
-                .on_disabled_hover_text("The triplane NeRF decoder is described in the paper but not in the official release, and ttt-studio does not have it yet.");
+            let triplane = ui
+                .add_enabled(
+                    self.triplane_available,
+                    egui::RadioButton::new(*self.decoder == Decoder::Triplane, "Triplane"),
+                )
+                .on_hover_text("Read the same fast weights with the triplane tokens into a NeRF field and volume-render it (switch at any time: nothing is pushed again)")
+                .on_disabled_hover_text("This model has no triplane decoder (weights triplane.*): choose Model > bundled triplane, or train one with `ttt-studio train --init DIR --decoder triplane`.");
+            if triplane.clicked() {
+                *self.decoder = Decoder::Triplane;
+            }
             let novel = ui
                 .add_enabled(
                     self.novel_view_available,
@@ -122,7 +136,11 @@ impl StreamControls<'_> {
                 *self.decoder = Decoder::NovelView;
             }
         });
-        if !self.novel_view_available && *self.decoder == Decoder::NovelView {
+        // Only once a set is open: before, nothing is known of the model (`view --decoder`).
+        if s.open
+            && ((!self.novel_view_available && *self.decoder == Decoder::NovelView)
+                || (!self.triplane_available && *self.decoder == Decoder::Triplane))
+        {
             *self.decoder = Decoder::Gaussian;
         }
 
@@ -151,12 +169,19 @@ impl StreamControls<'_> {
         });
 
         ui.label(egui::RichText::new("After each chunk").strong());
+        let field = *self.decoder == Decoder::Triplane;
         ui.horizontal(|ui| {
             ui.radio_value(&mut self.settings.policy, MergePolicy::Regenerate, "Regenerate")
                 .on_hover_text("Decode every virtual view from the new state (corrects old errors)");
-            ui.radio_value(&mut self.settings.policy, MergePolicy::PredictMerge, "Predict&Merge")
-                .on_hover_text("Decode only the new views and append them (cheaper)");
+            ui.add_enabled_ui(!field, |ui| {
+                ui.radio_value(&mut self.settings.policy, MergePolicy::PredictMerge, "Predict&Merge")
+                    .on_hover_text("Decode only the new views and append them (cheaper)")
+                    .on_disabled_hover_text(PREDICT_MERGE_FIELD_NOTE);
+            });
         });
+        if field && self.settings.policy == MergePolicy::PredictMerge {
+            ui.weak("The triplane is read afresh after every chunk (Predict&Merge applies to the Gaussians only).");
+        }
 
         let mut selective = self.settings.selective.is_some();
         ui.horizontal(|ui| {

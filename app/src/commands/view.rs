@@ -10,7 +10,7 @@ use crate::{StudioApp, StudioOptions};
 /// Open the viewer window (the default without a subcommand).
 #[derive(clap::Args, Debug, Default)]
 pub struct ViewArgs {
-    /// A scene (.ply, .compressed.ply, .glb, .splat, .spz) to view, or an image set (dataset folder or camera file) to stream;
+    /// A scene (.ply, .compressed.ply, .glb, .splat, .spz) or a triplane field (.triplane) to view, or an image set (dataset folder or camera file) to stream;
     /// the bundled procedural scene when none is given.
     pub file: Option<PathBuf>,
     /// Start streaming the image set as soon as it is open (as if Play were pressed).
@@ -28,6 +28,10 @@ pub struct ViewArgs {
     /// Its config.json (default: beside it).
     #[arg(long, requires = "geometry_checkpoint")]
     pub geometry_config: Option<PathBuf>,
+    /// The decoder to show: `triplane` reads the fast weights into a triplane field (without
+    /// --checkpoint the bundled tttlrm-small-triplane streams); switchable in the window.
+    #[arg(long, value_enum, default_value_t = super::args::DecoderChoice::Gaussian)]
+    pub decoder: super::args::DecoderChoice,
 }
 
 impl ViewArgs {
@@ -53,14 +57,22 @@ impl ViewArgs {
                 }
             },
         };
-        let model = self
-            .checkpoint
-            .map(|weights| ttt_process::models::ModelChoice::Checkpoint { weights, config: self.config });
+        let triplane = self.decoder == super::args::DecoderChoice::Triplane;
+        let model = match self.checkpoint {
+            Some(weights) => Some(ttt_process::models::ModelChoice::Checkpoint { weights, config: self.config }),
+            None if triplane => Some(ttt_process::models::ModelChoice::BundledTriplane),
+            None => None,
+        };
+        let decoder = if triplane {
+            ttt_ui::stream_controls::Decoder::Triplane
+        } else {
+            ttt_ui::stream_controls::Decoder::Gaussian
+        };
         let geometry = self.geometry_checkpoint.map(|w| {
             let beside = ttt_process::GeometryChoice::beside(w);
             ttt_process::GeometryChoice { config: self.geometry_config.unwrap_or(beside.config.clone()), ..beside }
         });
-        let opts = StudioOptions { open, play: self.play, model, geometry, ..Default::default() };
+        let opts = StudioOptions { open, play: self.play, model, geometry, decoder, ..Default::default() };
         eframe::run_native("ttt-studio", options, Box::new(|cc| Ok(Box::new(StudioApp::new(cc, opts)))))
             .map_err(|e| anyhow::anyhow!("could not open the window: {e}"))
     }

@@ -10,8 +10,12 @@ use std::sync::Arc;
 use anyhow::{bail, Result};
 use ttt_datasets::prepare::{prepare, PrepareOptions, PreparedScene, PreparedView};
 use ttt_datasets::Dataset;
+use ttt_scene::triplane::PlacedField;
 use ttt_scene::{Camera, GaussianSet, Resolution};
-use ttt_train::held_out::{camera_extent, refine_on_white, refine_targets, render_and_score};
+use ttt_train::field_refine::{refine_field, FieldRefineOptions, FieldTarget};
+use ttt_train::held_out::{
+    camera_extent, mean, refine_on_white, refine_targets, render_and_score, score_field_view, ViewScore,
+};
 use ttt_train::init::gaussians_from_points;
 use ttt_train::{RefineOptions, RefineResult};
 
@@ -38,6 +42,8 @@ pub struct RefineRequest {
     /// Longest image side to optimise at (the dataset's own size when smaller).
     pub max_size: u32,
     pub start: RefineStart,
+    /// Refine the triplane field (planes and MLP) instead of the Gaussians.
+    pub triplane: bool,
     /// Set to stop after the current step; the steps done are kept.
     pub cancel: Arc<AtomicBool>,
 }
@@ -68,6 +74,84 @@ pub(crate) struct RefineViews {
     inputs: Vec<PreparedView>,
 }
 
+/// The input views at the refine resolution of `max_size`, prepared once and kept in `cache`.
+fn refine_inputs<'c>(
+    dataset: &Dataset,
+    base: &PrepareOptions,
+    cache: &'c mut Option<RefineViews>,
+    max_size: u32,
+) -> Result<&'c [PreparedView]> {
+    let first = dataset.frames.first().map(|f| f.camera).ok_or_else(|| anyhow::anyhow!("the dataset has no frames"))?;
+    let resolution = refine_resolution(&first, max_size);
+    if cache.as_ref().is_none_or(|c| c.resolution != resolution) {
+        // The same selection as the stream's (same options but the size), so input i is the same frame.
+        let opts = PrepareOptions { resolution, ..base.clone() };
+        let hi = prepare(dataset, &opts, &|_, _| {})?;
+        *cache = Some(RefineViews { resolution, inputs: hi.inputs });
+    }
+    Ok(&cache.as_ref().expect("filled above").inputs)
+}
+
+/// A step of a triplane refine: its progress, and every `SNAPSHOT_EVERY` steps (and at the
+/// end) the field with its held-out renders and scores.
+pub(crate) struct FieldRefineStep {
+    pub progress: RefineSnapshot,
+    pub field: Option<(PlacedField, Vec<ttt_raster::Image>)>,
+}
+
+/// Refines the triplane `field` (original frame) against the views streamed so far at the
+/// refine resolution; returns the refined field and the steps done.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn run_field_refine(
+    dataset: &Dataset,
+    base: &PrepareOptions,
+    prepared: &PreparedScene,
+    cache: &mut Option<RefineViews>,
+    field: &PlacedField,
+    views_done: usize,
+    req: &RefineRequest,
+    on_step: &mut dyn FnMut(FieldRefineStep),
+) -> Result<(PlacedField, usize)> {
+    if views_done == 0 {
+        bail!("nothing to refine yet: push a chunk first");
+    }
+    let inputs = refine_inputs(dataset, base, cache, req.max_size)?;
+    let views = &inputs[..views_done.min(inputs.len())];
+    let rgb: Vec<Vec<f32>> = views.iter().map(|v| v.rgb.as_raw().clone()).collect();
+    let targets: Vec<FieldTarget> =
+        views.iter().zip(&rgb).map(|(v, rgb)| FieldTarget { camera: field.camera_in_field(&v.camera), rgb }).collect();
+    let opts = FieldRefineOptions { snapshot_every: SNAPSHOT_EVERY, ..FieldRefineOptions::new(req.steps) };
+    let mut scoring = 0.0f64;
+    let (refined, steps) = refine_field(
+        &field.field,
+        &targets,
+        &opts,
+        &mut |p| {
+            let t = std::time::Instant::now();
+            let scored = p.field.map(|f| {
+                let placed = PlacedField { field: f, ..field.clone() };
+                let scores: Vec<ViewScore> =
+                    prepared.tests.iter().map(|v| score_field_view(&placed, &v.camera, v)).collect();
+                (placed, scores)
+            });
+            scoring += t.elapsed().as_secs_f64();
+            let progress = RefineSnapshot {
+                step: p.step,
+                total: p.total,
+                seconds: p.seconds - scoring,
+                gaussians: 0,
+                scene: None,
+                psnr: scored.as_ref().and_then(|(_, s)| mean(s, |v| v.psnr)),
+                ssim: scored.as_ref().and_then(|(_, s)| mean(s, |v| v.ssim)),
+            };
+            let field = scored.map(|(f, s)| (f, s.into_iter().map(|v| v.render).collect()));
+            on_step(FieldRefineStep { progress, field });
+        },
+        &req.cancel,
+    )?;
+    Ok((PlacedField { field: refined, ..field.clone() }, steps))
+}
+
 /// Runs one refine; `snapshot` gets the progress every step (with a scene and
 /// scores every `SNAPSHOT_EVERY` steps). Returns the result in the normalised frame.
 pub(crate) fn run_refine(
@@ -80,15 +164,7 @@ pub(crate) fn run_refine(
     req: &RefineRequest,
     snapshot: &mut dyn FnMut(RefineSnapshot),
 ) -> Result<RefineResult> {
-    let first = dataset.frames.first().map(|f| f.camera).ok_or_else(|| anyhow::anyhow!("the dataset has no frames"))?;
-    let resolution = refine_resolution(&first, req.max_size);
-    if cache.as_ref().is_none_or(|c| c.resolution != resolution) {
-        // The same selection as the stream's (same options but the size), so input i is the same frame.
-        let opts = PrepareOptions { resolution, ..base.clone() };
-        let hi = prepare(dataset, &opts, &|_, _| {})?;
-        *cache = Some(RefineViews { resolution, inputs: hi.inputs });
-    }
-    let inputs = &cache.as_ref().expect("filled above").inputs;
+    let inputs = refine_inputs(dataset, base, cache, req.max_size)?;
     let n = if views_done == 0 { inputs.len() } else { views_done.min(inputs.len()) };
     let init = match req.start {
         RefineStart::Streamed => match current {

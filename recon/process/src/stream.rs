@@ -22,7 +22,7 @@ use ttt_scene::{Camera, GaussianSet};
 use ttt_train::held_out::render_and_score;
 
 use crate::composite::{compose_scene, CompositeSummary};
-use crate::refine::{run_refine, RefineRequest, RefineSnapshot};
+use crate::refine::{run_field_refine, run_refine, RefineRequest, RefineSnapshot};
 use ttt_composite::CompositeOptions;
 
 /// Frames are registered and composed at most this many pixels on their longer side in the
@@ -97,8 +97,17 @@ pub struct TriplaneOutcome {
     /// Mean held-out PSNR (dB) and SSIM, when there are held-out views.
     pub psnr: Option<f64>,
     pub ssim: Option<f64>,
-    /// Seconds the readout and the renders took.
+    /// Seconds the readout and the renders took (a refine's: its optimisation so far).
     pub seconds: f64,
+    /// Set when this is a refine's field: the steps done and whether the refine has ended.
+    pub refine: Option<FieldRefineMark>,
+}
+
+/// Where a triplane refine stands when it sends a field.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FieldRefineMark {
+    pub steps: usize,
+    pub finished: bool,
 }
 
 /// Everything a streaming worker tells its client; every message carries its run id.
@@ -294,10 +303,13 @@ fn serve(
     let mut stream = new_run(settings, &prepared, &frames_per_view);
     // The Gaussians on screen, in the normalised frame (refine starts from them).
     let mut current: Option<(GaussianSet, ChunkStats)> = None;
+    // The last triplane refine's field, until the fast weights change (a refine goes on from it).
+    let mut refined_field: Option<PlacedField> = None;
     let fail = |run, e: &dyn std::fmt::Display| send(StreamMsg::Failed { run, error: e.to_string() });
     while let Ok(cmd) = rx.recv() {
         match cmd {
             StreamCommand::Restart { run: id, settings } => {
+                refined_field = None;
                 run = id;
                 current = None;
                 stream = new_run(settings, &prepared, &frames_per_view);
@@ -314,6 +326,7 @@ fn serve(
                 }
             }
             StreamCommand::Step => {
+                refined_field = None;
                 // Every Step gets an answer, or the client would wait for it forever.
                 let s = match &mut stream {
                     Ok(s) => s,
@@ -330,6 +343,70 @@ fn serve(
                     }
                     Ok(None) => fail(run, &"every view is in already: Reset to stream again"),
                     Err(e) => fail(run, &e),
+                }
+            }
+            StreamCommand::Refine(req) if req.triplane => {
+                let Ok(s) = &stream else { continue };
+                let views = s.views_done();
+                let field = match refined_field.take().map_or_else(|| s.triplane(), |f| Ok(Some(f))) {
+                    Ok(Some(f)) => f,
+                    Ok(None) => {
+                        fail(run, &"this model has no triplane decoder");
+                        continue;
+                    }
+                    Err(e) => {
+                        fail(run, &format!("triplane: {e}"));
+                        continue;
+                    }
+                };
+                let mut last_seconds = 0.0;
+                let mut on_step = |p: crate::refine::FieldRefineStep| {
+                    last_seconds = p.progress.seconds;
+                    if let Some((field, renders)) = p.field {
+                        let outcome = TriplaneOutcome {
+                            field,
+                            views,
+                            renders,
+                            psnr: p.progress.psnr,
+                            ssim: p.progress.ssim,
+                            seconds: p.progress.seconds,
+                            refine: Some(FieldRefineMark { steps: p.progress.step, finished: false }),
+                        };
+                        send(StreamMsg::Triplane { run, outcome: Box::new(outcome) });
+                    }
+                    send(StreamMsg::RefineProgress { run, progress: Box::new(p.progress) });
+                };
+                let result = run_field_refine(
+                    &dataset,
+                    &options,
+                    &prepared,
+                    &mut refine_views,
+                    &field,
+                    views,
+                    &req,
+                    &mut on_step,
+                );
+                match result {
+                    Ok((refined, steps)) => {
+                        let start = std::time::Instant::now();
+                        let scores: Vec<ttt_train::held_out::ViewScore> = prepared
+                            .tests
+                            .iter()
+                            .map(|v| ttt_train::held_out::score_field_view(&refined, &v.camera, v))
+                            .collect();
+                        let outcome = TriplaneOutcome {
+                            views,
+                            psnr: ttt_train::held_out::mean(&scores, |v| v.psnr),
+                            ssim: ttt_train::held_out::mean(&scores, |v| v.ssim),
+                            renders: scores.into_iter().map(|v| v.render).collect(),
+                            seconds: last_seconds + start.elapsed().as_secs_f64(),
+                            field: refined.clone(),
+                            refine: Some(FieldRefineMark { steps, finished: true }),
+                        };
+                        refined_field = Some(refined);
+                        send(StreamMsg::Triplane { run, outcome: Box::new(outcome) });
+                    }
+                    Err(e) => fail(run, &format!("refine failed: {e:#}")),
                 }
             }
             StreamCommand::Refine(req) => {
@@ -360,6 +437,7 @@ fn serve(
             StreamCommand::SetInputs { run: id, settings, composite } => {
                 run = id;
                 current = None;
+                refined_field = None;
                 refine_views = None;
                 let summary = if composite {
                     if composed.is_none() {
@@ -401,7 +479,9 @@ fn serve(
             StreamCommand::Triplane => {
                 let Ok(s) = &stream else { continue };
                 let start = std::time::Instant::now();
-                match s.triplane() {
+                // A refined field of these very fast weights stays what the triplane shows.
+                let read = refined_field.clone().map_or_else(|| s.triplane(), |f| Ok(Some(f)));
+                match read {
                     Ok(Some(field)) => {
                         let scores: Vec<ttt_train::held_out::ViewScore> = prepared
                             .tests
@@ -415,6 +495,7 @@ fn serve(
                             renders: scores.into_iter().map(|v| v.render).collect(),
                             seconds: start.elapsed().as_secs_f64(),
                             field,
+                            refine: None,
                         };
                         send(StreamMsg::Triplane { run, outcome: Box::new(outcome) });
                     }

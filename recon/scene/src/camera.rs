@@ -89,9 +89,28 @@ impl Camera {
     }
 }
 
+impl Camera {
+    /// The band of `count` image rows from `first` as a camera of its own (same rays).
+    pub fn rows(&self, first: u32, count: u32) -> Self {
+        let k = self.intrinsics;
+        Self { height: count, intrinsics: Intrinsics { cy: k.cy - first as f32, ..k }, ..*self }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_band_of_rows_sees_the_same_rays() {
+        let cam = Camera::look_at(64, 48, 1.0, Vec3::new(1.0, -2.0, 3.0), Vec3::ZERO, Vec3::new(0.0, -1.0, 0.0));
+        let band = cam.rows(20, 8);
+        assert_eq!(band.height, 8);
+        for (r, c) in [(0.0, 0.0), (7.0, 63.0), (3.0, 17.0)] {
+            let (a, b) = (cam.ray(r + 20.0, c), band.ray(r, c));
+            assert!((a.0 - b.0).length() < 1e-6 && (a.1 - b.1).length() < 1e-5, "{a:?} vs {b:?}");
+        }
+    }
 
     #[test]
     fn look_at_projects_target_to_centre() {

@@ -34,6 +34,54 @@ impl TriangleMesh {
         self.indices.len() / 3
     }
 
+    /// The mesh as Gaussians the splat renderers draw: one flat, opaque splat per triangle
+    /// (at its centroid, in its plane, as wide as the triangle's spread along its two
+    /// principal axes there, thin across), coloured by the mean of its vertices' colours
+    /// (grey without any). An approximation for viewing, not a conversion: edges are soft.
+    pub fn to_splats(&self) -> crate::GaussianSet {
+        let mut set = crate::GaussianSet::empty(0);
+        for tri in self.indices.chunks_exact(3) {
+            let v = [0, 1, 2].map(|k| glam::Vec3::from(self.positions[tri[k] as usize]));
+            let n = (v[1] - v[0]).cross(v[2] - v[0]);
+            if n.length_squared() <= f32::MIN_POSITIVE {
+                continue;
+            }
+            let centre = (v[0] + v[1] + v[2]) / 3.0;
+            // The spread of the triangle's vertices in its plane, halved (the splat's
+            // std is then the area's own (1/12 of the vertices' sum) times sqrt(2), which
+            // closes the gaps between neighbours): principal axes and spreads.
+            let (u0, normal) = ((v[1] - v[0]).normalize(), n.normalize());
+            let u1 = normal.cross(u0);
+            let (mut a, mut b, mut c) = (0f32, 0f32, 0f32);
+            for p in v {
+                let d = p - centre;
+                let (x, y) = (d.dot(u0), d.dot(u1));
+                (a, b, c) = (a + x * x / 6.0, b + x * y / 6.0, c + y * y / 6.0);
+            }
+            let angle = 0.5 * (2.0 * b).atan2(a - c);
+            let mid = 0.5 * (a + c);
+            let radius = (0.25 * (a - c) * (a - c) + b * b).sqrt();
+            let (major, minor) = ((mid + radius).max(0.0).sqrt(), (mid - radius).max(0.0).sqrt());
+            let axis = u0 * angle.cos() + u1 * angle.sin();
+            let rot = glam::Quat::from_mat3(&glam::Mat3::from_cols(axis, normal.cross(axis), normal));
+            let floor = 1e-3 * major.max(1e-6);
+            set.means.push(centre.into());
+            set.log_scales.push([major.max(floor).ln(), minor.max(floor).ln(), floor.ln()]);
+            set.rotations.push([rot.w, rot.x, rot.y, rot.z]);
+            set.opacity_logits.push(6.0);
+            let rgb = if self.colors.len() == self.positions.len() {
+                tri.iter().fold([0f32; 3], |acc, &i| {
+                    let c = self.colors[i as usize];
+                    [acc[0] + c[0] / 3.0, acc[1] + c[1] / 3.0, acc[2] + c[2] / 3.0]
+                })
+            } else {
+                [0.7; 3]
+            };
+            set.sh.push(rgb.map(crate::sh::rgb_to_sh_dc));
+        }
+        set
+    }
+
     /// Total area.
     pub fn area(&self) -> f64 {
         self.triangles().map(|[a, b, c]| 0.5 * (b - a).cross(c - a).length() as f64).sum()
@@ -200,6 +248,23 @@ mod tests {
             }
         }
         ScalarGrid { dims: [n, n, n], origin, spacing, values }
+    }
+
+    #[test]
+    fn a_mesh_shows_as_one_flat_splat_per_triangle_in_its_plane() {
+        let mesh = marching_cubes(&sphere_grid(24, 0.6), 0.0);
+        let set = mesh.to_splats();
+        assert_eq!(set.len(), mesh.triangle_count());
+        for i in (0..set.len()).step_by(17) {
+            let m = glam::Vec3::from(set.means[i]);
+            assert!((m.length() - 0.6).abs() < 0.03, "a splat off the surface: {m}");
+            // The thin axis (local z) is the surface normal, here the radial direction.
+            let r = crate::gaussians::quat_to_matrix(set.rotations[i]);
+            let z = glam::Vec3::new(r[0][2], r[1][2], r[2][2]);
+            assert!(z.normalize().dot(m.normalize()).abs() > 0.95, "thin axis {z} at {m}");
+            let s = set.log_scales[i].map(f32::exp);
+            assert!(s[2] < 0.01 * s[0] && s[1] <= s[0] && s[0] < 0.1, "{s:?}");
+        }
     }
 
     #[test]

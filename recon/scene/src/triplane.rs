@@ -159,6 +159,33 @@ impl TriplaneField {
         Self { resolution, channels, extent, planes, mlp }
     }
 
+    /// An opaque sphere of `radius` (under 0.7) at the centre of the unit box, colours from
+    /// random hidden units (`seed`): for tests and benchmarks of the renderers, a field like a
+    /// reconstructed object. Channel 0 of the planes holds `x^2 + y^2`, `x^2 + z^2`, `y^2 + z^2`
+    /// (their sum is `2 |p|^2`), hidden unit 0 is `relu(2 radius^2 - 2 |p|^2)` and the density
+    /// pre-activation 200 times it, less 10 (about 5e-5 outside).
+    pub fn sphere(resolution: usize, channels: usize, hidden: usize, radius: f32, seed: u64) -> Self {
+        let (r, c, h) = (resolution, channels.max(1), hidden.max(1));
+        let mut rng = crate::demo::SplitMix64::new(seed);
+        let packed: Vec<f32> = (0..Self::packed_len(r, c, h)).map(|_| rng.range(-0.5, 0.5)).collect();
+        let mut f = Self::from_packed(&packed, r, c, h, 1.0);
+        let centre = |i: usize| ((i as f32 + 0.5) / r as f32) * 2.0 - 1.0;
+        for plane in 0..3 {
+            for row in 0..r {
+                for col in 0..r {
+                    f.planes[((plane * r + row) * r + col) * c] = centre(row).powi(2) + centre(col).powi(2);
+                }
+            }
+        }
+        f.mlp.w1[..c].iter_mut().for_each(|w| *w = 0.0);
+        f.mlp.w1[0] = -1.0;
+        f.mlp.b1[0] = 2.0 * radius * radius;
+        f.mlp.w2[..h].iter_mut().for_each(|w| *w = 0.0);
+        f.mlp.w2[0] = 200.0;
+        f.mlp.b2[0] = -10.0 - DENSITY_SHIFT;
+        f
+    }
+
     /// The packed vector.
     pub fn packed(&self) -> Vec<f32> {
         let m = &self.mlp;

@@ -7,6 +7,7 @@
 pub mod adam;
 pub mod data;
 pub mod densify;
+pub mod field_refine;
 pub mod held_out;
 pub mod init;
 pub mod losses;

@@ -285,6 +285,7 @@ fn triplane_loss(
                 samples: TRIPLANE_TRAIN_SAMPLES,
                 stratified: Some(seed),
                 background: [1.0; 3],
+                stop_below: 0.0,
             },
             resolution: s.resolution,
             channels: s.channels,

@@ -5,7 +5,7 @@
 //! prints and writes the medians as JSON. The cost does not depend on what the
 //! field holds (no early ray termination), so the field is random.
 //!
-//!     cargo bench -p ttt-render --bench field -- [--out FILE] [--runs N] [--samples 64]
+//!     cargo bench -p ttt-render --bench field -- [--out FILE] [--runs N] [--samples 64] [--cpu-only]
 //!
 //! The GPU time is one frame as the viewer would draw it: the compute passes
 //! and the wait for the device, no readback.
@@ -41,7 +41,36 @@ fn main() {
         .collect();
     let cpu_ms = median(cpu) * 1e3;
     println!("CPU volume renderer: {cpu_ms:.0} ms at 1280x720, {samples} samples");
+    let sphere = TriplaneField::sphere(r, c, h, 0.5, 5);
+    let occupancy_time = Instant::now();
+    let occupancy = ttt_volume::Occupancy::of(&sphere, ttt_volume::Occupancy::VIEWPORT_SIGMA);
+    let occupancy_ms = occupancy_time.elapsed().as_secs_f64() * 1e3;
+    let time_cpu = |camera: &Camera, settings: &ttt_volume::VolumeSettings, skip: bool| {
+        let times = (0..runs.min(3))
+            .map(|_| {
+                let t = Instant::now();
+                let occupancy = skip.then_some(&occupancy);
+                std::hint::black_box(ttt_volume::render_viewport(&sphere, camera, settings, occupancy));
+                t.elapsed().as_secs_f64()
+            })
+            .collect();
+        median(times) * 1e3
+    };
+    let viewport = ttt_volume::VolumeSettings { samples, ..ttt_volume::VolumeSettings::VIEWPORT };
+    let sphere_exact_ms = time_cpu(&camera, &settings, false);
+    let sphere_viewport_ms = time_cpu(&camera, &viewport, true);
+    let preview = camera.resized(PREVIEW[0], PREVIEW[1]);
+    let preview_ms = time_cpu(&preview, &ttt_volume::VolumeSettings { samples: samples / 2, ..viewport }, true);
+    println!(
+        "CPU, opaque sphere: exact {sphere_exact_ms:.0} ms; viewport (empty space skipped, {:.1} % of cells kept, built in {occupancy_ms:.0} ms; rays stopped below 1e-3) {sphere_viewport_ms:.0} ms at 1280x720; preview {}x{} at {} samples {preview_ms:.1} ms",
+        occupancy.fraction() * 100.0,
+        PREVIEW[0],
+        PREVIEW[1],
+        samples / 2
+    );
+    let cpu_only = std::env::args().any(|a| a == "--cpu-only");
     let gpu_ms = match GpuContext::headless() {
+        Ok(_) if cpu_only => None,
         Ok(ctx) => {
             let mut renderer = FieldRenderer::new(&ctx.device);
             renderer.set_field(&ctx.device, &field).expect("field upload");
@@ -65,9 +94,16 @@ fn main() {
     };
     let doc = serde_json::json!({
         "size": [1280, 720], "samples": samples, "field": {"resolution": r, "channels": c, "hidden": h},
-        "cpu_ms_median": cpu_ms, "gpu_ms_median": gpu_ms.as_ref().map(|g| g.0), "adapter": gpu_ms.map(|g| g.1),
+        "cpu_ms_median": cpu_ms, "cpu_sphere_exact_ms_median": sphere_exact_ms,
+        "cpu_sphere_viewport_ms_median": sphere_viewport_ms, "occupancy_ms": occupancy_ms,
+        "occupied_fraction": occupancy.fraction(), "cpu_sphere_preview_ms_median": preview_ms,
+        "preview_size": PREVIEW, "gpu_ms_median": gpu_ms.as_ref().map(|g| g.0), "adapter": gpu_ms.map(|g| g.1),
         "threads": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
     });
     std::fs::write(&out, serde_json::to_string_pretty(&doc).unwrap()).unwrap();
     println!("wrote {}", out.display());
 }
+
+/// The preview size of a 1280x720 viewport (the workbench's moving-camera render: a quarter
+/// of each side).
+const PREVIEW: [u32; 2] = [320, 180];

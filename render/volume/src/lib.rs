@@ -14,6 +14,7 @@
 //! Multithreaded over image rows with rayon.
 
 pub mod mesh;
+pub mod occupancy;
 pub mod op;
 
 use glam::Vec3;
@@ -23,6 +24,7 @@ use ttt_scene::demo::SplitMix64;
 use ttt_scene::triplane::{PointCache, TriplaneField};
 
 pub use mesh::{extract_mesh, MeshSettings};
+pub use occupancy::Occupancy;
 pub use op::{render_packed, RenderFieldOp};
 
 /// How rays are sampled and what is behind the field.
@@ -33,11 +35,18 @@ pub struct VolumeSettings {
     /// Stratified sampling with this seed (training); `None`: fixed midpoints (evaluation).
     pub stratified: Option<u64>,
     pub background: [f32; 3],
+    /// A ray stops once its transmittance falls below this (0: every sample, exact). What a
+    /// stopped ray leaves out is at most this much of one colour channel, so the viewport's
+    /// 1e-3 is below one 8-bit step; training and the backward always march every sample.
+    pub stop_below: f32,
 }
 
 impl VolumeSettings {
     /// 64 fixed samples on white (the Gaussian path's background).
-    pub const WHITE: VolumeSettings = VolumeSettings { samples: 64, stratified: None, background: [1.0; 3] };
+    pub const WHITE: VolumeSettings =
+        VolumeSettings { samples: 64, stratified: None, background: [1.0; 3], stop_below: 0.0 };
+    /// What the viewport draws: [`VolumeSettings::WHITE`] with rays stopped below 1e-3 transmittance.
+    pub const VIEWPORT: VolumeSettings = VolumeSettings { stop_below: 1e-3, ..VolumeSettings::WHITE };
 }
 
 /// Where a ray `o + t d` enters and leaves the box `[-e, e]^3` (t >= 0), if it meets it.
@@ -82,6 +91,7 @@ fn march(
     settings: &VolumeSettings,
     scratch: &mut RayScratch,
     keep: bool,
+    occupancy: Option<&Occupancy>,
 ) -> ([f32; 3], f32, usize) {
     let bg = settings.background;
     let Some(span) = box_span(o, d, field.extent) else { return (bg, 0.0, 0) };
@@ -89,6 +99,9 @@ fn march(
     let (mut rgb, mut t) = ([0f32; 3], 1f32);
     for i in 0..scratch.ts.len() {
         let p = o + d * scratch.ts[i];
+        if occupancy.is_some_and(|occ| !occ.occupied(p)) {
+            continue;
+        }
         let sample = if keep {
             if scratch.samples.len() <= i {
                 scratch.samples.push(Default::default());
@@ -104,6 +117,10 @@ fn march(
             rgb[k] += t * alpha * sample.rgb[k];
         }
         t *= 1.0 - alpha;
+        // The backward (`keep`) needs every sample; a render may stop where the rest cannot show.
+        if !keep && t < settings.stop_below {
+            break;
+        }
     }
     for k in 0..3 {
         rgb[k] += t * bg[k];
@@ -134,6 +151,27 @@ pub fn render_pixels(
     settings: &VolumeSettings,
     pixels: &[u32],
 ) -> Vec<[f32; 3]> {
+    render_pixels_skipping(field, camera, settings, pixels, None)
+}
+
+/// What the viewport draws: the whole image with rays stopped as `settings` say and, with
+/// `occupancy`, empty space skipped (approximate: see [`occupancy`]).
+pub fn render_viewport(
+    field: &TriplaneField,
+    camera: &Camera,
+    settings: &VolumeSettings,
+    occupancy: Option<&Occupancy>,
+) -> Vec<[f32; 3]> {
+    render_pixels_skipping(field, camera, settings, &all_pixels(camera), occupancy)
+}
+
+fn render_pixels_skipping(
+    field: &TriplaneField,
+    camera: &Camera,
+    settings: &VolumeSettings,
+    pixels: &[u32],
+    occupancy: Option<&Occupancy>,
+) -> Vec<[f32; 3]> {
     let w = camera.width as usize;
     let w1t = field.w1_by_channel();
     let mut out = vec![[0f32; 3]; pixels.len()];
@@ -141,7 +179,7 @@ pub fn render_pixels(
         for (px, &p) in dst.iter_mut().zip(src) {
             let p = p as usize;
             let (o, d) = camera.ray((p / w) as f32, (p % w) as f32);
-            *px = march(field, &w1t, o, d, p, settings, scratch, false).0;
+            *px = march(field, &w1t, o, d, p, settings, scratch, false, occupancy).0;
         }
     });
     out
@@ -171,7 +209,7 @@ pub fn backward_pixels(
                     }
                     let p = p as usize;
                     let (o, d) = camera.ray((p / w) as f32, (p % w) as f32);
-                    let (_, delta, n) = march(field, &w1t, o, d, p, settings, &mut scratch, true);
+                    let (_, delta, n) = march(field, &w1t, o, d, p, settings, &mut scratch, true, None);
                     ray_backward(field, &mut scratch, n, delta, g, settings.background, &mut grads);
                 }
                 (grads, scratch)

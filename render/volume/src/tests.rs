@@ -145,3 +145,23 @@ fn a_pixel_subset_matches_the_whole_image() {
     let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
     assert!(worst < 1e-5, "{worst}");
 }
+
+/// The viewport's shortcuts (rays stopped below 1e-3 transmittance, empty cells skipped)
+/// stay within one 8-bit step of the exact render on a field like an object, skip most of
+/// its box, and skip nothing of a field that is fog everywhere.
+#[test]
+fn the_viewport_render_is_the_exact_one_within_an_8_bit_step() {
+    let sphere = TriplaneField::sphere(32, 4, 8, 0.5, 7);
+    let cam = camera(40, 30);
+    let exact = render(&sphere, &cam, &VolumeSettings::WHITE);
+    let occupancy = Occupancy::of(&sphere, Occupancy::VIEWPORT_SIGMA);
+    assert!(occupancy.fraction() < 0.25, "a sphere of radius 0.5 fills {}", occupancy.fraction());
+    let fast = render_viewport(&sphere, &cam, &VolumeSettings::VIEWPORT, Some(&occupancy));
+    let worst =
+        exact.iter().zip(&fast).flat_map(|(a, b)| (0..3).map(move |k| (a[k] - b[k]).abs())).fold(0f32, f32::max);
+    assert!(worst < 1.0 / 255.0, "worst difference {worst}");
+    // The sphere is opaque and in view: it is not all background.
+    assert!(exact.iter().any(|p| (p[0] - 1.0).abs() > 0.1 || (p[1] - 1.0).abs() > 0.1));
+    let fog = field(4);
+    assert_eq!(Occupancy::of(&fog, Occupancy::VIEWPORT_SIGMA).fraction(), 1.0);
+}
