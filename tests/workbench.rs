@@ -13,7 +13,7 @@ use snapshot_support::{harness_sized, options, wait_for_load, wait_until};
 use ttt_model::MergePolicy;
 use ttt_process::models::ModelChoice;
 use ttt_studio::{StudioApp, StudioOptions};
-use ttt_ui::stream_controls::StreamAction;
+use ttt_ui::stream_controls::{Decoder, StreamAction};
 
 /// Large enough for the side panel, the plots panel and the thumbnail strip.
 const SIZE: [f32; 2] = [1400.0, 900.0];
@@ -186,7 +186,7 @@ fn toggles_apply_live_and_feed_forward_restarts() {
     assert_eq!(ff.points.iter().map(|c| c.views).collect::<Vec<_>>(), vec![INPUTS]);
     assert_eq!(ff.label, "feed-forward");
 
-    // The triplane decoder is there but disabled.
+    // The bundled Gaussian model has no triplane decoder: the switch is disabled.
     assert!(h.get_by_label("Triplane").accesskit_node().is_disabled());
 }
 
@@ -379,4 +379,131 @@ fn an_unposed_folder_opens_with_estimated_cameras_and_reconstructs() {
     assert_eq!(views_done(&h), 4);
     assert!(h.state().scene().is_some());
     h.snapshot_options("workbench_unposed_folder", &options());
+}
+
+/// The bundled scene opened with the bundled triplane model.
+fn opened_triplane(decoder: Decoder) -> Harness<'static, StudioApp> {
+    let scene = PathBuf::from("../assets/scenes/procedural-objects");
+    let opts = StudioOptions {
+        open: Some(scene),
+        hide_frame_time: true,
+        model: Some(ModelChoice::BundledTriplane),
+        decoder,
+        ..Default::default()
+    };
+    let mut h = harness_sized(opts, SIZE);
+    wait_for_load(&mut h);
+    assert!(h.state().error().is_none(), "{:?}", h.state().error());
+    h
+}
+
+/// Waits until the viewport shows the triplane field at full size.
+fn wait_field_full(h: &mut Harness<'static, StudioApp>) {
+    wait_until(h, 240, "the full-size triplane render", |app| {
+        !app.workbench().is_active() && app.field_render_full() == Some(true) && !app.is_rendering_field()
+    });
+}
+
+/// Streamed with the triplane decoder on from the start (`view --decoder triplane`): a
+/// readout after every chunk, its held-out scores and renders, the field in the viewport,
+/// and Predict&Merge off for it.
+#[test]
+fn the_triplane_decoder_shows_the_field_with_its_scores_after_every_chunk() {
+    let mut h = opened_triplane(Decoder::Triplane);
+    assert_eq!(h.state().workbench().decoder(), Decoder::Triplane, "kept until the model is known");
+    click(&mut h, "Play");
+    wait_field_full(&mut h);
+    let series = h.state().workbench().series().clone();
+    assert_eq!(series.points.iter().map(|c| c.views).collect::<Vec<_>>(), vec![4, 8, 10]);
+    assert_eq!(series.triplane.iter().map(|t| t.views).collect::<Vec<_>>(), vec![4, 8, 10], "one readout a chunk");
+    let last = series.triplane.last().copied().unwrap();
+    eprintln!("triplane held-out after 10 views: {:?} dB, SSIM {:?}", last.psnr, last.ssim);
+    assert!(last.psnr.is_some_and(|p| p > 8.0) && last.ssim.is_some(), "{last:?}");
+    assert_eq!(h.state().workbench().triplane_views(), Some(INPUTS));
+    assert!(h.get_by_label("Predict&Merge").accesskit_node().is_disabled(), "no merging a field");
+    h.snapshot_options("workbench_triplane_view", &options());
+}
+
+/// Gaussians first, the triplane switched on mid-way (read from the fast weights as they
+/// are, nothing pushed again), back and forth, then a triplane refine.
+#[test]
+fn a_stream_switched_to_the_triplane_midway_reads_the_same_fast_weights_and_refines() {
+    let mut h = opened_triplane(Decoder::Gaussian);
+    click(&mut h, "Step");
+    wait_idle(&mut h);
+    assert!(h.state().workbench().series().triplane.is_empty(), "no readout while the Gaussians are shown");
+    click(&mut h, "Triplane");
+    wait_field_full(&mut h);
+    assert_eq!(views_done(&h), 4, "switching pushes nothing");
+    assert_eq!(h.state().workbench().series().triplane.iter().map(|t| t.views).collect::<Vec<_>>(), vec![4]);
+    click(&mut h, "Step");
+    wait_field_full(&mut h);
+    h.get_by_role_and_label(egui::accesskit::Role::RadioButton, "Gaussians").click();
+    h.step();
+    assert_eq!(h.state().shown_field().map(|_| ()), None, "the Gaussians are back in the viewport");
+    click(&mut h, "Triplane");
+    wait_field_full(&mut h);
+    let series = h.state().workbench().series().clone();
+    assert_eq!(
+        series.triplane.iter().map(|t| t.views).collect::<Vec<_>>(),
+        vec![4, 8],
+        "back and forth reads nothing new"
+    );
+    assert_eq!(series.points.len(), 2);
+    h.snapshot_options("workbench_triplane_switched", &options());
+
+    // Refine the field against the 8 views streamed so far.
+    h.state_mut().workbench_mut().refine_steps = 30;
+    click(&mut h, "Refine");
+    wait_field_full(&mut h);
+    let series = h.state().workbench().series().clone();
+    let refined = series.triplane.last().copied().unwrap();
+    assert_eq!(refined.refined, Some(30));
+    assert_eq!(series.refine_curve.iter().map(|p| p.step).collect::<Vec<_>>(), [25, 30]);
+    let before = series.triplane[1].psnr.unwrap();
+    eprintln!("triplane held-out {before:.2} -> {:.2} dB after 30 refine steps", refined.psnr.unwrap());
+    assert!(h.query_by_label_contains("triplane (refined, 30 steps)").is_some());
+}
+
+/// A mesh exported from the triplane on screen reopens in the window (as flat splats).
+#[test]
+fn a_mesh_exported_from_the_triplane_reopens() {
+    let mut h = opened_triplane(Decoder::Triplane);
+    click(&mut h, "Play");
+    wait_field_full(&mut h);
+    let dir = ttt_studio_tests::scratch("workbench-triplane-export");
+    let field = dir.join("scene.triplane");
+    h.state_mut().export(field.clone());
+    wait_until(&mut h, 60, "the field export", |app| app.exported().is_some() || app.error().is_some());
+    assert!(h.state().error().is_none(), "{:?}", h.state().error());
+    let back = ttt_formats::field_file::read_field(&field).unwrap();
+    assert_eq!(Some(&back), h.state().shown_field());
+    let mesh = dir.join("mesh.glb");
+    h.state_mut().export(mesh.clone());
+    wait_until(&mut h, 120, "the mesh export", |app| {
+        app.exported().is_some_and(|e| e.contains("mesh.glb")) || app.error().is_some()
+    });
+    assert!(h.state().error().is_none(), "{:?}", h.state().error());
+    let written = ttt_formats::mesh_file::read_mesh(&mesh).unwrap();
+    assert!(written.triangle_count() > 100, "{} triangles", written.triangle_count());
+    // The dataset's world frame: the surface sits in front of the first camera.
+    let cam = h.state().workbench().scene_views()[0].camera;
+    let in_front = written.positions.iter().filter(|p| cam.to_camera(glam::Vec3::from(**p)).z > 0.0).count();
+    assert!(in_front * 2 > written.positions.len(), "{in_front} of {}", written.positions.len());
+
+    h.state_mut().open(mesh);
+    wait_for_load(&mut h);
+    assert!(h.state().error().is_none(), "{:?}", h.state().error());
+    assert_eq!(h.state().scene().map(|s| s.len()), Some(written.triangle_count()), "one splat a triangle");
+    assert!(h.state().shown_field().is_none());
+    h.run();
+    h.snapshot_options("workbench_triplane_mesh_reopened", &options());
+
+    // The field itself reopens too.
+    h.state_mut().open(field);
+    wait_for_load(&mut h);
+    wait_until(&mut h, 240, "the reopened field", |app| {
+        app.field_render_full() == Some(true) && !app.is_rendering_field()
+    });
+    assert_eq!(h.state().shown_field(), Some(&back));
 }

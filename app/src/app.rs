@@ -114,6 +114,7 @@ impl StudioApp {
         self.status.loading = Some((0.0, display_name(&path)));
         self.field_file = None;
         self.field_view.clear();
+        self.exported = None;
         if is_image_set(&path) {
             self.workbench.open(path);
         } else {
@@ -159,6 +160,11 @@ impl StudioApp {
     pub fn shown_field(&self) -> Option<&ttt_scene::triplane::PlacedField> {
         let streamed = self.workbench.decoder() == Decoder::Triplane && self.workbench.triplane_views().is_some();
         (streamed || self.field_file.is_some()).then(|| self.field_view.field()).flatten()
+    }
+
+    /// Whether the triplane render on screen is full size (`None`: none on screen).
+    pub fn field_render_full(&self) -> Option<bool> {
+        self.shown_field().and(self.field_view.shown_full())
     }
 
     /// True while the viewport's triplane render is on its way.

@@ -3,9 +3,11 @@
 //! thread of its own, so a long render never holds up the stream worker or
 //! the UI:
 //!
-//! - while the camera moves: a preview at a quarter of each side and half the
-//!   samples (about 30 ms for an object at 1280x720 on two cores, see
-//!   docs/benchmarks.md), stretched over the viewport;
+//! - while the camera moves: a preview at a fraction of each side and half the
+//!   samples, stretched over the viewport; the fraction adapts so a preview
+//!   takes about 30-100 ms (a quarter of each side to start: about 30 ms for an
+//!   object at 1280x720 on two cores, see docs/benchmarks.md; a field that is
+//!   fog everywhere skips nothing and gets coarser previews);
 //! - once the camera has stopped: the viewport's full size, 64 samples, in
 //!   bands of rows, abandoned as soon as the camera moves again.
 //!
@@ -26,8 +28,11 @@ use ttt_volume::{Occupancy, VolumeSettings};
 
 use crate::worker::WorkerMsg;
 
-/// The preview renders `1 / PREVIEW_DIVISOR` of each side.
+/// The preview renders `1 / divisor` of each side: 4 to start, adapted within these bounds.
 const PREVIEW_DIVISOR: u32 = 4;
+const PREVIEW_DIVISOR_RANGE: (u32, u32) = (2, 16);
+/// A preview slower than this gets coarser, one faster than a third of it finer.
+const PREVIEW_SECONDS: f64 = 0.1;
 /// Rows a full render does between looks at whether it is still wanted.
 const BAND_ROWS: u32 = 24;
 
@@ -43,6 +48,8 @@ struct FieldRequest {
     scene: Arc<FieldScene>,
     camera: Camera,
     full: bool,
+    /// The preview's divisor of each side.
+    divisor: u32,
 }
 
 /// A finished render, tagged with its request and field generation.
@@ -62,15 +69,31 @@ pub struct FieldImage {
 }
 
 /// The field on screen and its render requests.
-#[derive(Default)]
 pub struct FieldView {
     scene: Option<Arc<FieldScene>>,
     /// What the field is (shown in the viewport's caption).
     pub label: String,
     thread: Option<(Sender<FieldRequest>, Arc<AtomicU64>)>,
     next_id: u64,
-    pending: Option<(u64, Camera, bool)>,
+    /// The render on its way: request id, camera, full size, field generation.
+    pending: Option<(u64, Camera, bool, u64)>,
     shown: Option<Shown>,
+    /// The preview's divisor of each side, adapted to how long previews take.
+    divisor: u32,
+}
+
+impl Default for FieldView {
+    fn default() -> Self {
+        Self {
+            scene: None,
+            label: String::new(),
+            thread: None,
+            next_id: 0,
+            pending: None,
+            shown: None,
+            divisor: PREVIEW_DIVISOR,
+        }
+    }
 }
 
 struct Shown {
@@ -103,6 +126,11 @@ impl FieldView {
         self.scene.as_ref().map(|s| &s.placed)
     }
 
+    /// Whether the render on screen is full size (`None`: nothing rendered yet).
+    pub fn shown_full(&self) -> Option<bool> {
+        self.shown.as_ref().map(|s| s.full)
+    }
+
     /// True while a render is on its way (the UI keeps polling).
     pub fn is_rendering(&self) -> bool {
         self.pending.is_some()
@@ -114,10 +142,10 @@ impl FieldView {
         let Some(scene) = self.scene.clone() else { return };
         let current = |c: &Camera, g: u64| *c == camera && g == scene.generation;
         let full = match (&self.pending, &self.shown) {
-            // A render of this very view is on its way.
-            (Some((_, c, _)), _) if *c == camera => return,
+            // A render of this very view of this field is on its way.
+            (Some((_, c, _, g)), _) if current(c, *g) => return,
             // A preview is quick: wait for it; a full render is abandoned for the new view.
-            (Some((_, _, false)), _) => return,
+            (Some((_, _, false, _)), _) => return,
             (_, Some(s)) if current(&s.camera, s.generation) => {
                 if s.full {
                     return;
@@ -130,18 +158,27 @@ impl FieldView {
         let id = self.next_id;
         let (sender, latest) = self.thread.get_or_insert_with(|| spawn_renderer(tx.clone()));
         latest.store(id, Ordering::Relaxed);
-        if sender.send(FieldRequest { id, scene, camera, full }).is_ok() {
-            self.pending = Some((id, camera, full));
+        let generation = scene.generation;
+        if sender.send(FieldRequest { id, scene, camera, full, divisor: self.divisor }).is_ok() {
+            self.pending = Some((id, camera, full, generation));
         }
     }
 
     /// A render came back: shown when it is of the current field.
     pub fn receive(&mut self, ctx: &egui::Context, image: FieldImage) {
-        if self.pending.is_some_and(|(id, _, _)| id == image.id) {
+        if self.pending.is_some_and(|(id, ..)| id == image.id) {
             self.pending = None;
         }
         if self.scene.as_ref().is_none_or(|s| s.generation != image.generation) {
             return;
+        }
+        if !image.full {
+            let (lo, hi) = PREVIEW_DIVISOR_RANGE;
+            if image.seconds > PREVIEW_SECONDS {
+                self.divisor = (self.divisor * 2).min(hi);
+            } else if image.seconds < PREVIEW_SECONDS / 3.0 {
+                self.divisor = (self.divisor / 2).max(lo);
+            }
         }
         let bytes: Vec<u8> = image.rgb.iter().flat_map(|c| c.map(ttt_scene::metrics::unit_to_u8)).collect();
         let color = egui::ColorImage::from_rgb([image.width as usize, image.height as usize], &bytes);
@@ -209,7 +246,7 @@ fn render_loop(rx: &Receiver<FieldRequest>, latest: &AtomicU64, tx: &Sender<Work
         let (w, h) = if req.full {
             (req.camera.width, req.camera.height)
         } else {
-            ((req.camera.width / PREVIEW_DIVISOR).max(1), (req.camera.height / PREVIEW_DIVISOR).max(1))
+            ((req.camera.width / req.divisor).max(1), (req.camera.height / req.divisor).max(1))
         };
         let camera = req.scene.placed.camera_in_field(&req.camera.resized(w, h));
         let settings = if req.full {
@@ -334,5 +371,36 @@ mod tests {
         view.set_field(placed(), "newer".into());
         view.request(cam(0.5), &tx);
         assert!(!wait(&rx).full, "a new field starts with a preview");
+    }
+
+    /// Slow previews get coarser and quick ones finer, within the bounds.
+    #[test]
+    fn the_preview_size_follows_how_long_previews_take() {
+        let ctx = egui::Context::default();
+        let mut view = FieldView::default();
+        view.set_field(placed(), "test".into());
+        let image = |seconds: f64| FieldImage {
+            id: 0,
+            generation: 1,
+            camera: cam(0.0),
+            full: false,
+            width: 1,
+            height: 1,
+            rgb: vec![[1.0; 3]],
+            seconds,
+        };
+        assert_eq!(view.divisor, 4);
+        view.receive(&ctx, image(0.5));
+        assert_eq!(view.divisor, 8);
+        for _ in 0..4 {
+            view.receive(&ctx, image(0.5));
+        }
+        assert_eq!(view.divisor, 16, "at most a sixteenth of each side");
+        view.receive(&ctx, image(0.05));
+        assert_eq!(view.divisor, 16, "between the bounds: kept");
+        for _ in 0..5 {
+            view.receive(&ctx, image(0.001));
+        }
+        assert_eq!(view.divisor, 2);
     }
 }

@@ -24,6 +24,10 @@ pub struct ModelCardArgs {
     /// A real posed dataset to score as well.
     #[arg(long)]
     pub real: Option<PathBuf>,
+    /// Another checkpoint folder to score on the same test set, side by side with this one's
+    /// decoders (the triplane model's card sets the bundled Gaussian model beside it).
+    #[arg(long)]
+    pub beside: Option<PathBuf>,
 }
 
 impl ModelCardArgs {
@@ -37,7 +41,7 @@ impl ModelCardArgs {
                 d
             }
         };
-        score_and_append(&dir, self.scenes, self.refine, self.real.as_deref())
+        score_and_append(&dir, self.scenes, self.refine, self.real.as_deref(), self.beside.as_deref())
     }
 }
 
@@ -125,12 +129,22 @@ pub(crate) fn write_card(dir: &Path, t: &Trainer) -> Result<()> {
 
 /// `ttt-studio model-card`: scores a checkpoint folder's model on the
 /// procedural test set and on a real dataset and appends the numbers to its MODEL_CARD.md.
-fn score_and_append(dir: &Path, scenes: usize, refine_steps: usize, real: Option<&Path>) -> Result<()> {
+fn load_folder(dir: &Path) -> Result<(std::sync::Arc<ttt_model::TttLrm>, u64)> {
     let config = ModelConfig::from_file(&dir.join("config.json"))?;
     let weights = ttt_model::StateDict::load(&dir.join("model.safetensors"), &candle_core::Device::Cpu)?;
     let model = std::sync::Arc::new(ttt_model::TttLrm::from_state_dict(config, &weights, &candle_core::Device::Cpu)?);
     let state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("train_state.json"))?)?;
-    let step = state["step"].as_u64().unwrap_or(0);
+    Ok((model, state["step"].as_u64().unwrap_or(0)))
+}
+
+fn score_and_append(
+    dir: &Path,
+    scenes: usize,
+    refine_steps: usize,
+    real: Option<&Path>,
+    beside: Option<&Path>,
+) -> Result<()> {
+    let (model, step) = load_folder(dir)?;
     // Refresh the description and the runs table first (this binary's wording).
     if let Ok(trainer) = Trainer::resume(dir) {
         write_card(dir, &trainer)?;
@@ -163,6 +177,27 @@ fn score_and_append(dir: &Path, scenes: usize, refine_steps: usize, real: Option
     }
     if let Some((p, q)) = s.triplane_streaming {
         text.push_str(&format!("| triplane decoder, streaming, 4-view chunks | {p:.2} dB | {q:.4} |\n"));
+    }
+    if let Some(other) = beside {
+        let (b, b_step) = load_folder(other)?;
+        let o = ttt_train::model_eval::procedural_test_set(&b, scenes, 0)?;
+        let row = |name: String, ff: (f64, f64), st: (f64, f64)| {
+            format!("| {name} | {:.2} dB / {:.4} | {:.2} dB / {:.4} |\n", ff.0, ff.1, st.0, st.1)
+        };
+        text.push_str(
+            "\nSide by side on the same test set (feed-forward and streaming-regenerate, PSNR / SSIM):\n\n\
+             | decoder (checkpoint) | feed-forward | streaming, 4-view chunks, regenerate |\n| --- | ---: | ---: |\n",
+        );
+        let name =
+            |d: &Path| d.file_name().map_or_else(|| d.display().to_string(), |n| n.to_string_lossy().into_owned());
+        text.push_str(&row(format!("Gaussians ({} at step {b_step})", name(other)), o.feed_forward, o.regenerate));
+        if let (Some(ff), Some(st)) = (o.triplane_feed_forward, o.triplane_streaming) {
+            text.push_str(&row(format!("triplane ({} at step {b_step})", name(other)), ff, st));
+        }
+        text.push_str(&row(format!("Gaussians ({} at step {step})", name(dir)), s.feed_forward, s.regenerate));
+        if let (Some(ff), Some(st)) = (s.triplane_feed_forward, s.triplane_streaming) {
+            text.push_str(&row(format!("triplane ({} at step {step})", name(dir)), ff, st));
+        }
     }
     if let Some(real) = real {
         let ds = super::support::open(real)?;

@@ -47,16 +47,16 @@ impl TriangleMesh {
                 continue;
             }
             let centre = (v[0] + v[1] + v[2]) / 3.0;
-            // The spread of the triangle's vertices in its plane, halved (the splat's
-            // std is then the area's own (1/12 of the vertices' sum) times sqrt(2), which
-            // closes the gaps between neighbours): principal axes and spreads.
+            // The spread of the triangle's vertices in its plane (the splat's std is then
+            // twice the area's own, 1/12 of the vertices' sum: smaller ones leave the gaps
+            // between neighbours visible): principal axes and spreads.
             let (u0, normal) = ((v[1] - v[0]).normalize(), n.normalize());
             let u1 = normal.cross(u0);
             let (mut a, mut b, mut c) = (0f32, 0f32, 0f32);
             for p in v {
                 let d = p - centre;
                 let (x, y) = (d.dot(u0), d.dot(u1));
-                (a, b, c) = (a + x * x / 6.0, b + x * y / 6.0, c + y * y / 6.0);
+                (a, b, c) = (a + x * x / 3.0, b + x * y / 3.0, c + y * y / 3.0);
             }
             let angle = 0.5 * (2.0 * b).atan2(a - c);
             let mid = 0.5 * (a + c);
