@@ -559,7 +559,7 @@ impl StudioApp {
             centre_text("Press Play (or Step) to stream the views into the model", ui.visuals().strong_text_color());
         } else if self.scene.is_none() {
             centre_text(
-                "Open an image set or a scene (File menu), or drop a folder, .ply, .glb, .splat or .spz here",
+                "Open an image set or a scene (File menu), or drop a folder, .ply, .glb, .splat, .spz or .triplane here",
                 ui.visuals().weak_text_color(),
             );
         }

@@ -140,20 +140,7 @@ impl ChunkPlots<'_> {
                     p.line(Line::new("novel view", PlotPoints::from(novel.clone())).color(NOVEL).width(1.5));
                     p.points(Points::new("novel view chunks", PlotPoints::from(novel)).color(NOVEL).radius(2.5));
                 }
-                let triplane: Vec<[f64; 2]> = self
-                    .current
-                    .triplane
-                    .iter()
-                    .filter(|t| t.refined.is_none())
-                    .filter_map(|t| {
-                        match i {
-                            0 => t.psnr,
-                            1 => t.ssim,
-                            _ => None,
-                        }
-                        .map(|v| [t.views as f64, v])
-                    })
-                    .collect();
+                let triplane = self.triplane_series(i, false);
                 if !triplane.is_empty() {
                     p.line(Line::new("triplane", PlotPoints::from(triplane.clone())).color(TRIPLANE).width(1.5));
                     p.points(
@@ -163,22 +150,7 @@ impl ChunkPlots<'_> {
                             .shape(egui_plot::MarkerShape::Square),
                     );
                 }
-                let refined: Vec<[f64; 2]> = self
-                    .current
-                    .triplane
-                    .iter()
-                    .filter(|t| t.refined.is_some())
-                    .filter_map(|t| {
-                        if i == 0 {
-                            t.psnr
-                        } else if i == 1 {
-                            t.ssim
-                        } else {
-                            None
-                        }
-                        .map(|v| [t.views as f64, v])
-                    })
-                    .collect();
+                let refined = self.triplane_series(i, true);
                 if !refined.is_empty() {
                     p.points(
                         Points::new("triplane refined", PlotPoints::from(refined))
@@ -211,6 +183,22 @@ impl ChunkPlots<'_> {
                 }
             });
         }
+    }
+
+    /// The triplane readouts' values of the PSNR (0) and SSIM (1) plots against views: the
+    /// stream's readouts, or (`refined`) the refined fields'.
+    fn triplane_series(&self, plot: usize, refined: bool) -> Vec<[f64; 2]> {
+        let value = |t: &DecoderPoint| match plot {
+            0 => t.psnr,
+            1 => t.ssim,
+            _ => None,
+        };
+        self.current
+            .triplane
+            .iter()
+            .filter(|t| t.refined.is_some() == refined)
+            .filter_map(|t| value(t).map(|v| [t.views as f64, v]))
+            .collect()
     }
 
     /// The refine's held-out PSNR against seconds (steps in the hover).

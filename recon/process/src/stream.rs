@@ -388,21 +388,8 @@ fn serve(
                 );
                 match result {
                     Ok((refined, steps)) => {
-                        let start = std::time::Instant::now();
-                        let scores: Vec<ttt_train::held_out::ViewScore> = prepared
-                            .tests
-                            .iter()
-                            .map(|v| ttt_train::held_out::score_field_view(&refined, &v.camera, v))
-                            .collect();
-                        let outcome = TriplaneOutcome {
-                            views,
-                            psnr: ttt_train::held_out::mean(&scores, |v| v.psnr),
-                            ssim: ttt_train::held_out::mean(&scores, |v| v.ssim),
-                            renders: scores.into_iter().map(|v| v.render).collect(),
-                            seconds: last_seconds + start.elapsed().as_secs_f64(),
-                            field: refined.clone(),
-                            refine: Some(FieldRefineMark { steps, finished: true }),
-                        };
+                        let mark = FieldRefineMark { steps, finished: true };
+                        let outcome = field_outcome(&prepared, refined.clone(), views, last_seconds, Some(mark));
                         refined_field = Some(refined);
                         send(StreamMsg::Triplane { run, outcome: Box::new(outcome) });
                     }
@@ -483,20 +470,8 @@ fn serve(
                 let read = refined_field.clone().map_or_else(|| s.triplane(), |f| Ok(Some(f)));
                 match read {
                     Ok(Some(field)) => {
-                        let scores: Vec<ttt_train::held_out::ViewScore> = prepared
-                            .tests
-                            .iter()
-                            .map(|v| ttt_train::held_out::score_field_view(&field, &v.camera, v))
-                            .collect();
-                        let outcome = TriplaneOutcome {
-                            views: s.views_done(),
-                            psnr: ttt_train::held_out::mean(&scores, |v| v.psnr),
-                            ssim: ttt_train::held_out::mean(&scores, |v| v.ssim),
-                            renders: scores.into_iter().map(|v| v.render).collect(),
-                            seconds: start.elapsed().as_secs_f64(),
-                            field,
-                            refine: None,
-                        };
+                        let outcome =
+                            field_outcome(&prepared, field, s.views_done(), start.elapsed().as_secs_f64(), None);
                         send(StreamMsg::Triplane { run, outcome: Box::new(outcome) });
                     }
                     Ok(None) => fail(run, &"this model has no triplane decoder"),
@@ -517,6 +492,29 @@ fn serve(
                 }
             }
         }
+    }
+}
+
+/// A triplane field (original frame) of `views` views scored on the held-out views; its
+/// seconds are `before` plus the scoring's.
+fn field_outcome(
+    prepared: &PreparedScene,
+    field: PlacedField,
+    views: usize,
+    before: f64,
+    refine: Option<FieldRefineMark>,
+) -> TriplaneOutcome {
+    let start = std::time::Instant::now();
+    let scores: Vec<ttt_train::held_out::ViewScore> =
+        prepared.tests.iter().map(|v| ttt_train::held_out::score_field_view(&field, &v.camera, v)).collect();
+    TriplaneOutcome {
+        views,
+        psnr: ttt_train::held_out::mean(&scores, |v| v.psnr),
+        ssim: ttt_train::held_out::mean(&scores, |v| v.ssim),
+        renders: scores.into_iter().map(|v| v.render).collect(),
+        seconds: before + start.elapsed().as_secs_f64(),
+        field,
+        refine,
     }
 }
 
