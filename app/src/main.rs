@@ -4,12 +4,15 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use ttt_studio::cli::Cli;
+use ttt_studio::commands::ranks::Reported;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging(cli.verbose);
     match cli.into_command().run() {
         Ok(()) => ExitCode::SUCCESS,
+        // A distributed rank prints its own error before the ranks part (see `Ranks::agree`).
+        Err(e) if e.is::<Reported>() => ExitCode::FAILURE,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE

@@ -11,6 +11,18 @@ use std::sync::Arc;
 use anyhow::Result;
 use ttt_model::collective::Collective;
 
+/// An error this rank has already printed (the binary exits non-zero without printing it again).
+#[derive(Debug)]
+pub struct Reported;
+
+impl std::fmt::Display for Reported {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("the error is printed above")
+    }
+}
+
+impl std::error::Error for Reported {}
+
 /// This process's place in the run.
 pub struct Ranks {
     #[cfg(feature = "mpi")]
@@ -56,21 +68,27 @@ impl Ranks {
         self.rank() == 0
     }
 
-    /// `result` on every rank when it is `Ok` on every rank; otherwise an error everywhere
-    /// (the failing rank's own, or "another rank failed").
+    /// `result` on every rank when it is `Ok` on every rank; otherwise every rank prints its
+    /// error (the failing rank's own, or "another rank failed") and returns [`Reported`].
+    ///
+    /// The printing happens before a barrier: mpirun ends the whole job as soon as one rank
+    /// exits non-zero, so a rank that printed only on its way out could be killed first.
     pub fn agree<T>(&self, result: Result<T>) -> Result<T> {
         #[cfg(feature = "mpi")]
         {
             let all = self.group.all_ok(result.is_ok())?;
-            match result {
-                Err(e) => Err(e.context(format!("rank {} of {}", self.rank(), self.size()))),
-                Ok(_) if !all => anyhow::bail!(
+            let error = match result {
+                Ok(v) if all => return Ok(v),
+                Err(e) => e.context(format!("rank {} of {}", self.rank(), self.size())),
+                Ok(_) => anyhow::anyhow!(
                     "rank {} of {}: another rank failed (its error is printed above)",
                     self.rank(),
                     self.size()
                 ),
-                Ok(v) => Ok(v),
-            }
+            };
+            eprintln!("error: {error:#}");
+            self.group.all_ok(true)?;
+            Err(Reported.into())
         }
         #[cfg(not(feature = "mpi"))]
         result
