@@ -53,9 +53,16 @@ pub struct RasterizeOp {
     pub sh_degree: u32,
     /// Where the backward adds the screen-space gradients, when densifying.
     pub screen: Option<Arc<ScreenGradients>>,
+    /// The forward's projection and compositing, for the backward.
+    record: Mutex<Option<crate::cpu::ForwardRecord>>,
 }
 
 impl RasterizeOp {
+    /// The op for one camera (`screen`: where the backward adds screen-space gradients).
+    pub fn new(camera: Camera, settings: RenderSettings, sh_degree: u32, screen: Option<Arc<ScreenGradients>>) -> Self {
+        Self { camera, settings, sh_degree, screen, record: Mutex::new(None) }
+    }
+
     fn scene(&self, data: &[f32]) -> ttt_scene::GaussianSet {
         unpack_floats(data, self.sh_degree)
     }
@@ -84,7 +91,9 @@ impl CustomOp1 for RasterizeOp {
             Some((a, b)) => &data[a..b],
             None => candle_core::bail!("rasterize expects contiguous parameters"),
         };
-        let img = crate::cpu::render(&self.scene(data), &self.camera, &self.settings);
+        let (img, record) = crate::cpu::render_recorded(&self.scene(data), &self.camera, &self.settings);
+        // Kept for `bwd` (candle calls it on this op, with this input); freed there, or with the graph.
+        *self.record.lock().unwrap_or_else(|e| e.into_inner()) = Some(record);
         let out: Vec<f32> = img.rgb.into_iter().flatten().collect();
         Ok((CpuStorage::F32(out), Shape::from((self.camera.height as usize, self.camera.width as usize, 3))))
     }
@@ -92,7 +101,11 @@ impl CustomOp1 for RasterizeOp {
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
         let set = self.scene(&floats(arg)?);
         let d_rgb: Vec<[f32; 3]> = floats(grad_res)?.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-        let (grads, screen) = crate::cpu::backward::gradients_and_screen(&set, &self.camera, &self.settings, &d_rgb);
+        let record = self.record.lock().unwrap_or_else(|e| e.into_inner()).take();
+        let (grads, screen) = match record {
+            Some(r) => r.gradients_and_screen(&set, &d_rgb),
+            None => crate::cpu::backward::gradients_and_screen(&set, &self.camera, &self.settings, &d_rgb),
+        };
         if let Some(acc) = &self.screen {
             acc.add(&screen);
         }
@@ -119,7 +132,7 @@ pub trait DifferentiableRenderer: Sync {
 
 /// Renders packed Gaussians `[N, 11 + 3K]` to `[H, W, 3]`, differentiably.
 pub fn render_packed(params: &Tensor, camera: &Camera, settings: &RenderSettings, sh_degree: u32) -> Result<Tensor> {
-    params.contiguous()?.apply_op1(RasterizeOp { camera: *camera, settings: *settings, sh_degree, screen: None })
+    params.contiguous()?.apply_op1(RasterizeOp::new(*camera, *settings, sh_degree, None))
 }
 
 /// The CPU rasterizer for `ttt_train::refine`.
@@ -141,7 +154,7 @@ impl DifferentiableRenderer for CpuDiffRenderer {
         screen: Option<Arc<ScreenGradients>>,
     ) -> Result<Tensor> {
         let settings = RenderSettings { sh_degree_cap: degree_cap.min(self.settings.sh_degree_cap), ..self.settings };
-        packed.contiguous()?.apply_op1(RasterizeOp { camera: *camera, settings, sh_degree, screen })
+        packed.contiguous()?.apply_op1(RasterizeOp::new(*camera, settings, sh_degree, screen))
     }
 }
 

@@ -13,11 +13,11 @@
 
 use glam::{Mat3, Vec3};
 use rayon::prelude::*;
-use ttt_scene::sh::{eval_sh, sh_basis, sh_basis_grad, sh_coeff_count};
+use ttt_scene::sh::{sh_basis, sh_basis_grad, sh_coeff_count};
 use ttt_scene::{Camera, GaussianSet};
 
 use super::project::{camera_jacobian, covariance_parts, ProjectedSplat};
-use super::raster::{walk_tile, TileBins};
+use super::raster::{rasterize_kept, Composited, TileBins, TileWalk};
 use crate::consts::{ALPHA_MAX, EPS_2D, TILE};
 use crate::{Image, RenderSettings};
 
@@ -39,9 +39,49 @@ pub fn render_backward(
     settings: &RenderSettings,
     d_rgb: &[[f32; 3]],
 ) -> (Image, GaussianSet) {
+    let (image, record) = render_recorded(set, camera, settings);
+    (image, record.gradients_and_screen(set, d_rgb).0)
+}
+
+/// What a forward keeps so its backward neither projects, bins nor walks the tiles again:
+/// the projected splats and every tile's contributions (see [`render_recorded`]).
+pub struct ForwardRecord {
+    camera: Camera,
+    settings: RenderSettings,
+    splats: Vec<Option<ProjectedSplat>>,
+    /// `None` when the walk was too large to keep (the backward walks again).
+    composited: Option<Composited>,
+}
+
+/// Renders like `cpu::render` and keeps the forward for [`ForwardRecord::gradients_and_screen`].
+pub fn render_recorded(set: &GaussianSet, camera: &Camera, settings: &RenderSettings) -> (Image, ForwardRecord) {
+    let _span =
+        tracing::debug_span!("render_recorded", gaussians = set.len(), w = camera.width, h = camera.height).entered();
     let splats = super::project_gaussians(set, camera, settings.sh_degree_cap);
-    let image = super::rasterize(&splats, camera.width, camera.height, settings.background);
-    (image, gradients_of(set, &splats, camera, settings, d_rgb))
+    let (image, composited) = rasterize_kept(&splats, camera.width, camera.height, settings.background);
+    (image, ForwardRecord { camera: *camera, settings: *settings, splats, composited })
+}
+
+impl ForwardRecord {
+    /// [`gradients_and_screen`] for the forward this record kept; `set` must be the set it rendered.
+    pub fn gradients_and_screen(&self, set: &GaussianSet, d_rgb: &[[f32; 3]]) -> (GaussianSet, Vec<Option<f32>>) {
+        assert_eq!(set.len(), self.splats.len(), "the set the forward rendered");
+        let _span = tracing::debug_span!("render_backward", gaussians = set.len()).entered();
+        let (camera, settings) = (&self.camera, &self.settings);
+        let (w, h, bg) = (camera.width, camera.height, settings.background);
+        let splat_grads = match &self.composited {
+            Some(c) => composite_backward(&self.splats, &c.bins, Some(&c.tiles), w, h, bg, d_rgb),
+            None => rasterize_backward(&self.splats, w, h, bg, d_rgb),
+        };
+        let screen = screen_gradients(&self.splats, &splat_grads, camera);
+        (project_backward(set, camera, settings.sh_degree_cap, &self.splats, &splat_grads), screen)
+    }
+}
+
+/// Per Gaussian, |dL/d(projected mean)| in NDC units (`None` where not seen).
+fn screen_gradients(splats: &[Option<ProjectedSplat>], g: &[SplatGrad], camera: &Camera) -> Vec<Option<f32>> {
+    let (hw, hh) = (0.5 * camera.width as f32, 0.5 * camera.height as f32);
+    splats.iter().zip(g).map(|(s, g)| s.map(|_| (g.mean[0] * hw).hypot(g.mean[1] * hh))).collect()
 }
 
 /// dL/d(parameters) only (the backward of a forward already done).
@@ -60,23 +100,8 @@ pub fn gradients_and_screen(
 ) -> (GaussianSet, Vec<Option<f32>>) {
     let splats = super::project_gaussians(set, camera, settings.sh_degree_cap);
     let splat_grads = rasterize_backward(&splats, camera.width, camera.height, settings.background, d_rgb);
-    let (hw, hh) = (0.5 * camera.width as f32, 0.5 * camera.height as f32);
-    let screen =
-        splats.iter().zip(&splat_grads).map(|(s, g)| s.map(|_| (g.mean[0] * hw).hypot(g.mean[1] * hh))).collect();
+    let screen = screen_gradients(&splats, &splat_grads, camera);
     (project_backward(set, camera, settings.sh_degree_cap, &splats, &splat_grads), screen)
-}
-
-fn gradients_of(
-    set: &GaussianSet,
-    splats: &[Option<ProjectedSplat>],
-    camera: &Camera,
-    settings: &RenderSettings,
-    d_rgb: &[[f32; 3]],
-) -> GaussianSet {
-    let _span =
-        tracing::debug_span!("render_backward", gaussians = set.len(), w = camera.width, h = camera.height).entered();
-    let splat_grads = rasterize_backward(splats, camera.width, camera.height, settings.background, d_rgb);
-    project_backward(set, camera, settings.sh_degree_cap, splats, &splat_grads)
 }
 
 /// Stage 1: per-splat gradients from per-pixel RGB gradients.
@@ -87,65 +112,38 @@ pub fn rasterize_backward(
     background: [f32; 3],
     d_rgb: &[[f32; 3]],
 ) -> Vec<SplatGrad> {
-    assert_eq!(d_rgb.len(), (width * height) as usize, "one gradient per pixel");
     let bins = TileBins::new(splats, width, height);
+    composite_backward(splats, &bins, None, width, height, background, d_rgb)
+}
+
+/// Stage 1 over `bins`, from the forward's kept walks when there are some (otherwise
+/// each tile is walked again).
+fn composite_backward(
+    splats: &[Option<ProjectedSplat>],
+    bins: &TileBins,
+    kept: Option<&[TileWalk]>,
+    width: u32,
+    height: u32,
+    background: [f32; 3],
+    d_rgb: &[[f32; 3]],
+) -> Vec<SplatGrad> {
+    assert_eq!(d_rgb.len(), (width * height) as usize, "one gradient per pixel");
     let per_tile: Vec<Vec<(usize, SplatGrad)>> = (0..bins.n_tiles())
         .into_par_iter()
         .map(|t| {
-            let idx: Vec<usize> = bins.list(t).filter(|&i| splats[i].is_some()).collect();
-            let list: Vec<ProjectedSplat> = idx.iter().filter_map(|&i| splats[i]).collect();
-            let (ox, oy) = bins.origin(t);
-            let tile = TILE as usize;
-            // Every contribution of the forward walk in walk order (splats front to back,
-            // each over its pixels): read in reverse, each pixel sees its splats back to
-            // front, which is the order the suffix sums need. One buffer per tile.
-            let mut contribs: Vec<(u16, u32, f32, f32)> = Vec::new();
-            let t_final = walk_tile(&list, ox, oy, width, height, |l, s, alpha, tr| {
-                contribs.push((l as u16, s as u32, alpha, tr))
-            });
-            let mut g = vec![SplatGrad::default(); list.len()];
-            // S_i = sum_{j > i} c_j a_j T_j + T_N bg, per pixel, built back to front.
-            let mut suffix: Vec<[f32; 3]> = t_final.iter().map(|t| background.map(|b| b * t)).collect();
-            let dpixels: Vec<[f32; 3]> = (0..tile * tile)
-                .map(|l| {
-                    let (px, py) = (ox + (l % tile) as u32, oy + (l / tile) as u32);
-                    if px < width && py < height {
-                        d_rgb[(py * width + px) as usize]
-                    } else {
-                        [0.0; 3]
-                    }
-                })
-                .collect();
-            for &(l, si, alpha, tr) in contribs.iter().rev() {
-                let l = l as usize;
-                let (px, py) = (ox + (l % tile) as u32, oy + (l / tile) as u32);
-                let dpix = dpixels[l];
-                let s = &list[si as usize];
-                let gs = &mut g[si as usize];
-                let suffix = &mut suffix[l];
-                let mut d_alpha = 0.0;
-                for ch in 0..3 {
-                    gs.color[ch] += alpha * tr * dpix[ch];
-                    d_alpha += dpix[ch] * (s.color[ch] * tr - suffix[ch] / (1.0 - alpha));
-                    suffix[ch] += s.color[ch] * alpha * tr;
+            let walked;
+            let walk = match kept {
+                Some(tiles) => &tiles[t],
+                None => {
+                    let list = bins.list(t).filter_map(|i| splats[i]).collect();
+                    walked = TileWalk::of(list, bins, t, width, height);
+                    &walked
                 }
-                // alpha = min(0.999, opacity * vis): at the clamp no gradient flows through it,
-                // below it vis is alpha / opacity (to a rounding), which saves the exp.
-                if alpha >= ALPHA_MAX {
-                    continue;
-                }
-                let vis = alpha / s.opacity;
-                let dx = s.mean[0] - (px as f32 + 0.5);
-                let dy = s.mean[1] - (py as f32 + 0.5);
-                gs.opacity += d_alpha * vis;
-                let d_sigma = -d_alpha * alpha;
-                gs.conic[0] += d_sigma * 0.5 * dx * dx;
-                gs.conic[1] += d_sigma * dx * dy;
-                gs.conic[2] += d_sigma * 0.5 * dy * dy;
-                gs.mean[0] += d_sigma * (s.conic[0] * dx + s.conic[1] * dy);
-                gs.mean[1] += d_sigma * (s.conic[2] * dy + s.conic[1] * dx);
-            }
-            idx.into_iter().zip(g).collect()
+            };
+            let g = tile_backward(walk, bins.origin(t), width, height, background, d_rgb);
+            // Binned splats are all projected ones (culled splats have no tiles), so the
+            // tile's list is its bin.
+            bins.list(t).zip(g).collect()
         })
         .collect();
     let mut out = vec![SplatGrad::default(); splats.len()];
@@ -157,6 +155,75 @@ pub fn rasterize_backward(
         o.color = [0, 1, 2].map(|k| o.color[k] + g.color[k]);
     }
     out
+}
+
+/// One tile's per-splat gradients (indexed like its list) from its forward walk.
+fn tile_backward(
+    walk: &TileWalk,
+    (ox, oy): (u32, u32),
+    width: u32,
+    height: u32,
+    background: [f32; 3],
+    d_rgb: &[[f32; 3]],
+) -> Vec<SplatGrad> {
+    let tile = TILE as usize;
+    let (list, c) = (&walk.list, &walk.contribs);
+    let mut g = vec![SplatGrad::default(); list.len()];
+    // The transmittance before each contribution, with the forward's own products.
+    let mut running = [1.0f32; (TILE * TILE) as usize];
+    let trs: Vec<f32> = c
+        .pixel
+        .iter()
+        .zip(&c.alpha)
+        .map(|(&l, &alpha)| {
+            let tr = running[l as usize];
+            running[l as usize] = tr * (1.0 - alpha);
+            tr
+        })
+        .collect();
+    // S_i = sum_{j > i} c_j a_j T_j + T_N bg, per pixel, built back to front: the walk's
+    // contributions read in reverse give each pixel its splats back to front.
+    let mut suffix: Vec<[f32; 3]> = walk.t_final.iter().map(|t| background.map(|b| b * t)).collect();
+    let dpixels: Vec<[f32; 3]> = (0..tile * tile)
+        .map(|l| {
+            let (px, py) = (ox + (l % tile) as u32, oy + (l / tile) as u32);
+            if px < width && py < height {
+                d_rgb[(py * width + px) as usize]
+            } else {
+                [0.0; 3]
+            }
+        })
+        .collect();
+    for n in (0..c.len()).rev() {
+        let (l, si, alpha, tr) = (c.pixel[n] as usize, c.splat[n], c.alpha[n], trs[n]);
+        let (px, py) = (ox + (l % tile) as u32, oy + (l / tile) as u32);
+        let dpix = dpixels[l];
+        let s = &list[si as usize];
+        let gs = &mut g[si as usize];
+        let suffix = &mut suffix[l];
+        let mut d_alpha = 0.0;
+        for ch in 0..3 {
+            gs.color[ch] += alpha * tr * dpix[ch];
+            d_alpha += dpix[ch] * (s.color[ch] * tr - suffix[ch] / (1.0 - alpha));
+            suffix[ch] += s.color[ch] * alpha * tr;
+        }
+        // alpha = min(0.999, opacity * vis): at the clamp no gradient flows through it,
+        // below it vis is alpha / opacity (to a rounding), which saves the exp.
+        if alpha >= ALPHA_MAX {
+            continue;
+        }
+        let vis = alpha / s.opacity;
+        let dx = s.mean[0] - (px as f32 + 0.5);
+        let dy = s.mean[1] - (py as f32 + 0.5);
+        gs.opacity += d_alpha * vis;
+        let d_sigma = -d_alpha * alpha;
+        gs.conic[0] += d_sigma * 0.5 * dx * dx;
+        gs.conic[1] += d_sigma * dx * dy;
+        gs.conic[2] += d_sigma * 0.5 * dy * dy;
+        gs.mean[0] += d_sigma * (s.conic[0] * dx + s.conic[1] * dy);
+        gs.mean[1] += d_sigma * (s.conic[2] * dy + s.conic[1] * dx);
+    }
+    g
 }
 
 fn outer(a: Vec3, b: Vec3) -> Mat3 {
@@ -171,25 +238,45 @@ pub fn project_backward(
     splats: &[Option<ProjectedSplat>],
     g: &[SplatGrad],
 ) -> GaussianSet {
-    let k = set.coeffs_per_channel();
+    const CHUNK: usize = 512;
+    let (n, k) = (set.len(), set.coeffs_per_channel());
     let degree = set.sh_degree.min(sh_degree_cap);
     let w = camera.rotation();
     let center = camera.center();
-    let per: Vec<([f32; 3], [f32; 3], [f32; 4], f32, Vec<[f32; 3]>)> = (0..set.len())
-        .into_par_iter()
-        .map(|i| match splats[i] {
-            None => ([0.0; 3], [0.0; 3], [0.0; 4], 0.0, vec![[0.0; 3]; k]),
-            Some(_) => gaussian_backward(set, i, camera, w, center, degree, &g[i]),
-        })
-        .collect();
-    let mut out = GaussianSet::empty(set.sh_degree);
-    for (m, s, q, o, sh) in per {
-        out.push(m, s, q, o, &sh);
-    }
+    let mut out = GaussianSet {
+        means: vec![[0.0; 3]; n],
+        log_scales: vec![[0.0; 3]; n],
+        rotations: vec![[0.0; 4]; n],
+        opacity_logits: vec![0.0; n],
+        sh: vec![[0.0; 3]; n * k],
+        sh_degree: set.sh_degree,
+    };
+    // Written in place, a chunk of Gaussians per task; unseen Gaussians and those
+    // no pixel reached keep their zeros.
+    out.means
+        .par_chunks_mut(CHUNK)
+        .zip(out.log_scales.par_chunks_mut(CHUNK))
+        .zip(out.rotations.par_chunks_mut(CHUNK))
+        .zip(out.opacity_logits.par_chunks_mut(CHUNK))
+        .zip(out.sh.par_chunks_mut(CHUNK * k.max(1)))
+        .enumerate()
+        .for_each(|(c, ((((means, scales), quats), logits), sh))| {
+            for j in 0..means.len() {
+                let i = c * CHUNK + j;
+                let (Some(splat), grad) = (&splats[i], &g[i]) else { continue };
+                if *grad == SplatGrad::default() {
+                    continue;
+                }
+                let d = gaussian_backward(set, i, camera, w, center, degree, splat, grad, &mut sh[j * k..(j + 1) * k]);
+                (means[j], scales[j], quats[j], logits[j]) = d;
+            }
+        });
     out
 }
 
-#[allow(clippy::type_complexity)]
+/// One Gaussian's gradients (mean, log-scale, raw quaternion, opacity logit); its SH
+/// gradient goes to `d_sh`.
+#[allow(clippy::too_many_arguments)]
 fn gaussian_backward(
     set: &GaussianSet,
     i: usize,
@@ -197,8 +284,10 @@ fn gaussian_backward(
     w: Mat3,
     center: Vec3,
     degree: u32,
+    splat: &ProjectedSplat,
     g: &SplatGrad,
-) -> ([f32; 3], [f32; 3], [f32; 4], f32, Vec<[f32; 3]>) {
+    d_sh: &mut [[f32; 3]],
+) -> ([f32; 3], [f32; 3], [f32; 4], f32) {
     let kf = camera.intrinsics;
     let mean = Vec3::from(set.means[i]);
     let p = camera.to_camera(mean);
@@ -271,11 +360,10 @@ fn gaussian_backward(
     // Colour: SH + 0.5 clamped at 0, in the direction from the camera centre.
     let v = mean - center;
     let len = v.length();
-    let mut d_sh = vec![[0.0f32; 3]; set.coeffs_per_channel()];
     if len > 0.0 {
         let dir = v / len;
-        let raw = eval_sh(set.sh_of(i), degree, dir.to_array());
-        let d_col: [f32; 3] = [0, 1, 2].map(|ch| if raw[ch] + 0.5 > 0.0 { g.color[ch] } else { 0.0 });
+        // The forward's clamp: its colour is max(SH + 0.5, 0), positive exactly where unclamped.
+        let d_col: [f32; 3] = [0, 1, 2].map(|ch| if splat.color[ch] > 0.0 { g.color[ch] } else { 0.0 });
         let basis = sh_basis(degree, dir.to_array());
         let basis_grad = sh_basis_grad(degree, dir.to_array());
         let coeffs = set.sh_of(i);
@@ -290,7 +378,7 @@ fn gaussian_backward(
         }
         d_mean += (d_dir - dir * dir.dot(d_dir)) / len;
     }
-    (d_mean.to_array(), d_log_scale, d_quat, d_logit, d_sh)
+    (d_mean.to_array(), d_log_scale, d_quat, d_logit)
 }
 
 /// dL/dq for the raw (w, x, y, z) quaternion from dL/dR, R = R(q / |q|).

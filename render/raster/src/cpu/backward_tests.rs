@@ -159,3 +159,20 @@ fn screen_gradient_is_the_projected_mean_gradient_in_ndc() {
         Camera::look_at(40, 32, 0.9, glam::Vec3::new(0.0, 0.0, 4.0), glam::Vec3::new(0.0, 0.0, 8.0), glam::Vec3::NEG_Y);
     assert_eq!(gradients_and_screen(&set, &away, &settings, &w).1, vec![None]);
 }
+
+#[test]
+fn the_kept_forward_gives_the_gradients_of_a_fresh_walk_bit_for_bit() {
+    // Large enough for splats to overlap, stop early and share tiles.
+    let (set, cam) = scene(9, 60);
+    let settings = RenderSettings { background: [0.2, 0.5, 0.7], sh_degree_cap: 3 };
+    let mut r = SplitMix64::new(11);
+    let w: Vec<[f32; 3]> = (0..40 * 32).map(|_| [0, 1, 2].map(|_| uniform(&mut r, -1.0, 1.0))).collect();
+    let fresh = gradients_and_screen(&set, &cam, &settings, &w);
+    let (img, mut record) = render_recorded(&set, &cam, &settings);
+    assert_eq!(img, crate::cpu::render(&set, &cam, &settings));
+    assert!(record.composited.as_ref().is_some_and(|c| c.tiles.iter().any(|t| t.contribs.len() > 0)));
+    assert_eq!(record.gradients_and_screen(&set, &w), fresh);
+    // A record too large to keep its walks falls back to walking again, with the same result.
+    record.composited = None;
+    assert_eq!(record.gradients_and_screen(&set, &w), fresh);
+}

@@ -7,7 +7,7 @@ pub mod backward;
 mod project;
 mod raster;
 
-pub use backward::render_backward;
+pub use backward::{render_backward, render_recorded, ForwardRecord};
 pub use project::{project_gaussians, ProjectedSplat};
 pub use raster::rasterize;
 

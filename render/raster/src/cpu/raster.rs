@@ -70,21 +70,95 @@ impl TileBins {
     }
 }
 
+/// A tile's contributions in walk order (splats front to back, each over its pixels), as
+/// parallel columns: 9 bytes each. The transmittance before each one is not kept: the
+/// backward recomputes it with the forward's own products, bit for bit.
+#[derive(Default)]
+pub(crate) struct Contributions {
+    /// Pixel in the tile (row-major, 16 x 16).
+    pub pixel: Vec<u8>,
+    /// Splat, as an index into the tile's list.
+    pub splat: Vec<u32>,
+    pub alpha: Vec<f32>,
+}
+
+impl Contributions {
+    fn push(&mut self, pixel: usize, splat: usize, alpha: f32) {
+        self.pixel.push(pixel as u8);
+        self.splat.push(splat as u32);
+        self.alpha.push(alpha);
+    }
+
+    pub fn len(&self) -> usize {
+        self.alpha.len()
+    }
+}
+
+/// One tile's forward walk as the backward needs it.
+pub(crate) struct TileWalk {
+    /// The tile's splats, front to back.
+    pub list: Vec<ProjectedSplat>,
+    pub contribs: Contributions,
+    /// Each pixel's transmittance after the last contribution.
+    pub t_final: Vec<f32>,
+}
+
+impl TileWalk {
+    /// Walks tile `t` of `bins` without compositing colour (the backward's own walk).
+    pub fn of(list: Vec<ProjectedSplat>, bins: &TileBins, t: usize, width: u32, height: u32) -> Self {
+        let (ox, oy) = bins.origin(t);
+        let mut contribs = Contributions::default();
+        let t_final = walk_tile(&list, ox, oy, width, height, |l, s, alpha, _| contribs.push(l, s, alpha));
+        Self { list, contribs, t_final }
+    }
+}
+
+/// A forward's compositing kept for its backward: the tile bins and every tile's walk.
+pub(crate) struct Composited {
+    pub bins: TileBins,
+    pub tiles: Vec<TileWalk>,
+}
+
+/// Contributions a kept compositing may hold (9 bytes each, so 576 MiB); past it the
+/// record is dropped and the backward walks the tiles again.
+const MAX_KEPT_CONTRIBUTIONS: usize = 1 << 26;
+
 /// Composites projected splats into an image of `width` x `height` over `background`.
 pub fn rasterize(splats: &[Option<ProjectedSplat>], width: u32, height: u32, background: [f32; 3]) -> Image {
+    composite(splats, width, height, background, false).0
+}
+
+/// `rasterize`, keeping the compositing for the backward (`None` past the size limit).
+pub(crate) fn rasterize_kept(
+    splats: &[Option<ProjectedSplat>],
+    width: u32,
+    height: u32,
+    background: [f32; 3],
+) -> (Image, Option<Composited>) {
+    composite(splats, width, height, background, true)
+}
+
+fn composite(
+    splats: &[Option<ProjectedSplat>],
+    width: u32,
+    height: u32,
+    background: [f32; 3],
+    keep: bool,
+) -> (Image, Option<Composited>) {
     let bins = TileBins::new(splats, width, height);
-    let tiles: Vec<TileOut> = (0..bins.n_tiles())
+    let tiles: Vec<(TileOut, TileWalk)> = (0..bins.n_tiles())
         .into_par_iter()
         .map(|t| {
             let list: Vec<ProjectedSplat> = bins.list(t).filter_map(|i| splats[i]).collect();
             let (ox, oy) = bins.origin(t);
-            composite_tile(&list, ox, oy, width, height)
+            let (out, contribs) = composite_tile(&list, ox, oy, width, height, keep);
+            (out, TileWalk { list: if keep { list } else { Vec::new() }, contribs, t_final: Vec::new() })
         })
         .collect();
 
     let n = (width * height) as usize;
     let mut img = Image { width, height, rgb: vec![[0.0; 3]; n], alpha: vec![0.0; n], depth: vec![0.0; n] };
-    for (t, tile) in tiles.iter().enumerate() {
+    for (t, (tile, _)) in tiles.iter().enumerate() {
         let (ox, oy) = bins.origin(t);
         for ly in 0..TILE {
             for lx in 0..TILE {
@@ -101,7 +175,12 @@ pub fn rasterize(splats: &[Option<ProjectedSplat>], width: u32, height: u32, bac
             }
         }
     }
-    img
+    let kept = tiles.iter().map(|(_, w)| w.contribs.len()).sum::<usize>();
+    let composited = (keep && kept <= MAX_KEPT_CONTRIBUTIONS).then(|| Composited {
+        bins,
+        tiles: tiles.into_iter().map(|(tile, walk)| TileWalk { t_final: tile.transmittance, ..walk }).collect(),
+    });
+    (img, composited)
 }
 
 struct TileOut {
@@ -110,19 +189,31 @@ struct TileOut {
     depth: Vec<f32>,
 }
 
-/// Front-to-back compositing of one tile's depth-sorted splats.
-fn composite_tile(list: &[ProjectedSplat], ox: u32, oy: u32, width: u32, height: u32) -> TileOut {
+/// Front-to-back compositing of one tile's depth-sorted splats (and, with `keep`, its
+/// contributions in walk order).
+fn composite_tile(
+    list: &[ProjectedSplat],
+    ox: u32,
+    oy: u32,
+    width: u32,
+    height: u32,
+    keep: bool,
+) -> (TileOut, Contributions) {
     let m = (TILE * TILE) as usize;
     let mut color = vec![[0.0f32; 3]; m];
     let mut depth = vec![0.0f32; m];
+    let mut contribs = Contributions::default();
     let transmittance = walk_tile(list, ox, oy, width, height, |l, s, alpha, tr| {
         let vis = alpha * tr;
         for ch in 0..3 {
             color[l][ch] += list[s].color[ch] * vis;
         }
         depth[l] += list[s].depth * vis;
+        if keep {
+            contribs.push(l, s, alpha);
+        }
     });
-    TileOut { color, transmittance, depth }
+    (TileOut { color, transmittance, depth }, contribs)
 }
 
 /// Walks one tile's depth-sorted splats front to back, calling
@@ -163,6 +254,10 @@ pub(crate) fn walk_tile(
         let hi = |c: f32, e: f32, o: f32, n: usize| (((c + e - 0.5 - o).ceil() + 1.0).max(0.0) as usize).min(n);
         let (x0, x1) = (lo(s.mean[0], s.extent[0], fx0), hi(s.mean[0], s.extent[0], fx0, w_in));
         let (y0, y1) = (lo(s.mean[1], s.extent[1], fy0), hi(s.mean[1], s.extent[1], fy0, h_in));
+        // alpha < 1/255 exactly where sigma > ln(255 opacity): past that level (with a margin
+        // far above float rounding) the pixel is skipped without its exponential; at or
+        // below it the exact test decides, so the image is unchanged.
+        let sigma_cut = (255.0 * s.opacity).ln() + 1e-4;
         for ly in y0..y1 {
             let py = fy0 + ly as f32 + 0.5;
             let dy = s.mean[1] - py;
@@ -179,6 +274,9 @@ pub(crate) fn walk_tile(
                     continue;
                 }
                 let sigma = 0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy) + s.conic[1] * dx * dy;
+                if sigma > sigma_cut {
+                    continue;
+                }
                 let alpha = ALPHA_MAX.min(s.opacity * (-sigma).exp());
                 if sigma < 0.0 || alpha < ALPHA_MIN {
                     continue;
