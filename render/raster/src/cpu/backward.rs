@@ -202,10 +202,12 @@ fn tile_backward(
         let gs = &mut g[si as usize];
         let suffix = &mut suffix[l];
         let mut d_alpha = 0.0;
+        // One division for the three channels' S_i / (1 - alpha).
+        let (vis_t, inv_rest) = (alpha * tr, 1.0 / (1.0 - alpha));
         for ch in 0..3 {
-            gs.color[ch] += alpha * tr * dpix[ch];
-            d_alpha += dpix[ch] * (s.color[ch] * tr - suffix[ch] / (1.0 - alpha));
-            suffix[ch] += s.color[ch] * alpha * tr;
+            gs.color[ch] += vis_t * dpix[ch];
+            d_alpha += dpix[ch] * (s.color[ch] * tr - suffix[ch] * inv_rest);
+            suffix[ch] += s.color[ch] * vis_t;
         }
         // alpha = min(0.999, opacity * vis): at the clamp no gradient flows through it,
         // below it vis is alpha / opacity (to a rounding), which saves the exp.

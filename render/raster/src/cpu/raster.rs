@@ -32,7 +32,7 @@ impl TileBins {
         let tiles_x = width.div_ceil(TILE);
         let tiles_y = height.div_ceil(TILE);
         let n_tiles = (tiles_x * tiles_y) as usize;
-        let mut isect: Vec<(u64, u32)> = splats
+        let isect: Vec<(u64, u32)> = splats
             .par_iter()
             .enumerate()
             .flat_map_iter(|(i, s)| {
@@ -44,7 +44,8 @@ impl TileBins {
                 })
             })
             .collect();
-        isect.par_sort_unstable();
+        // Sorted by tile with a counting pass, then each tile's run by depth on its own
+        // (small sorts in cache, in parallel): the order of one global sort by key.
         let mut starts = vec![0usize; n_tiles + 1];
         for &(key, _) in &isect {
             starts[(key >> 32) as usize + 1] += 1;
@@ -52,7 +53,22 @@ impl TileBins {
         for t in 0..n_tiles {
             starts[t + 1] += starts[t];
         }
-        Self { tiles_x, tiles_y, isect, starts }
+        let mut next = starts.clone();
+        let mut by_tile = vec![(0u64, 0u32); isect.len()];
+        for e in isect {
+            let slot = &mut next[(e.0 >> 32) as usize];
+            by_tile[*slot] = e;
+            *slot += 1;
+        }
+        let mut runs = Vec::with_capacity(n_tiles);
+        let mut rest = &mut by_tile[..];
+        for t in 0..n_tiles {
+            let (run, tail) = rest.split_at_mut(starts[t + 1] - starts[t]);
+            runs.push(run);
+            rest = tail;
+        }
+        runs.into_par_iter().for_each(|run| run.sort_unstable());
+        Self { tiles_x, tiles_y, isect: by_tile, starts }
     }
 
     pub fn n_tiles(&self) -> usize {

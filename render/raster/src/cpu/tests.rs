@@ -80,3 +80,67 @@ fn splats_reach_3_33_sigma_per_axis_as_in_gsplat_1_5_3() {
     assert!((s.mean[0] + 32.0).abs() < 1e-3 && s.radius == [34.0, 34.0], "{s:?}");
     assert!(render(&edge, &cam, &BG).alpha[128 * 256] > 0.005);
 }
+
+/// gsplat's classic per-pixel loop, written plainly: every pixel walks its tile's whole
+/// depth-sorted list with no box and no level cut.
+fn per_pixel_reference(splats: &[Option<ProjectedSplat>], width: u32, height: u32, bg: [f32; 3]) -> Vec<[f32; 3]> {
+    use crate::consts::{ALPHA_MAX, ALPHA_MIN, TILE, T_MIN};
+    let bins = raster::TileBins::new(splats, width, height);
+    let mut out = vec![[0.0f32; 3]; (width * height) as usize];
+    for y in 0..height {
+        for x in 0..width {
+            let t = ((y / TILE) * bins.tiles_x + x / TILE) as usize;
+            let (mut tr, mut c) = (1.0f32, [0.0f32; 3]);
+            for s in bins.list(t).filter_map(|i| splats[i]) {
+                let (dx, dy) = (s.mean[0] - (x as f32 + 0.5), s.mean[1] - (y as f32 + 0.5));
+                let sigma = 0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy) + s.conic[1] * dx * dy;
+                let alpha = ALPHA_MAX.min(s.opacity * (-sigma).exp());
+                if sigma < 0.0 || alpha < ALPHA_MIN {
+                    continue;
+                }
+                let next = tr * (1.0 - alpha);
+                if next <= T_MIN {
+                    break;
+                }
+                let vis = alpha * tr;
+                for ch in 0..3 {
+                    c[ch] += s.color[ch] * vis;
+                }
+                tr = next;
+            }
+            out[(y * width + x) as usize] = [0, 1, 2].map(|ch| c[ch] + tr * bg[ch]);
+        }
+    }
+    out
+}
+
+#[test]
+fn the_tile_walk_is_gsplats_per_pixel_loop_bit_for_bit() {
+    // Thin, fat, rotated, faint and opaque splats: every cut the walk makes (the alpha box,
+    // the level before the exponential) must skip only pixels the plain
+    // loop skips.
+    let mut r = ttt_scene::demo::SplitMix64::new(21);
+    let mut u = |lo: f32, hi: f32| lo + (hi - lo) * ((r.next_u64() >> 40) as f32 / (1u64 << 24) as f32);
+    let mut set = GaussianSet::empty(1);
+    for _ in 0..500 {
+        let mean = [u(-3.0, 3.0), u(-2.0, 2.0), u(-2.0, 2.0)];
+        let ls = [u(-4.5, -0.5), u(-4.5, -0.5), u(-4.5, -1.0)];
+        let q = [u(-1.0, 1.0), u(-1.0, 1.0), u(-1.0, 1.0), u(-1.0, 1.0)];
+        let sh: Vec<[f32; 3]> = (0..4).map(|_| [u(-0.8, 0.8), u(-0.8, 0.8), u(-0.8, 0.8)]).collect();
+        set.push(mean, ls, q, u(-5.0, 6.0), &sh);
+    }
+    let cam = camera();
+    let splats = project_gaussians(&set, &cam, 3);
+    let img = rasterize(&splats, cam.width, cam.height, BG.background);
+    assert!(img.alpha.iter().filter(|a| **a > 0.9).count() > 200, "the scene must cover pixels");
+    let want = per_pixel_reference(&splats, cam.width, cam.height, BG.background);
+    let differ: Vec<usize> = (0..want.len()).filter(|&p| img.rgb[p] != want[p]).collect();
+    assert!(
+        differ.is_empty(),
+        "{} pixels differ, first {:?}: {:?} vs {:?}",
+        differ.len(),
+        differ.first(),
+        differ.first().map(|&p| img.rgb[p]),
+        differ.first().map(|&p| want[p])
+    );
+}
