@@ -33,6 +33,13 @@ pub(crate) struct Textures {
     pub triplane_renders: Vec<egui::TextureHandle>,
 }
 
+impl Textures {
+    /// The opened set's thumbnails, before any render.
+    fn of(ctx: &egui::Context, scene: &StreamScene) -> Self {
+        Self { thumbs: thumbnails(ctx, scene), renders: Vec::new(), triplane_renders: Vec::new() }
+    }
+}
+
 /// What the app should do after a worker message.
 pub(crate) enum WorkbenchEvent {
     /// Opening progress of the image set: stage and fraction.
@@ -85,8 +92,6 @@ pub struct Workbench {
     pub refining: Option<(usize, usize)>,
     /// The novel-view decoder's requests and image.
     pub(crate) novel: NovelViewState,
-    /// Views pushed when the triplane field on hand was read (`None`: none read this run).
-    triplane_views: Option<usize>,
     /// A triplane readout is on its way.
     triplane_pending: bool,
     cancel: Arc<AtomicBool>,
@@ -134,7 +139,6 @@ impl Workbench {
             refine_start: RefineStart::Streamed,
             refining: None,
             novel: NovelViewState::default(),
-            triplane_views: None,
             triplane_pending: false,
             cancel: Arc::new(AtomicBool::new(false)),
             model: ModelChoice::Bundled,
@@ -174,7 +178,6 @@ impl Workbench {
         self.novel.clear();
         self.composites = None;
         self.geometry_textures = None;
-        self.triplane_views = None;
         self.triplane_pending = false;
     }
 
@@ -279,7 +282,6 @@ impl Workbench {
         self.busy = false;
         self.refining = None;
         self.novel.clear();
-        self.triplane_views = None;
         self.triplane_pending = false;
     }
 
@@ -299,7 +301,7 @@ impl Workbench {
 
     /// Views pushed when the triplane field on hand was read, if one was this run.
     pub fn triplane_views(&self) -> Option<usize> {
-        self.triplane_views
+        self.series.triplane.last().map(|p| p.views)
     }
 
     /// Asks the worker for the triplane field of the views streamed so far, unless the one on
@@ -307,7 +309,7 @@ impl Workbench {
     fn read_triplane(&mut self) {
         let has = self.scene.as_ref().is_some_and(|s| s.has_triplane);
         let views = self.status().views_done;
-        if !has || views == 0 || self.triplane_pending || self.triplane_views == Some(views) {
+        if !has || views == 0 || self.triplane_pending || self.triplane_views() == Some(views) {
             return;
         }
         self.triplane_pending = true;
@@ -409,11 +411,7 @@ impl Workbench {
                     self.settings.selective = Some(l);
                     self.send(StreamCommand::Apply(self.settings));
                 }
-                self.textures = Some(Textures {
-                    thumbs: thumbnails(ctx, &scene),
-                    renders: Vec::new(),
-                    triplane_renders: Vec::new(),
-                });
+                self.textures = Some(Textures::of(ctx, &scene));
                 self.geometry_textures = scene.geometry.as_ref().map(|g| {
                     let load = |kind: &str, imgs: &[image::Rgb32FImage]| -> Vec<egui::TextureHandle> {
                         imgs.iter()
@@ -475,7 +473,6 @@ impl Workbench {
                         self.series.triplane.push(point);
                     }
                 }
-                self.triplane_views = Some(o.views);
                 if let Some(t) = &mut self.textures {
                     t.triplane_renders = load_renders(ctx, "triplane-render", &o.renders);
                 }
@@ -489,11 +486,7 @@ impl Workbench {
             StreamMsg::InputsChanged { scene, composites, .. } => {
                 self.busy = false;
                 self.selected = None;
-                self.textures = Some(Textures {
-                    thumbs: thumbnails(ctx, &scene),
-                    renders: Vec::new(),
-                    triplane_renders: Vec::new(),
-                });
+                self.textures = Some(Textures::of(ctx, &scene));
                 self.scene = Some(scene);
                 self.composites = composites.map(|c| {
                     let textures = c
