@@ -32,7 +32,7 @@ impl TileBins {
         let tiles_x = width.div_ceil(TILE);
         let tiles_y = height.div_ceil(TILE);
         let n_tiles = (tiles_x * tiles_y) as usize;
-        let isect: Vec<(u64, u32)> = splats
+        let mut isect: Vec<(u64, u32)> = splats
             .par_iter()
             .enumerate()
             .flat_map_iter(|(i, s)| {
@@ -44,8 +44,7 @@ impl TileBins {
                 })
             })
             .collect();
-        // Sorted by tile with a counting pass, then each tile's run by depth on its own
-        // (small sorts in cache, in parallel): the order of one global sort by key.
+        isect.par_sort_unstable();
         let mut starts = vec![0usize; n_tiles + 1];
         for &(key, _) in &isect {
             starts[(key >> 32) as usize + 1] += 1;
@@ -53,22 +52,7 @@ impl TileBins {
         for t in 0..n_tiles {
             starts[t + 1] += starts[t];
         }
-        let mut next = starts.clone();
-        let mut by_tile = vec![(0u64, 0u32); isect.len()];
-        for e in isect {
-            let slot = &mut next[(e.0 >> 32) as usize];
-            by_tile[*slot] = e;
-            *slot += 1;
-        }
-        let mut runs = Vec::with_capacity(n_tiles);
-        let mut rest = &mut by_tile[..];
-        for t in 0..n_tiles {
-            let (run, tail) = rest.split_at_mut(starts[t + 1] - starts[t]);
-            runs.push(run);
-            rest = tail;
-        }
-        runs.into_par_iter().for_each(|run| run.sort_unstable());
-        Self { tiles_x, tiles_y, isect: by_tile, starts }
+        Self { tiles_x, tiles_y, isect, starts }
     }
 
     pub fn n_tiles(&self) -> usize {
@@ -167,7 +151,11 @@ fn composite(
         .map(|t| {
             let list: Vec<ProjectedSplat> = bins.list(t).filter_map(|i| splats[i]).collect();
             let (ox, oy) = bins.origin(t);
-            let (out, contribs) = composite_tile(&list, ox, oy, width, height, keep);
+            let (out, contribs) = if keep {
+                composite_tile::<true>(&list, ox, oy, width, height)
+            } else {
+                composite_tile::<false>(&list, ox, oy, width, height)
+            };
             (out, TileWalk { list: if keep { list } else { Vec::new() }, contribs, t_final: Vec::new() })
         })
         .collect();
@@ -205,15 +193,14 @@ struct TileOut {
     depth: Vec<f32>,
 }
 
-/// Front-to-back compositing of one tile's depth-sorted splats (and, with `keep`, its
-/// contributions in walk order).
-fn composite_tile(
+/// Front-to-back compositing of one tile's depth-sorted splats (and, with `KEEP`, its
+/// contributions in walk order; a constant, so the plain forward has no trace of it).
+fn composite_tile<const KEEP: bool>(
     list: &[ProjectedSplat],
     ox: u32,
     oy: u32,
     width: u32,
     height: u32,
-    keep: bool,
 ) -> (TileOut, Contributions) {
     let m = (TILE * TILE) as usize;
     let mut color = vec![[0.0f32; 3]; m];
@@ -225,7 +212,7 @@ fn composite_tile(
             color[l][ch] += list[s].color[ch] * vis;
         }
         depth[l] += list[s].depth * vis;
-        if keep {
+        if KEEP {
             contribs.push(l, s, alpha);
         }
     });
@@ -265,9 +252,11 @@ pub(crate) fn walk_tile(
         if remaining == 0 {
             break;
         }
-        // Local pixel range whose centres can lie inside the extent box.
-        let lo = |c: f32, e: f32, o: f32| ((c - e - 0.5 - o).floor().max(0.0) as usize).min(t);
-        let hi = |c: f32, e: f32, o: f32, n: usize| (((c + e - 0.5 - o).ceil() + 1.0).max(0.0) as usize).min(n);
+        // Local pixels whose centres lie within the extent box, widened by a hundredth of a
+        // pixel so rounding never drops one the per-pixel test below would keep.
+        const MARGIN: f32 = 0.01;
+        let lo = |c: f32, e: f32, o: f32| ((c - e - 0.5 - o - MARGIN).ceil().max(0.0) as usize).min(t);
+        let hi = |c: f32, e: f32, o: f32, n: usize| (((c + e - 0.5 - o + MARGIN).floor() + 1.0).max(0.0) as usize).min(n);
         let (x0, x1) = (lo(s.mean[0], s.extent[0], fx0), hi(s.mean[0], s.extent[0], fx0, w_in));
         let (y0, y1) = (lo(s.mean[1], s.extent[1], fy0), hi(s.mean[1], s.extent[1], fy0, h_in));
         // alpha < 1/255 exactly where sigma > ln(255 opacity): past that level (with a margin
