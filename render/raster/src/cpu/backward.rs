@@ -128,7 +128,7 @@ fn composite_backward(
     d_rgb: &[[f32; 3]],
 ) -> Vec<SplatGrad> {
     assert_eq!(d_rgb.len(), (width * height) as usize, "one gradient per pixel");
-    let per_tile: Vec<Vec<(usize, SplatGrad)>> = (0..bins.n_tiles())
+    let per_tile: Vec<Vec<SplatGrad>> = (0..bins.n_tiles())
         .into_par_iter()
         .map(|t| {
             let walked;
@@ -140,20 +140,29 @@ fn composite_backward(
                     &walked
                 }
             };
-            let g = tile_backward(walk, bins.origin(t), width, height, background, d_rgb);
-            // Binned splats are all projected ones (culled splats have no tiles), so the
-            // tile's list is its bin.
-            bins.list(t).zip(g).collect()
+            tile_backward(walk, bins.origin(t), width, height, background, d_rgb)
         })
         .collect();
+    // Each splat's tiles summed in tile order, a range of splats per task (every task reads
+    // all tiles' bins and keeps its own splats). Binned splats are all projected ones
+    // (culled splats have no tiles), so a tile's gradients are indexed like its bin.
     let mut out = vec![SplatGrad::default(); splats.len()];
-    for (i, g) in per_tile.into_iter().flatten() {
-        let o = &mut out[i];
-        o.mean = [o.mean[0] + g.mean[0], o.mean[1] + g.mean[1]];
-        o.conic = [0, 1, 2].map(|k| o.conic[k] + g.conic[k]);
-        o.opacity += g.opacity;
-        o.color = [0, 1, 2].map(|k| o.color[k] + g.color[k]);
-    }
+    let chunk = splats.len().div_ceil(rayon::current_num_threads()).max(1);
+    out.par_chunks_mut(chunk).enumerate().for_each(|(k, part)| {
+        let range = k * chunk..k * chunk + part.len();
+        for (t, grads) in per_tile.iter().enumerate() {
+            for (i, g) in bins.list(t).zip(grads) {
+                if !range.contains(&i) {
+                    continue;
+                }
+                let o = &mut part[i - range.start];
+                o.mean = [o.mean[0] + g.mean[0], o.mean[1] + g.mean[1]];
+                o.conic = [0, 1, 2].map(|k| o.conic[k] + g.conic[k]);
+                o.opacity += g.opacity;
+                o.color = [0, 1, 2].map(|k| o.color[k] + g.color[k]);
+            }
+        }
+    });
     out
 }
 

@@ -256,7 +256,8 @@ pub(crate) fn walk_tile(
         // pixel so rounding never drops one the per-pixel test below would keep.
         const MARGIN: f32 = 0.01;
         let lo = |c: f32, e: f32, o: f32| ((c - e - 0.5 - o - MARGIN).ceil().max(0.0) as usize).min(t);
-        let hi = |c: f32, e: f32, o: f32, n: usize| (((c + e - 0.5 - o + MARGIN).floor() + 1.0).max(0.0) as usize).min(n);
+        let hi =
+            |c: f32, e: f32, o: f32, n: usize| (((c + e - 0.5 - o + MARGIN).floor() + 1.0).max(0.0) as usize).min(n);
         let (x0, x1) = (lo(s.mean[0], s.extent[0], fx0), hi(s.mean[0], s.extent[0], fx0, w_in));
         let (y0, y1) = (lo(s.mean[1], s.extent[1], fy0), hi(s.mean[1], s.extent[1], fy0, h_in));
         // alpha < 1/255 exactly where sigma > ln(255 opacity): past that level (with a margin
