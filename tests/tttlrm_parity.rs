@@ -8,7 +8,7 @@ use std::path::Path;
 
 use candle_core::{Device, Tensor};
 use ttt_model::lact::{newton_schulz, newton_schulz_fused};
-use ttt_model::{ModelConfig, NsPrecision, SceneViews, StateDict, TttLrm};
+use ttt_model::{FastWeightPrecision, ModelConfig, NsPrecision, SceneViews, StateDict, TttLrm};
 use ttt_studio_tests::tttlrm_fixture::{dir as fixture, inputs, load, worst_ratio, Inputs};
 
 fn model(dir: &Path, weights: &str, precision: NsPrecision) -> TttLrm {
@@ -117,24 +117,37 @@ fn newton_schulz_matches_the_probe_in_both_precisions() {
 }
 
 #[test]
-fn bf16_mode_is_within_the_loose_bounds_of_the_official_outputs() {
+fn bf16_modes_are_within_the_loose_bounds_of_the_official_outputs() {
+    // Newton-Schulz in bf16 (the official code's own mode), and that with the fast-weight
+    // products in bf16 as well (ours).
     for name in ["full_sh0", "ar_sh0"] {
         let dir = fixture(name);
-        let m = model(&dir, "weights.safetensors", NsPrecision::Bf16);
-        let (_, outputs) = run(&m, &inputs(&dir));
         let official = load(&dir.join("outputs.safetensors"));
-        for (key, reference) in &official {
-            let ours = outputs[key].flatten_all().unwrap();
-            let r = reference.flatten_all().unwrap();
-            let stat = |t: &Tensor, max: bool| {
-                let a = t.abs().unwrap();
-                (if max { a.max(0) } else { a.mean(0) }).unwrap().to_scalar::<f32>().unwrap()
-            };
-            let diff = (&ours - &r).unwrap();
-            let (dmax, dmean, rmax, rmean) = (stat(&diff, true), stat(&diff, false), stat(&r, true), stat(&r, false));
-            println!("{name} bf16 {key}: max err {:.3} of max, mean err {:.3} of mean", dmax / rmax, dmean / rmean);
-            assert!(dmax <= 0.15 * rmax && dmean <= 0.1 * rmean, "{name}: bf16 {key} outside the loose bounds");
+        let mut xyz = Vec::new();
+        for products in [FastWeightPrecision::F32, FastWeightPrecision::Bf16] {
+            let mut m = model(&dir, "weights.safetensors", NsPrecision::Bf16);
+            m.config.fast_weight_precision = products;
+            let (_, outputs) = run(&m, &inputs(&dir));
+            for (key, reference) in &official {
+                let ours = outputs[key].flatten_all().unwrap();
+                let r = reference.flatten_all().unwrap();
+                let stat = |t: &Tensor, max: bool| {
+                    let a = t.abs().unwrap();
+                    (if max { a.max(0) } else { a.mean(0) }).unwrap().to_scalar::<f32>().unwrap()
+                };
+                let diff = (&ours - &r).unwrap();
+                let (dmax, dmean, rmax, rmean) =
+                    (stat(&diff, true), stat(&diff, false), stat(&r, true), stat(&r, false));
+                println!(
+                    "{name} bf16 ({products:?} products) {key}: max err {:.3} of max, mean err {:.3} of mean",
+                    dmax / rmax,
+                    dmean / rmean
+                );
+                assert!(dmax <= 0.15 * rmax && dmean <= 0.1 * rmean, "{name}: bf16 {key} outside the loose bounds");
+            }
+            xyz.push(outputs["xyz"].flatten_all().unwrap().to_vec1::<f32>().unwrap());
         }
+        assert_ne!(xyz[0], xyz[1], "{name}: the fast-weight precision changed nothing");
     }
 }
 

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::ValueEnum;
 use ttt_datasets::prepare::Normalization;
-use ttt_model::{MergePolicy, NsPrecision, Schedule};
+use ttt_model::{FastWeightPrecision, MergePolicy, NsPrecision, Schedule};
 use ttt_scene::Resolution;
 
 /// Which renderer draws.
@@ -46,6 +46,24 @@ impl From<NsPrecisionArg> for NsPrecision {
         match p {
             NsPrecisionArg::F32 => NsPrecision::F32,
             NsPrecisionArg::Bf16 => NsPrecision::Bf16,
+        }
+    }
+}
+
+/// Precision of the fast-weight products (the LaCT update's gradients and the apply).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum FastWeightPrecisionArg {
+    /// Float32, as the official code (bf16 or not) runs them.
+    F32,
+    /// bfloat16 inputs, float32 sums, on AMX tiles where the CPU has them (a speed mode).
+    Bf16,
+}
+
+impl From<FastWeightPrecisionArg> for FastWeightPrecision {
+    fn from(p: FastWeightPrecisionArg) -> Self {
+        match p {
+            FastWeightPrecisionArg::F32 => FastWeightPrecision::F32,
+            FastWeightPrecisionArg::Bf16 => FastWeightPrecision::Bf16,
         }
     }
 }

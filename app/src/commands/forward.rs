@@ -6,7 +6,7 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use ttt_model::{io, ModelConfig, SceneViews, Schedule, StateDict, TttLrm};
 
-use super::args::{NsPrecisionArg, ScheduleArg};
+use super::args::{FastWeightPrecisionArg, NsPrecisionArg, ScheduleArg};
 use super::ranks::{peak_rss_bytes, Ranks};
 
 /// Run tttLRM on tensors in the fixtures' input layout and write the five Gaussian tensors.
@@ -30,6 +30,9 @@ pub struct ForwardArgs {
     /// Newton-Schulz precision.
     #[arg(long, value_enum, default_value_t = NsPrecisionArg::F32)]
     pub ns_precision: NsPrecisionArg,
+    /// Precision of the fast-weight products (with `--ns-precision bf16`, the fastest mode).
+    #[arg(long, value_enum, default_value_t = FastWeightPrecisionArg::F32)]
+    pub fast_weight_precision: FastWeightPrecisionArg,
     #[command(flatten)]
     pub distributed: DistributedArgs,
 }
@@ -78,6 +81,7 @@ impl ForwardArgs {
         let device = candle_core::Device::Cpu;
         let mut config = ModelConfig::from_file(&self.config)?;
         config.ns_precision = self.ns_precision.into();
+        config.fast_weight_precision = self.fast_weight_precision.into();
         let schedule = self.schedule.map_or(config.schedule, Schedule::from);
         let weights = StateDict::load(&self.checkpoint, &device)?;
         let model = TttLrm::from_state_dict(config, &weights, &device)?;

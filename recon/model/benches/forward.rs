@@ -1,7 +1,7 @@
 //! tttLRM forward time, peak memory, tokens per second and share of the
 //! machine's measured f32 GEMM rate, with random weights (official init).
 //!
-//!     cargo bench -p ttt-model --bench forward -- [--runs N] [--out FILE] [--only small|official|official-bf16]
+//!     cargo bench -p ttt-model --bench forward -- [--runs N] [--out FILE] [--only small|official|official-bf16|official-bf16-fw]
 //!     cargo bench -p ttt-model --bench forward -- --write-small DIR   (files for a whole `ttt-studio forward`)
 //!
 //! Configurations (issue 3):
@@ -11,7 +11,9 @@
 //!   inter_multi 4 as in the release's configs/dl3dv.yaml, MLP x4), 4 + 4 views
 //!   at 64x112, full schedule;
 //! - official-bf16: the same with Newton-Schulz in bfloat16 (`--ns-precision bf16`), on
-//!   AMX tiles where the CPU has them.
+//!   AMX tiles where the CPU has them;
+//! - official-bf16-fw: that, and the fast-weight products in bfloat16 too
+//!   (`--fast-weight-precision bf16`).
 //!
 //! FLOPs count the matmuls only (Newton-Schulz as it runs, without the symmetric
 //! blocks the fused path skips), so GFLOP/s is comparable with the official code's.
@@ -96,10 +98,13 @@ fn main() {
     let mut rows = Vec::new();
     let mut official_bf16 = config(768, 24, 768, 4);
     official_bf16.ns_precision = ttt_model::NsPrecision::Bf16;
+    let official_bf16_fw =
+        ModelConfig { fast_weight_precision: ttt_model::FastWeightPrecision::Bf16, ..official_bf16.clone() };
     for (name, cfg, views, virt, h, w) in [
         ("small", config(256, 6, 256, 2), 8, 8, 128, 128),
         ("official", config(768, 24, 768, 4), 4, 4, 64, 112),
         ("official-bf16", official_bf16, 4, 4, 64, 112),
+        ("official-bf16-fw", official_bf16_fw, 4, 4, 64, 112),
     ] {
         if only.as_deref().is_some_and(|o| o != name) {
             continue;

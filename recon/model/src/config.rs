@@ -25,6 +25,18 @@ pub enum NsPrecision {
     Bf16,
 }
 
+/// Precision of the fast-weight products on the fused inference path: the update's
+/// gradient GEMMs and the apply's `silu(q w0) * (q w2)` and `h w1`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum FastWeightPrecision {
+    /// Float32 (as the official code runs them, bf16 or not).
+    #[default]
+    F32,
+    /// Inputs rounded to bfloat16, float32 accumulation, on AMX tiles where the CPU has them
+    /// (not in the official code: a speed mode, kept inside the same loose band).
+    Bf16,
+}
+
 /// The optional selective update (paper appendix): Fisher EMA and elastic anchor.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Elastic {
@@ -59,6 +71,8 @@ pub struct ModelConfig {
     /// Share of the rest drawn at random.
     pub prune_random: f32,
     pub ns_precision: NsPrecision,
+    /// The fast-weight products' precision (fused inference path only; training is float32).
+    pub fast_weight_precision: FastWeightPrecision,
     /// Training image size (height, width), if the config gives one.
     pub image_size: Option<(usize, usize)>,
 }
@@ -104,6 +118,7 @@ impl ModelConfig {
             prune_keep: 0.0,
             prune_random: 0.0,
             ns_precision: NsPrecision::F32,
+            fast_weight_precision: FastWeightPrecision::F32,
             image_size: None,
         }
     }
@@ -272,6 +287,7 @@ impl ModelConfig {
             prune_keep: num(g.get("prune_ratio"), "gaussians.prune_ratio")?.unwrap_or(0.0) as f32,
             prune_random: num(g.get("random_ratio"), "gaussians.random_ratio")?.unwrap_or(0.0) as f32,
             ns_precision: NsPrecision::F32,
+            fast_weight_precision: FastWeightPrecision::F32,
             image_size,
         };
         cfg.check()?;

@@ -20,7 +20,7 @@ pub mod triplane;
 pub mod tttlrm;
 pub mod weights;
 
-pub use config::{ModelConfig, NsPrecision, Schedule};
+pub use config::{FastWeightPrecision, ModelConfig, NsPrecision, Schedule};
 pub use gaussian_head::GaussianTensors;
 pub use rays::ViewCamera;
 pub use stream::{MergePolicy, StreamBudget, StreamSession};

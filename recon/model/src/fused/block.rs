@@ -99,7 +99,7 @@ pub(crate) fn forward(
     let mut pending: Option<(usize, usize)> = None;
     let mut flush = |pending: &mut Option<(usize, usize)>, state: &LactState, row: &mut usize| -> Result<()> {
         if let Some((start, end)) = pending.take() {
-            fused_lact::apply(&state.weights, &qkv, dims, start, end - start, &mut o, *row)?;
+            fused_lact::apply(&state.weights, &qkv, dims, start, end - start, &mut o, *row, cfg.fast_weight_precision)?;
             *row += end - start;
         }
         Ok(())
@@ -107,7 +107,8 @@ pub(crate) fn forward(
     for op in ops {
         if op.update {
             flush(&mut pending, state, &mut row)?;
-            fused_lact::update(state, &qkv, &lr, dims, op.start, op.end - op.start, cfg.muon_steps, cfg.ns_precision)?;
+            let (steps, ns, fw) = (cfg.muon_steps, cfg.ns_precision, cfg.fast_weight_precision);
+            fused_lact::update(state, &qkv, &lr, dims, op.start, op.end - op.start, steps, ns, fw)?;
         }
         if op.apply {
             pending = match pending {

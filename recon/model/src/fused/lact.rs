@@ -11,7 +11,7 @@ use ttt_kernels::amx::{gemm_bf16, gemm_bf16_xxt, round_bf16, round_bf16_slice};
 use ttt_kernels::{act, copy_to, gemm, rows, Mat, MatMut, Threads};
 
 use super::host;
-use crate::config::NsPrecision;
+use crate::config::{FastWeightPrecision, NsPrecision};
 use crate::lact::{FastWeights, LactState, NS_COEFFS};
 
 /// Shapes of one LaCT layer's fused inputs.
@@ -196,6 +196,7 @@ pub(crate) fn update(
     len: usize,
     steps: usize,
     precision: NsPrecision,
+    products: FastWeightPrecision,
 ) -> Result<()> {
     // The new weights, computed while the old ones are borrowed from their tensors.
     let [a0, a1, a2] = {
@@ -215,8 +216,8 @@ pub(crate) fn update(
                 let (k, v) = (dims.qkv(qkv, 1, h, start, len), dims.qkv(qkv, 2, h, start, len));
                 let w02 = side_by_side(&w0[h * m..(h + 1) * m], &w2[h * m..(h + 1) * m], hd, dh);
                 let w1h = Mat::new(&w1[h * m..(h + 1) * m], dh, hd);
-                gemm(MatMut::new(&mut ga, len, 2 * dh), k, Mat::new(&w02, hd, 2 * dh), None, 1.0, Threads::Auto);
-                gemm(MatMut::new(&mut e, len, dh), v, w1h.t(), None, 1.0, Threads::Auto);
+                product(MatMut::new(&mut ga, len, 2 * dh), k, Mat::new(&w02, hd, 2 * dh), products);
+                product(MatMut::new(&mut e, len, dh), v, w1h.t(), products);
                 let rates: Vec<[f32; 3]> = (start..start + len)
                     .map(|t| {
                         let r = &lr[t * 3 * nh + 3 * h..t * 3 * nh + 3 * h + 3];
@@ -226,8 +227,8 @@ pub(crate) fn update(
                 act::lact_gradient_chain(&mut ga, &mut e, &rates, dh);
                 // [G0 | G2] = k^T [lr0 e_g | lr2 e_a], G1 = (lr1 hidden)^T v.
                 let (g02, g1) = g.split_at_mut(2 * m);
-                gemm(MatMut::new(g02, hd, 2 * dh), k.t(), Mat::new(&ga, len, 2 * dh), None, 1.0, Threads::Auto);
-                gemm(MatMut::new(g1, dh, hd), Mat::new(&e, len, dh).t(), v, None, 1.0, Threads::Auto);
+                product(MatMut::new(g02, hd, 2 * dh), k.t(), Mat::new(&ga, len, 2 * dh), products);
+                product(MatMut::new(g1, dh, hd), Mat::new(&e, len, dh).t(), v, products);
             }
         }
         if let Some(c) = &state.collective {
@@ -266,6 +267,7 @@ pub(crate) fn apply(
     len: usize,
     out: &mut [f32],
     out_row: usize,
+    products: FastWeightPrecision,
 ) -> Result<()> {
     let LactDims { d, nh, hd, dh, .. } = dims;
     let (w0, w1, w2) = (host(&weights.w0)?, host(&weights.w1)?, host(&weights.w2)?);
@@ -276,11 +278,19 @@ pub(crate) fn apply(
         let q = dims.qkv(qkv, 0, h, start, len);
         let m = hd * dh;
         let w02 = side_by_side(&w0[h * m..(h + 1) * m], &w2[h * m..(h + 1) * m], hd, dh);
-        gemm(MatMut::new(&mut ga, len, 2 * dh), q, Mat::new(&w02, hd, 2 * dh), None, 1.0, Threads::Auto);
+        product(MatMut::new(&mut ga, len, 2 * dh), q, Mat::new(&w02, hd, 2 * dh), products);
         act::swiglu(&mut ga, dh);
         let hidden = Mat::new(&ga, len, 2 * dh).block(0, len, 0, dh);
         let dst = MatMut::new(out, out_rows, d).block(out_row, len, h * hd, hd);
-        gemm(dst, hidden, Mat::new(&w1[h * m..(h + 1) * m], dh, hd), None, 1.0, Threads::Auto);
+        product(dst, hidden, Mat::new(&w1[h * m..(h + 1) * m], dh, hd), products);
     }
     Ok(())
+}
+
+/// `dst = a @ b` in the fast-weight products' precision.
+fn product(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, precision: FastWeightPrecision) {
+    match precision {
+        FastWeightPrecision::F32 => gemm(dst, a, b, None, 1.0, Threads::Auto),
+        FastWeightPrecision::Bf16 => gemm_bf16(dst, a, b),
+    }
 }
