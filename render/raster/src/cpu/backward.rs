@@ -287,7 +287,6 @@ pub fn project_backward(
 
 /// One Gaussian's gradients (mean, log-scale, raw quaternion, opacity logit); its SH
 /// gradient goes to `d_sh`.
-#[allow(clippy::too_many_arguments)]
 fn gaussian_backward(
     set: &GaussianSet,
     i: usize,

@@ -82,6 +82,8 @@ pub(crate) struct Contributions {
     pub alpha: Vec<f32>,
 }
 
+const _: () = assert!(TILE * TILE <= 256, "a tile's pixel index must fit a u8");
+
 impl Contributions {
     fn push(&mut self, pixel: usize, splat: usize, alpha: f32) {
         self.pixel.push(pixel as u8);
