@@ -143,17 +143,8 @@ impl Block {
         for _ in ops.iter().filter(|op| op.update) {
             if fused {
                 let dims = crate::fused::lact::LactDims { t: 0, d, nh, hd, dh: self.lact.initial.w0.dim(2)? };
-                crate::fused::lact::update(
-                    state,
-                    &[],
-                    &[],
-                    dims,
-                    0,
-                    0,
-                    cfg.muon_steps,
-                    cfg.ns_precision,
-                    cfg.fast_weight_precision,
-                )?;
+                let (steps, ns, fw) = (cfg.muon_steps, cfg.ns_precision, cfg.fast_weight_precision);
+                crate::fused::lact::update(state, &[], &[], dims, 0, 0, steps, ns, fw)?;
             } else {
                 let empty = Tensor::zeros((nh, 0, hd), x.dtype(), x.device())?;
                 let lr = Tensor::zeros((nh, 0, 1), x.dtype(), x.device())?;
