@@ -80,9 +80,10 @@ fn gpu_handles_empty_scenes() {
 
 /// The triplane field on the GPU against the CPU volume renderer: the same samples and
 /// maths in float32; exp, log and the summation order differ (lavapipe's are not the CPU's),
-/// so the bound is 1e-5 mean and 1e-4 max over RGB (measured on lavapipe: 4e-7 and 2.4e-6).
+/// so the bound is 1e-5 mean and 1e-4 max over RGB (measured on lavapipe: at most 1.1e-6 and 3.6e-6).
 /// The field is 32 channels by 64 hidden units at 64 samples: past llvmpipe's limit of 65,535
-/// loop iterations for one pass, so this also checks the multi-pass split.
+/// loop iterations for one pass, so this also checks the multi-pass split; with and without
+/// a shell (its 32 samples beyond the box, contracted).
 #[test]
 fn gpu_field_renderer_matches_the_cpu_volume_renderer() {
     use ttt_scene::demo::SplitMix64;
@@ -91,17 +92,28 @@ fn gpu_field_renderer_matches_the_cpu_volume_renderer() {
     let (r, c, h) = (16, 32, 64);
     let mut rng = SplitMix64::new(11);
     let packed: Vec<f32> = (0..TriplaneField::packed_len(r, c, h)).map(|_| rng.range(-0.6, 0.6)).collect();
-    let mut field = TriplaneField::from_packed(&packed, r, c, h, 1.0);
-    field.mlp.b2[0] = 3.0; // dense enough that the field, not the background, fills the image
-    for (cam, what) in [
-        (Camera::look_at(48, 36, 0.9, Vec3::new(0.5, -0.4, -2.6), Vec3::ZERO, Vec3::NEG_Y), "outside the box"),
-        (Camera::look_at(40, 30, 1.2, Vec3::new(0.1, 0.2, -0.3), Vec3::new(0.0, 0.0, 1.0), Vec3::NEG_Y), "inside it"),
+    let mut plain = TriplaneField::from_packed(&packed, r, c, h, 1.0);
+    plain.mlp.b2[0] = 3.0; // dense enough that the field, not the background, fills the image
+                           // The shelled field thinner, so its shell samples show behind the box.
+    let mut shelled = plain.clone().with_shell(0.5);
+    shelled.mlp.b2[0] = -1.0;
+    for (field, cam, what) in [
+        (&plain, Camera::look_at(48, 36, 0.9, Vec3::new(0.5, -0.4, -2.6), Vec3::ZERO, Vec3::NEG_Y), "outside the box"),
+        (&plain, Camera::look_at(40, 30, 1.2, Vec3::new(0.1, 0.2, -0.3), Vec3::Z, Vec3::NEG_Y), "inside it"),
+        (&shelled, Camera::look_at(48, 36, 0.9, Vec3::new(0.5, -0.4, -2.6), Vec3::ZERO, Vec3::NEG_Y), "shell, outside"),
+        (&shelled, Camera::look_at(40, 30, 1.2, Vec3::new(0.1, 0.2, -0.3), Vec3::Z, Vec3::NEG_Y), "shell, inside"),
     ] {
         let settings = ttt_volume::VolumeSettings::WHITE;
-        let cpu_img = ttt_volume::render(&field, &cam, &settings);
-        let gpu_img =
-            ttt_render::render_field_offscreen(&ctx, &field, &cam, settings.samples as u32, settings.background)
-                .expect("GPU field render");
+        let cpu_img = ttt_volume::render(field, &cam, &settings);
+        let gpu_img = ttt_render::render_field_offscreen(
+            &ctx,
+            field,
+            &cam,
+            settings.samples as u32,
+            settings.shell_samples as u32,
+            settings.background,
+        )
+        .expect("GPU field render");
         let diffs: Vec<f32> =
             cpu_img.iter().zip(&gpu_img).flat_map(|(a, b)| (0..3).map(move |k| (a[k] - b[k]).abs())).collect();
         let mean = diffs.iter().sum::<f32>() / diffs.len() as f32;

@@ -218,7 +218,7 @@ fn the_triplane_objective_trains_the_backbone_and_the_triplane_decoder() {
     use ttt_model::triplane::{random_triplane, TriplaneShape};
     let config = tiny_config();
     let mut tensors = random_state_dict(&config, 1, &candle_core::Device::Cpu).unwrap().tensors().clone();
-    let shape = TriplaneShape { resolution: 16, patch: 4, channels: 8, hidden: 16, extent: 1.0 };
+    let shape = TriplaneShape { resolution: 16, patch: 4, channels: 8, hidden: 16, extent: 1.0, shell: 0.5 };
     tensors.extend(random_triplane(config.d, shape, 1, &candle_core::Device::Cpu).unwrap());
     let weights = ttt_model::StateDict::from_tensors("<test>".into(), tensors);
     let model = TrainableModel::from_state_dict(config.clone(), &weights).unwrap();
@@ -226,7 +226,7 @@ fn the_triplane_objective_trains_the_backbone_and_the_triplane_decoder() {
     let sample = data.sample(0, 4, 2, ttt_scene::Resolution::new(24, 16), 8).unwrap();
     for schedule in [Schedule::Full, Schedule::Ar] {
         let dead = dead_weights(&model, &sample, schedule, Objective::Triplane);
-        // (The box extent is frozen: a constant of the layout.)
+        // (The box extent and the shell are frozen: constants of the layout.)
         let expected = ["decoder.0.weight", "decoder.1.weight", "novel_view.0.weight", "novel_view.1.weight"];
         assert_eq!(dead, expected, "{schedule:?}");
     }

@@ -8,8 +8,8 @@
 //!   takes about 30-100 ms (a quarter of each side to start: about 30 ms for an
 //!   object at 1280x720 on two cores, see docs/benchmarks.md; a field that is
 //!   fog everywhere skips nothing and gets coarser previews);
-//! - once the camera has stopped: the viewport's full size, 64 samples, in
-//!   bands of rows, abandoned as soon as the camera moves again.
+//! - once the camera has stopped: the viewport's full size, 64 samples (and
+//!   32 in the shell of a field that has one), in bands of rows, abandoned as soon as the camera moves again.
 //!
 //! Both use the CPU renderer's viewport settings: empty space skipped by the
 //! field's occupancy and rays stopped below 1e-3 transmittance (within one
@@ -252,7 +252,11 @@ fn render_loop(rx: &Receiver<FieldRequest>, latest: &AtomicU64, tx: &Sender<Work
         let settings = if req.full {
             VolumeSettings::VIEWPORT
         } else {
-            VolumeSettings { samples: VolumeSettings::VIEWPORT.samples / 2, ..VolumeSettings::VIEWPORT }
+            VolumeSettings {
+                samples: VolumeSettings::VIEWPORT.samples / 2,
+                shell_samples: VolumeSettings::VIEWPORT.shell_samples / 2,
+                ..VolumeSettings::VIEWPORT
+            }
         };
         let Some(rgb) = render_bands(field, &camera, &settings, occ, || latest.load(Ordering::Relaxed) != req.id)
         else {

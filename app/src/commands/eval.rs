@@ -50,7 +50,9 @@ impl EvalArgs {
             let resolution = Resolution::new(first.width, first.height);
             let f = &field.field;
             let decoder = serde_json::json!({"triplane": {"resolution": f.resolution, "channels": f.channels,
-                "hidden": f.mlp.hidden, "extent": f.extent, "samples": ttt_volume::VolumeSettings::WHITE.samples}});
+                "hidden": f.mlp.hidden, "extent": f.extent, "shell": f.shell,
+                "samples": ttt_volume::VolumeSettings::WHITE.samples,
+                "shell_samples": if f.shell > 0.0 { ttt_volume::VolumeSettings::WHITE.shell_samples } else { 0 }}});
             return self.report(&dataset, &rec.prepared, &scores, rec.timings, resolution, decoder, total);
         }
         let (scene, prepared, timings, resolution) = match &self.scene {

@@ -56,21 +56,48 @@ pub(crate) fn recent_psnr(t: &Trainer, step: usize) -> f64 {
     recent.iter().map(|e| e.psnr as f64).sum::<f64>() / recent.len().max(1) as f64
 }
 
-/// The card's paragraph on the triplane decoder, for a model that has one.
+/// The card's paragraph on the triplane decoder, for a model that has one (its shape read
+/// from the weights).
 fn triplane_paragraph(t: &Trainer) -> String {
-    let has = t.model.vars.keys().chain(t.model.frozen.keys()).any(|k| k == ttt_model::triplane::TOKENS_KEY);
-    if !has {
-        return String::new();
-    }
-    "- Triplane decoder (`recon/model/src/triplane.rs`, ours; the release has none): 3 x 64 learnable plane tokens \
-     (XY, XZ, YZ; 64x64 cells in 8x8 patches over the box [-1, 1]^3 of the normalised frame), apply-only through the \
-     backbone, decoded into 32-channel planes; summed bilinear features through a 64-unit ReLU MLP to density and \
-     colour, volume-rendered on white (`render/volume`). Runs whose recipe starts with `triplane` train it and the \
-     backbone together: L2 on a random quarter of every target's pixels, 48 stratified samples a ray; the backbone \
-     starts from the bundled Gaussian model (`--init`), the virtual-view decoder is carried along untrained.\n\
-     - Continue training: `ttt-studio train --out assets/models/tttlrm-small-triplane --resume --decoder triplane \
-     --steps N` from the source tree.\n\n"
-        .into()
+    let get = |name: &str| {
+        t.model.vars.get(name).map(|v| v.as_tensor().clone()).or_else(|| t.model.frozen.get(name).cloned())
+    };
+    let Some(tokens) = get(ttt_model::triplane::TOKENS_KEY) else { return String::new() };
+    let per_plane = tokens.dims()[0] / 3;
+    let side = (per_plane as f64).sqrt().round() as usize;
+    let (channels, hidden) = get("triplane.mlp.0.weight").map_or((0, 0), |w| (w.dims()[1], w.dims()[0]));
+    let proj = get("triplane.decoder.1.weight").map_or(0, |w| w.dims()[0]);
+    let patch = ((proj / channels.max(1)) as f64).sqrt().round() as usize;
+    let r = side * patch;
+    let shell = get(ttt_model::triplane::SHELL_KEY).and_then(|t| t.to_vec1::<f32>().ok()).map_or(0.0, |v| v[0]);
+    let (samples, shell_samples) =
+        (ttt_train::lrm::TRIPLANE_TRAIN_SAMPLES, ttt_train::lrm::TRIPLANE_TRAIN_SHELL_SAMPLES);
+    let space = if shell > 0.0 {
+        let inner = (r as f32 / (1.0 + shell)).round();
+        format!(
+            "{r}x{r} cells in {patch}x{patch} patches: the box [-1, 1]^3 of the normalised frame on the middle \
+             {inner}x{inner}, and all space beyond it contracted into a shell of {shell} box half-sides around it, \
+             so a room's walls and a capture's background have cells too"
+        )
+    } else {
+        format!("{r}x{r} cells in {patch}x{patch} patches over the box [-1, 1]^3 of the normalised frame")
+    };
+    let sampling = if shell > 0.0 {
+        format!("{samples} stratified samples a ray in the box and {shell_samples} in the shell")
+    } else {
+        format!("{samples} stratified samples a ray")
+    };
+    format!(
+        "- Triplane decoder (`recon/model/src/triplane.rs`, ours; the release has none): 3 x {per_plane} learnable plane \
+         tokens (XY, XZ, YZ; {space}), apply-only through the backbone, decoded into {channels}-channel planes; summed \
+         bilinear features through a {hidden}-unit ReLU MLP to density and colour, volume-rendered on white \
+         (`render/volume`). Runs whose recipe starts with `triplane` train it and the backbone together: L2 on a \
+         random quarter of every target's pixels, {sampling}; the backbone starts from the bundled Gaussian model \
+         (`--init`; a model trained without the shell grows one with `--grow-shell`), the virtual-view decoder is \
+         carried along untrained.\n\
+         - Continue training: `ttt-studio train --out assets/models/tttlrm-small-triplane --resume --decoder triplane \
+         --steps N` from the source tree.\n\n"
+    )
 }
 
 /// Rewrites MODEL_CARD.md: the model's description and the runs table from

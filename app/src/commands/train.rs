@@ -109,10 +109,15 @@ pub struct TrainArgs {
     pub train_all: bool,
     /// Which decoder the steps train: `triplane` renders the triplane decoder's field at the
     /// targets (the decoder is added, randomly initialised, to --init weights that lack it;
-    /// shape R 64 in 8x8 patches, 32 channels, 64 hidden units, the unit box) and sets the
-    /// objective; `gaussian` (default) keeps --objective.
+    /// shape R 96 in 8x8 patches, 32 channels, 64 hidden units, the unit box with a shell of
+    /// 0.5 around it) and sets the objective; `gaussian` (default) keeps --objective.
     #[arg(long, value_enum, conflicts_with = "objective")]
     pub decoder: Option<DecoderArg>,
+    /// With --init weights whose triplane decoder has no shell: grow each plane by a ring of
+    /// this many tokens a side, which becomes the contracted shell beyond the box (2 gives
+    /// an 8x8-token model the default's 0.5).
+    #[arg(long, requires = "init")]
+    pub grow_shell: Option<usize>,
 }
 
 /// The decoder a run trains.
@@ -142,7 +147,12 @@ impl From<ObjectiveArg> for Objective {
 
 /// The weights of `dir` with any tensor of `config`'s random init that they lack (and a
 /// random triplane decoder when `triplane` and they have none).
-fn init_weights(dir: &std::path::Path, seed: u64, triplane: bool) -> Result<(ModelConfig, StateDict)> {
+fn init_weights(
+    dir: &std::path::Path,
+    seed: u64,
+    triplane: bool,
+    grow_shell: Option<usize>,
+) -> Result<(ModelConfig, StateDict)> {
     let config = ModelConfig::from_file(&dir.join("config.json"))
         .with_context(|| format!("{}: cannot read the config to start from", dir.display()))?;
     let loaded = StateDict::load(&dir.join("model.safetensors"), &candle_core::Device::Cpu)
@@ -153,6 +163,11 @@ fn init_weights(dir: &std::path::Path, seed: u64, triplane: bool) -> Result<(Mod
         random.extend(ttt_model::triplane::random_triplane(config.d, shape, seed, &candle_core::Device::Cpu)?);
     }
     let mut tensors = loaded.tensors().clone();
+    if let Some(ring) = grow_shell {
+        ttt_model::triplane::grow_shell(&mut tensors, ring).with_context(|| format!("{}", dir.display()))?;
+        // The grown tokens and the shell are this run's; the random ones would not fit.
+        random.retain(|name, _| !name.starts_with("triplane."));
+    }
     for (name, t) in &random {
         match tensors.get(name) {
             Some(have) if have.dims() != t.dims() => {
@@ -191,7 +206,7 @@ impl TrainArgs {
                 );
             }
             let (config, weights) = match (&c.init, &c.config) {
-                (Some(dir), _) => init_weights(dir, c.seed, c.decoder == Some(DecoderArg::Triplane))?,
+                (Some(dir), _) => init_weights(dir, c.seed, c.decoder == Some(DecoderArg::Triplane), c.grow_shell)?,
                 (None, Some(p)) => {
                     let config = ModelConfig::from_file(p)?;
                     let w = random_state_dict(&config, c.seed, &candle_core::Device::Cpu)?;

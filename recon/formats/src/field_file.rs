@@ -1,7 +1,8 @@
 //! A placed triplane field (`ttt_scene::triplane::PlacedField`) as a file:
 //! `.triplane`, safetensors inside (readable by any safetensors tool), with
 //! `planes` `[3, R, R, C]`, `mlp.w1` `[H, C]`, `mlp.b1` `[H]`, `mlp.w2`
-//! `[4, H]`, `mlp.b2` `[4]` (float32), `extent` `[1]`, and where the field sits
+//! `[4, H]`, `mlp.b2` `[4]` (float32), `extent` `[1]`, `shell` `[1]` (the
+//! contracted band beyond the box; absent in older files: none), and where the field sits
 //! in the dataset's world: `frame` `[4, 4]` (column-major, float64) and
 //! `scale` `[1]` (float64); metadata `format: ttt-studio triplane 1`.
 
@@ -35,6 +36,7 @@ pub fn encode_field(placed: &PlacedField) -> Result<Vec<u8>, String> {
         ("mlp.w2", Dtype::F32, vec![4, h], bytes_f32(&f.mlp.w2)),
         ("mlp.b2", Dtype::F32, vec![4], bytes_f32(&f.mlp.b2)),
         ("extent", Dtype::F32, vec![1], bytes_f32(&[f.extent])),
+        ("shell", Dtype::F32, vec![1], bytes_f32(&[f.shell])),
         ("frame", Dtype::F64, vec![4, 4], bytes_f64(&placed.frame.to_cols_array())),
         ("scale", Dtype::F64, vec![1], bytes_f64(&[placed.scale])),
     ];
@@ -90,14 +92,18 @@ pub fn parse_field(bytes: &[u8]) -> Result<PlacedField, String> {
         b2: f32s(&want("mlp.b2", &[4], Dtype::F32)?),
     };
     let extent = f32s(&want("extent", &[1], Dtype::F32)?)[0];
+    let shell = if st.names().contains(&"shell") { f32s(&want("shell", &[1], Dtype::F32)?)[0] } else { 0.0 };
     let frame = f64s(&want("frame", &[4, 4], Dtype::F64)?);
     let scale = f64s(&want("scale", &[1], Dtype::F64)?)[0];
     if !(extent > 0.0 && scale > 0.0) {
         return Err(format!("extent {extent} and scale {scale} must be positive"));
     }
+    if !(0.0..=16.0).contains(&shell) {
+        return Err(format!("shell {shell} is not in [0, 16]"));
+    }
     let frame_array: [f64; 16] = frame.try_into().map_err(|_| "frame is not 16 values".to_string())?;
     Ok(PlacedField {
-        field: TriplaneField { resolution: r, channels: c, extent, planes: f32s(&planes), mlp },
+        field: TriplaneField { resolution: r, channels: c, extent, shell, planes: f32s(&planes), mlp },
         frame: glam::DMat4::from_cols_array(&frame_array),
         scale,
     })
@@ -125,7 +131,7 @@ mod tests {
         let (r, c, h) = (4, 3, 5);
         let packed: Vec<f32> = (0..TriplaneField::packed_len(r, c, h)).map(|i| i as f32 * 0.01).collect();
         let placed = PlacedField {
-            field: TriplaneField::from_packed(&packed, r, c, h, 1.5),
+            field: TriplaneField::from_packed(&packed, r, c, h, 1.5).with_shell(0.5),
             frame: glam::DMat4::from_translation(glam::DVec3::new(1.0, 2.0, 3.0)),
             scale: 2.5,
         };

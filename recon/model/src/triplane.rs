@@ -11,8 +11,13 @@
 //! - The box: prepared scenes put the mean input camera at the origin and every
 //!   input camera within `[-1, 1]` per axis (`SceneTransform::fit`), so with
 //!   `extent` 1 an object seen from a ring of cameras sits inside the box.
-//!   Content past the box (a forward-facing capture's far background) is not
-//!   represented: rays leave the box onto the white background.
+//!   Content past the box (a room's walls, a forward-facing capture's
+//!   background) lives in the planes' outer band, the shell: space beyond the
+//!   box contracted into it (`ttt_scene::triplane`). The default shape, R 96
+//!   in 12 x 12 tokens with a shell of 0.5, gives the box the middle 64 x 64
+//!   cells (8 x 8 tokens) and the shell a ring two tokens wide. Fields
+//!   without a shell (older checkpoints, no `triplane.shell` key) end at the
+//!   box: their rays leave it onto the white background.
 //! - Apply-only: the tokens read each block's final fast weights and never
 //!   update them; in window attention each plane is one window; they pass the
 //!   MLPs like view tokens. Because nothing crosses windows but the fast
@@ -27,7 +32,8 @@
 //! `triplane.decoder.0.weight` `[d]`, `triplane.decoder.1.weight`
 //! `[pt pt C, d]`, `triplane.mlp.0.weight` `[H, C]`, `triplane.mlp.0.bias`
 //! `[H]`, `triplane.mlp.2.weight` `[4, H]`, `triplane.mlp.2.bias` `[4]`,
-//! `triplane.extent` `[1]`. The sizes are read from the shapes.
+//! `triplane.extent` `[1]`, `triplane.shell` `[1]` (optional: 0). The sizes
+//! are read from the shapes.
 
 use std::collections::HashMap;
 
@@ -44,6 +50,8 @@ use super::weights::{StateDict, WeightsError};
 const LN_EPS: f64 = 1e-5;
 /// Marks a model that has the triplane decoder.
 pub const TOKENS_KEY: &str = "triplane.tokens";
+/// The shell's width (absent: no shell).
+pub const SHELL_KEY: &str = "triplane.shell";
 
 /// The sizes of a triplane decoder.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -58,12 +66,15 @@ pub struct TriplaneShape {
     pub hidden: usize,
     /// Half the box side in the normalised frame.
     pub extent: f32,
+    /// The contracted band of the planes beyond the box, in units of `extent` (0: none).
+    pub shell: f32,
 }
 
 impl Default for TriplaneShape {
-    /// R 64 in 8 x 8 patches (3 x 64 tokens), 32 channels, 64 hidden units, the unit box.
+    /// R 96 in 8 x 8 patches (3 x 144 tokens), 32 channels, 64 hidden units, the unit box
+    /// and a shell of 0.5 (the box on the middle 64 x 64 cells).
     fn default() -> Self {
-        Self { resolution: 64, patch: 8, channels: 32, hidden: 64, extent: 1.0 }
+        Self { resolution: 96, patch: 8, channels: 32, hidden: 64, extent: 1.0, shell: 0.5 }
     }
 }
 
@@ -110,7 +121,14 @@ impl TriplaneHead {
         }
         let extent_t = sd.get("triplane.extent", &[1])?;
         let extent = extent_t.to_vec1::<f32>().map_err(|e| bad(e.to_string()))?[0];
-        let shape = TriplaneShape { resolution: side * patch, patch, channels, hidden, extent };
+        let shell = match sd.tensors().get(SHELL_KEY) {
+            Some(_) => sd.get(SHELL_KEY, &[1])?.to_vec1::<f32>().map_err(|e| bad(e.to_string()))?[0],
+            None => 0.0,
+        };
+        if !(0.0..=16.0).contains(&shell) {
+            return Err(bad(format!("{SHELL_KEY} is {shell}, expected 0 to 16")));
+        }
+        let shape = TriplaneShape { resolution: side * patch, patch, channels, hidden, extent, shell };
         Ok(Some(Self {
             tokens: sd.get(TOKENS_KEY, &[3 * per_plane, d])?,
             plane_embed: sd.get("triplane.plane_embed", &[3, d])?,
@@ -154,7 +172,8 @@ impl TriplaneHead {
     /// A packed vector (from [`TriplaneHead::decode`]) as a field.
     pub fn field(&self, packed: &Tensor) -> Result<TriplaneField> {
         let s = self.shape;
-        Ok(TriplaneField::from_packed(&packed.to_vec1::<f32>()?, s.resolution, s.channels, s.hidden, s.extent))
+        Ok(TriplaneField::from_packed(&packed.to_vec1::<f32>()?, s.resolution, s.channels, s.hidden, s.extent)
+            .with_shell(s.shell))
     }
 }
 
@@ -234,7 +253,42 @@ pub fn random_triplane(d: usize, shape: TriplaneShape, seed: u64, device: &Devic
     put("triplane.mlp.2.weight", normal(4 * h, 0.05), &[4, h])?;
     put("triplane.mlp.2.bias", vec![0.0; 4], &[4])?;
     put("triplane.extent", vec![shape.extent], &[1])?;
+    put(SHELL_KEY, vec![shape.shell], &[1])?;
     Ok(out)
+}
+
+/// A triplane decoder without a shell (`tensors` holds its weights) grown by a ring of `ring`
+/// tokens on every side of each plane, which become its shell (`2 ring / g` for a grid of `g`
+/// tokens a side): the old tokens keep their cells, now the box's (their outputs still move,
+/// as a plane's window attention now also sees the ring); each ring token starts as a copy of
+/// the nearest old edge token. The decoder and the MLP are kept. For fine-tuning an older
+/// model into one with a shell.
+pub fn grow_shell(tensors: &mut HashMap<String, Tensor>, ring: usize) -> Result<()> {
+    let bad = |why: String| candle_core::Error::Msg(format!("cannot grow the triplane's shell: {why}"));
+    if tensors.get(SHELL_KEY).map(|t| t.to_vec1::<f32>()).transpose()?.is_some_and(|v| v[0] > 0.0) {
+        return Err(bad("it already has one".into()));
+    }
+    let tokens = tensors.get(TOKENS_KEY).ok_or_else(|| bad(format!("no {TOKENS_KEY}")))?;
+    let (n, d) = tokens.dims2()?;
+    let g = ((n / 3) as f64).sqrt().round() as usize;
+    if 3 * g * g != n || g == 0 {
+        return Err(bad(format!("{n} tokens are not three square grids")));
+    }
+    let gn = g + 2 * ring;
+    let rows = tokens.to_vec2::<f32>()?;
+    let mut grown = Vec::with_capacity(3 * gn * gn);
+    for plane in 0..3 {
+        for y in 0..gn {
+            for x in 0..gn {
+                let (oy, ox) = (y.saturating_sub(ring).min(g - 1), x.saturating_sub(ring).min(g - 1));
+                grown.push(rows[(plane * g + oy) * g + ox].clone());
+            }
+        }
+    }
+    let device = tokens.device().clone();
+    tensors.insert(TOKENS_KEY.into(), Tensor::new(grown, &device)?.reshape((3 * gn * gn, d))?);
+    tensors.insert(SHELL_KEY.into(), Tensor::new(&[2.0 * ring as f32 / g as f32], &device)?);
+    Ok(())
 }
 
 #[cfg(test)]
@@ -256,7 +310,7 @@ mod tests {
     fn model() -> TttLrm {
         let cfg = ModelConfig { miniupdate_views: 1, ..ModelConfig::new(32, 2, 8, 16, 2) };
         let mut sd = random_state_dict(&cfg, 3, &Device::Cpu).unwrap().tensors().clone();
-        let shape = TriplaneShape { resolution: 16, patch: 4, channels: 4, hidden: 8, extent: 1.0 };
+        let shape = TriplaneShape { resolution: 16, patch: 4, channels: 4, hidden: 8, extent: 1.0, shell: 0.0 };
         sd.extend(random_triplane(32, shape, 3, &Device::Cpu).unwrap());
         let sd = StateDict::from_tensors("<test>".into(), sd);
         TttLrm::from_state_dict(cfg, &sd, &Device::Cpu).unwrap()
@@ -266,7 +320,10 @@ mod tests {
     fn the_layout_is_read_from_the_shapes_and_a_model_without_it_says_so() {
         let m = model();
         let head = m.triplane.as_ref().unwrap();
-        assert_eq!(head.shape, TriplaneShape { resolution: 16, patch: 4, channels: 4, hidden: 8, extent: 1.0 });
+        assert_eq!(
+            head.shape,
+            TriplaneShape { resolution: 16, patch: 4, channels: 4, hidden: 8, extent: 1.0, shell: 0.0 }
+        );
         assert_eq!(head.tokens.dims(), [3 * 16, 32]);
         let cfg = ModelConfig::new(32, 2, 8, 16, 2);
         let plain =
@@ -360,5 +417,36 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Growing the shell keeps each old token at its cells (now the box's), copies the edge
+    /// outward, records the shell, and the grown model loads with the shell it was given.
+    #[test]
+    fn a_grown_shell_keeps_the_old_tokens_in_the_box() {
+        let m = model();
+        let cfg = m.config.clone();
+        let mut sd = random_state_dict(&cfg, 3, &Device::Cpu).unwrap().tensors().clone();
+        let shape = TriplaneShape { resolution: 16, patch: 4, channels: 4, hidden: 8, extent: 1.0, shell: 0.0 };
+        sd.extend(random_triplane(32, shape, 3, &Device::Cpu).unwrap());
+        let old = sd[TOKENS_KEY].to_vec2::<f32>().unwrap();
+        grow_shell(&mut sd, 2).unwrap();
+        let grown = sd[TOKENS_KEY].to_vec2::<f32>().unwrap();
+        assert_eq!(grown.len(), 3 * 8 * 8);
+        for plane in 0..3 {
+            for y in 0..8usize {
+                for x in 0..8usize {
+                    let (oy, ox) = (y.saturating_sub(2).min(3), x.saturating_sub(2).min(3));
+                    assert_eq!(grown[(plane * 8 + y) * 8 + x], old[(plane * 4 + oy) * 4 + ox]);
+                }
+            }
+        }
+        let e = grow_shell(&mut sd, 1).unwrap_err().to_string();
+        assert!(e.contains("already has one"), "{e}");
+        let sd = StateDict::from_tensors("<test>".into(), sd);
+        let grown = TttLrm::from_state_dict(cfg, &sd, &Device::Cpu).unwrap();
+        let head = grown.triplane.as_ref().unwrap();
+        assert_eq!(head.shape, TriplaneShape { resolution: 32, shell: 1.0, ..shape });
+        let field = head.field(&grown.read_triplane(&grown.initial_states().unwrap()).unwrap()).unwrap();
+        assert_eq!((field.resolution, field.shell), (32, 1.0));
     }
 }

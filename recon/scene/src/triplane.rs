@@ -1,6 +1,7 @@
 //! A triplane radiance field: three axis-aligned feature planes over the box
-//! `[-extent, extent]^3` of the normalised scene frame and a small MLP from
-//! the combined feature to density and colour (tttLRM's second decoder).
+//! `[-extent, extent]^3` of the normalised scene frame (and, with a shell,
+//! over all space beyond it, contracted) and a small MLP from the combined
+//! feature to density and colour (tttLRM's second decoder).
 //!
 //! Layout and conventions (shared by the model's token decoder, the CPU and
 //! GPU renderers and the mesh extraction):
@@ -11,6 +12,15 @@
 //! - a point p maps to `s = (p / extent + 1) / 2` in [0, 1] and to cell
 //!   coordinates `s * R - 0.5` (cell centres at `(i + 0.5) / R`, as
 //!   `grid_sample(align_corners=False)`), bilinear, clamped at the border.
+//! - the shell (`shell > 0`): the planes span `[-(1 + shell), 1 + shell]` in
+//!   units of `extent`; with `q = p / extent` and `m = |q|_inf`, points of the
+//!   box (`m <= 1`) keep `q`, points beyond it are contracted to
+//!   `q / m (1 + shell (1 - 1 / m))` (mip-NeRF 360's contraction in the
+//!   max-norm, so the box stays a box and its cells stay square), which puts
+//!   everything out to infinity in the outer `shell` of the planes. Rooms and
+//!   forward-facing captures have walls and backgrounds past any box that
+//!   holds the cameras; without a shell their rays would leave onto white.
+//!   Then `s = (c / (1 + shell) + 1) / 2`; with `shell = 0` this is the line above.
 //! - the feature is the **sum** of the three lookups: a sum keeps a gradient
 //!   into every plane wherever the others are small (a product vanishes there,
 //!   which stalls training from the near-zero features a fresh decoder gives);
@@ -23,6 +33,10 @@ use glam::{DMat4, Vec3};
 
 use crate::camera::Camera;
 use crate::mesh::TriangleMesh;
+
+/// How far renderers sample the shell: to `u = SHELL_REACH` of `t = start + e u / (1 - u)`
+/// along a ray (`start` where it leaves the box, `e` the box half-side), 9 half-sides out.
+pub const SHELL_REACH: f32 = 0.9;
 
 /// Added to the density pre-activation: a fresh field starts nearly empty (softplus(-4) ~ 0.018).
 pub const DENSITY_SHIFT: f32 = -4.0;
@@ -46,8 +60,11 @@ pub struct TriplaneField {
     pub resolution: usize,
     /// Feature channels, C.
     pub channels: usize,
-    /// Half the side of the box the planes span (normalised frame).
+    /// Half the side of the box the planes span uncontracted (normalised frame).
     pub extent: f32,
+    /// The contracted outer band of the planes, in units of `extent` (0: no shell, the
+    /// planes end at the box).
+    pub shell: f32,
     /// `[3, R, R, C]`.
     pub planes: Vec<f32>,
     pub mlp: FieldMlp,
@@ -156,7 +173,24 @@ impl TriplaneField {
         };
         let planes = take(3 * channels * resolution * resolution);
         let mlp = FieldMlp { hidden, w1: take(hidden * channels), b1: take(hidden), w2: take(4 * hidden), b2: take(4) };
-        Self { resolution, channels, extent, planes, mlp }
+        Self { resolution, channels, extent, shell: 0.0, planes, mlp }
+    }
+
+    /// The same field with a contracted shell of `shell` (module note).
+    pub fn with_shell(mut self, shell: f32) -> Self {
+        self.shell = shell.max(0.0);
+        self
+    }
+
+    /// Where `p` lands on the planes, in units of their half side (`[-1, 1]` per axis).
+    pub fn plane_coordinates(&self, p: Vec3) -> Vec3 {
+        let q = p / self.extent;
+        if self.shell <= 0.0 {
+            return q;
+        }
+        let m = q.abs().max_element();
+        let c = if m > 1.0 { q * ((1.0 + self.shell * (1.0 - 1.0 / m)) / m) } else { q };
+        c / (1.0 + self.shell)
     }
 
     /// An opaque sphere of `radius` (under 0.7) at the centre of the unit box, colours from
@@ -200,8 +234,9 @@ impl TriplaneField {
     /// The bilinear taps of `p` on each plane (cell coordinates of the shared convention).
     pub fn taps(&self, p: Vec3) -> [Bilinear; 3] {
         let r = self.resolution;
-        let cell = |x: f32| (x / self.extent + 1.0) * 0.5 * r as f32 - 0.5;
-        let q = [cell(p.x), cell(p.y), cell(p.z)];
+        let cell = |x: f32| (x + 1.0) * 0.5 * r as f32 - 0.5;
+        let c = self.plane_coordinates(p);
+        let q = [cell(c.x), cell(c.y), cell(c.z)];
         PLANE_AXES.map(|(a, b)| bilinear(q[a], q[b], r))
     }
 
@@ -399,5 +434,33 @@ mod tests {
             checked += usize::from(grads[i] != 0.0);
         }
         assert!(checked > 20, "only {checked} non-zero gradients");
+    }
+
+    /// The contraction: the box is scaled into the planes' middle, continuous at its faces,
+    /// monotone outward, everything beyond ends inside the planes' edge; no shell is the
+    /// plain box mapping (the old taps, bit for bit).
+    #[test]
+    fn the_shell_contracts_space_beyond_the_box_into_the_planes_edge() {
+        let plain = field();
+        let f = field().with_shell(0.5);
+        let p = Vec3::new(0.3, -0.9, 0.5);
+        assert_eq!(plain.plane_coordinates(p), p);
+        assert!((f.plane_coordinates(p) - p / 1.5).abs().max_element() < 1e-7);
+        for dir in [Vec3::X, Vec3::new(0.3, -1.0, 0.2).normalize(), Vec3::new(1.0, 1.0, 1.0)] {
+            let at = |m: f32| f.plane_coordinates(dir / dir.abs().max_element() * m);
+            let (inside, outside) = (at(1.0 - 1e-5), at(1.0 + 1e-5));
+            assert!((inside - outside).abs().max_element() < 1e-4, "a jump at the face along {dir}");
+            let mut last = 0.0;
+            for m in [1.5f32, 3.0, 10.0, 1e3, 1e6] {
+                let n = at(m).abs().max_element();
+                assert!(n > last && n < 1.0, "|c|_inf {n} at {m} box half-sides along {dir}");
+                last = n;
+            }
+            assert!(last > 0.999);
+        }
+        let old = |x: f32| (x / plain.extent + 1.0) * 0.5 * plain.resolution as f32 - 0.5;
+        let q = Vec3::new(0.77, -0.31, 0.05);
+        let want = PLANE_AXES.map(|(a, b)| bilinear(old(q[a]), old(q[b]), plain.resolution));
+        assert_eq!(plain.taps(q), want);
     }
 }

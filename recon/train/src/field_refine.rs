@@ -73,6 +73,7 @@ pub fn refine_field(
         }
     }
     let (r, c, h, e) = (field.resolution, field.channels, field.mlp.hidden, field.extent);
+    let shell = field.shell;
     let device = Device::Cpu;
     let packed = Var::from_tensor(&Tensor::new(field.packed().as_slice(), &device)?)?;
     let mut adam = Adam::new(vec![(packed.clone(), opts.lr)])?;
@@ -100,6 +101,7 @@ pub fn refine_field(
             camera: target.camera,
             settings: ttt_volume::VolumeSettings {
                 samples: opts.samples,
+                shell_samples: opts.samples / 3,
                 stratified: Some(opts.seed.wrapping_add(step as u64)),
                 ..ttt_volume::VolumeSettings::WHITE
             },
@@ -107,6 +109,7 @@ pub fn refine_field(
             channels: c,
             hidden: h,
             extent: e,
+            shell,
             pixels: Some(std::sync::Arc::new(pixels)),
         };
         let img = ttt_volume::render_packed(packed.as_tensor(), op)?;
@@ -118,7 +121,7 @@ pub fn refine_field(
         adam.step_scaled(&grads, scale, 1.0)?;
         done = step;
         let snapshot = step % opts.snapshot_every.max(1) == 0 || step == opts.steps;
-        let field = if snapshot { Some(unpack(&packed, r, c, h, e)?) } else { None };
+        let field = if snapshot { Some(unpack(&packed, r, c, h, e)?.with_shell(shell)) } else { None };
         progress(FieldRefineProgress {
             step,
             total: opts.steps,
@@ -127,7 +130,7 @@ pub fn refine_field(
             field,
         });
     }
-    Ok((unpack(&packed, r, c, h, e)?, done))
+    Ok((unpack(&packed, r, c, h, e)?.with_shell(shell), done))
 }
 
 fn unpack(packed: &Var, r: usize, c: usize, h: usize, e: f32) -> Result<TriplaneField> {

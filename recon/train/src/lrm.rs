@@ -36,9 +36,12 @@ impl TrainableModel {
     ) -> Result<Self> {
         // Training runs in float32: the bf16 emulation rounds values, which has no gradient.
         config.ns_precision = NsPrecision::F32;
-        // The triplane's box is a constant of its layout, never a weight to learn.
-        let trains =
-            |k: &str| k != "triplane.extent" && trainable.is_none_or(|p| p.iter().any(|p| k.starts_with(p.as_str())));
+        // The triplane's box and shell are constants of its layout, never weights to learn.
+        let trains = |k: &str| {
+            k != "triplane.extent"
+                && k != ttt_model::triplane::SHELL_KEY
+                && trainable.is_none_or(|p| p.iter().any(|p| k.starts_with(p.as_str())))
+        };
         let mut vars = BTreeMap::new();
         let mut frozen = BTreeMap::new();
         for (k, t) in sd.tensors() {
@@ -247,6 +250,8 @@ pub fn sample_loss(
 
 /// Ray samples per target pixel when training the triplane (stratified; evaluation uses 64 fixed).
 pub const TRIPLANE_TRAIN_SAMPLES: usize = 48;
+/// Ray samples in the contracted shell beyond the box when training a field that has one.
+pub const TRIPLANE_TRAIN_SHELL_SAMPLES: usize = 16;
 /// Of every target's pixels, one in this many is rendered per step (a random subset, as
 /// NeRFs train on rays: the L2 loss over it is the image's in expectation).
 pub const TRIPLANE_RAY_FRACTION: usize = 4;
@@ -283,6 +288,7 @@ fn triplane_loss(
             camera: *cam,
             settings: ttt_volume::VolumeSettings {
                 samples: TRIPLANE_TRAIN_SAMPLES,
+                shell_samples: TRIPLANE_TRAIN_SHELL_SAMPLES,
                 stratified: Some(seed),
                 background: [1.0; 3],
                 stop_below: 0.0,
@@ -291,6 +297,7 @@ fn triplane_loss(
             channels: s.channels,
             hidden: s.hidden,
             extent: s.extent,
+            shell: s.shell,
         };
         let img = ttt_volume::render_packed(&packed, op)?;
         let l = ((&img - &target)?.sqr()?.mean_all()? * weights.l2 as f64)?;

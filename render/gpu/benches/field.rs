@@ -1,7 +1,8 @@
 //! Times the two triplane field renderers at 1280x720: the CPU volume renderer
 //! (ttt-volume, all cores) and the wgpu compute renderer (lavapipe where there
-//! is no GPU), 64 fixed samples per ray, the shipped decoder's shape (64^2
-//! cells, 32 channels, 64 hidden units), a camera looking into the box;
+//! is no GPU), 64 fixed samples per ray in the box and half as many in the
+//! shell, the shipped decoder's shape (96^2 cells with a shell of 0.5, 32
+//! channels, 64 hidden units), a camera looking into the box;
 //! prints and writes the medians as JSON. The cost does not depend on what the
 //! field holds (no early ray termination), so the field is random.
 //!
@@ -26,12 +27,13 @@ fn main() {
     let out = root.join(arg("--out").unwrap_or_else(|| "target/bench-field.json".into()));
     let runs: usize = arg("--runs").and_then(|s| s.parse().ok()).unwrap_or(5);
     let samples: usize = arg("--samples").and_then(|s| s.parse().ok()).unwrap_or(64);
-    let (r, c, h) = (64, 32, 64);
+    let (r, c, h) = (96, 32, 64);
     let mut rng = SplitMix64::new(3);
     let packed: Vec<f32> = (0..TriplaneField::packed_len(r, c, h)).map(|_| rng.range(-0.5, 0.5)).collect();
-    let field = TriplaneField::from_packed(&packed, r, c, h, 1.0);
+    let field = TriplaneField::from_packed(&packed, r, c, h, 1.0).with_shell(0.5);
     let camera = Camera::look_at(1280, 720, 50f32.to_radians(), Vec3::new(0.4, -0.6, -2.8), Vec3::ZERO, Vec3::NEG_Y);
-    let settings = ttt_volume::VolumeSettings { samples, ..ttt_volume::VolumeSettings::WHITE };
+    let settings =
+        ttt_volume::VolumeSettings { samples, shell_samples: samples / 2, ..ttt_volume::VolumeSettings::WHITE };
     let cpu: Vec<f64> = (0..runs.min(3))
         .map(|_| {
             let t = Instant::now();
@@ -40,7 +42,7 @@ fn main() {
         })
         .collect();
     let cpu_ms = median(cpu) * 1e3;
-    println!("CPU volume renderer: {cpu_ms:.0} ms at 1280x720, {samples} samples");
+    println!("CPU volume renderer: {cpu_ms:.0} ms at 1280x720, {samples} + {} samples", samples / 2);
     let sphere = TriplaneField::sphere(r, c, h, 0.5, 5);
     let occupancy_time = Instant::now();
     let occupancy = ttt_volume::Occupancy::of(&sphere, ttt_volume::Occupancy::VIEWPORT_SIGMA);
@@ -77,7 +79,7 @@ fn main() {
             let frame = |renderer: &mut FieldRenderer| {
                 let t = Instant::now();
                 let mut encoder = ctx.device.create_command_encoder(&Default::default());
-                renderer.prepare(&ctx.device, &mut encoder, &camera, samples as u32, [1.0; 3]);
+                renderer.prepare(&ctx.device, &mut encoder, &camera, samples as u32, samples as u32 / 2, [1.0; 3]);
                 ctx.queue.submit([encoder.finish()]);
                 let _ = ctx.device.poll(wgpu::PollType::wait_indefinitely());
                 t.elapsed().as_secs_f64()

@@ -25,6 +25,9 @@ struct FieldUniform {
     samples: u32,
     sample_begin: u32,
     sample_end: u32,
+    shell: [f32; 4],
+    shell_samples: u32,
+    pad: [u32; 3],
 }
 
 /// Inner-loop iterations one pass may spend per pixel (llvmpipe ends a loop after 65,535).
@@ -48,6 +51,7 @@ struct TriplaneShapeGpu {
     channels: u32,
     hidden: u32,
     extent: f32,
+    shell: f32,
 }
 
 fn storage(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
@@ -119,19 +123,22 @@ impl FieldRenderer {
             channels: field.channels as u32,
             hidden: m.hidden as u32,
             extent: field.extent,
+            shell: field.shell,
         };
         self.field = Some((buffer("field planes", &field.planes), buffer("field mlp", &mlp), shape));
         Ok(())
     }
 
-    /// Records the render of the field from `camera` with `samples` per ray; the result
-    /// (premultiplied RGB, alpha) is [`FieldRenderer::output`]. Nothing without a field.
+    /// Records the render of the field from `camera` with `samples` per ray in the box and
+    /// `shell_samples` beyond it (a field with a shell); the result (premultiplied RGB,
+    /// alpha) is [`FieldRenderer::output`]. Nothing without a field.
     pub fn prepare(
         &mut self,
         device: &wgpu::Device,
         encoder: &mut wgpu::CommandEncoder,
         camera: &Camera,
         samples: u32,
+        shell_samples: u32,
         background: [f32; 3],
     ) {
         let Some((planes, mlp, shape)) = &self.field else { return };
@@ -148,10 +155,12 @@ impl FieldRenderer {
         let Some((output, _)) = &self.output else { return };
         let k = camera.intrinsics;
         let samples = samples.max(1);
+        let shell_samples = if shape.shell > 0.0 { shell_samples } else { 0 };
+        let total = samples + shell_samples;
         let per_pass = (ITERATIONS_PER_PASS / (shape.channels * shape.hidden).max(1) as usize).max(1) as u32;
         let mut begin = 0;
-        while begin < samples {
-            let end = (begin + per_pass).min(samples);
+        while begin < total {
+            let end = (begin + per_pass).min(total);
             let uniform = FieldUniform {
                 c2w: camera.c2w().to_cols_array(),
                 intrinsics: [k.fx, k.fy, k.cx, k.cy],
@@ -164,6 +173,9 @@ impl FieldRenderer {
                 samples,
                 sample_begin: begin,
                 sample_end: end,
+                shell: [shape.shell, ttt_scene::triplane::SHELL_REACH, 0.0, 0.0],
+                shell_samples,
+                pad: [0; 3],
             };
             let uniform = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some("field frame"),
@@ -203,13 +215,14 @@ pub fn render_field_offscreen(
     field: &TriplaneField,
     camera: &Camera,
     samples: u32,
+    shell_samples: u32,
     background: [f32; 3],
 ) -> Result<Vec<[f32; 3]>, GpuError> {
     let mut renderer = FieldRenderer::new(&ctx.device);
     renderer.set_field(&ctx.device, field)?;
     let mut encoder =
         ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("field offscreen") });
-    renderer.prepare(&ctx.device, &mut encoder, camera, samples, background);
+    renderer.prepare(&ctx.device, &mut encoder, camera, samples, shell_samples, background);
     let output = renderer.output().expect("prepare creates the output");
     let size = output.size();
     let readback = ctx.device.create_buffer(&wgpu::BufferDescriptor {

@@ -1,11 +1,12 @@
 //! Volume rendering of a [`TriplaneField`] on the CPU: for each pixel's ray,
 //! the segment inside the field's box, `samples` points along it (the
 //! midpoints of equal steps when evaluating, one uniform point in each step
-//! when training with a seed), density and colour from the field, and
-//! front-to-back alpha compositing over the background:
+//! when training with a seed), then, for a field with a shell, `shell_samples`
+//! more beyond the box (see [`shell_ts`]), density and colour from the field,
+//! and front-to-back alpha compositing over the background:
 //!
 //! ```text
-//! alpha_i = 1 - exp(-sigma_i delta),  T_i = prod_{j<i} (1 - alpha_j),
+//! alpha_i = 1 - exp(-sigma_i delta_i),  T_i = prod_{j<i} (1 - alpha_j),
 //! C = sum_i T_i alpha_i c_i + T_N background
 //! ```
 //!
@@ -32,6 +33,8 @@ pub use op::{render_packed, RenderFieldOp};
 pub struct VolumeSettings {
     /// Points per ray inside the box.
     pub samples: usize,
+    /// Points per ray in the contracted shell beyond the box (fields with a shell only).
+    pub shell_samples: usize,
     /// Stratified sampling with this seed (training); `None`: fixed midpoints (evaluation).
     pub stratified: Option<u64>,
     pub background: [f32; 3],
@@ -42,9 +45,9 @@ pub struct VolumeSettings {
 }
 
 impl VolumeSettings {
-    /// 64 fixed samples on white (the Gaussian path's background).
+    /// 64 fixed samples in the box and 32 in the shell, on white (the Gaussian path's background).
     pub const WHITE: VolumeSettings =
-        VolumeSettings { samples: 64, stratified: None, background: [1.0; 3], stop_below: 0.0 };
+        VolumeSettings { samples: 64, shell_samples: 32, stratified: None, background: [1.0; 3], stop_below: 0.0 };
     /// What the viewport draws: [`VolumeSettings::WHITE`] with rays stopped below 1e-3 transmittance.
     pub const VIEWPORT: VolumeSettings = VolumeSettings { stop_below: 1e-3, ..VolumeSettings::WHITE };
 }
@@ -58,30 +61,83 @@ pub fn box_span(o: Vec3, d: Vec3, e: f32) -> Option<(f32, f32)> {
     (far > near).then_some((near, far))
 }
 
-/// The sample distances along one ray and the step length.
-fn sample_ts(span: (f32, f32), settings: &VolumeSettings, pixel: usize, out: &mut Vec<f32>) -> f32 {
-    let n = settings.samples.max(1);
-    let step = (span.1 - span.0) / n as f32;
-    out.clear();
-    let mut rng = settings.stratified.map(|seed| SplitMix64::new(seed ^ (pixel as u64).wrapping_mul(0x9E37_79B9)));
+pub use ttt_scene::triplane::SHELL_REACH;
+
+/// Distance along a ray at shell parameter `u` (module note of [`shell_ts`]).
+#[inline]
+pub fn shell_t(start: f32, extent: f32, u: f32) -> f32 {
+    start + extent * u / (1.0 - u)
+}
+
+/// The shell's bins along one ray: `n` equal steps of `u` in `[0, SHELL_REACH]` mapped by
+/// `t = start + e u / (1 - u)` (`e` the box half-side), so samples thin out with distance
+/// as the contraction does (about uniform in disparity far away). The shell starts where
+/// the ray leaves the box, or at the camera when the ray misses it; a camera outside the box
+/// skips the shell in front of the box (approximate: the viewport only, the data's cameras
+/// sit in the box). Each bin's sample is its midpoint, or uniform in `u` within it with `rng`.
+pub fn shell_ts(
+    start: f32,
+    extent: f32,
+    n: usize,
+    mut rng: Option<&mut SplitMix64>,
+    ts: &mut Vec<f32>,
+    deltas: &mut Vec<f32>,
+) {
+    let du = SHELL_REACH / n.max(1) as f32;
     for i in 0..n {
         let jitter = rng.as_mut().map_or(0.5, |r| r.uniform());
-        out.push(span.0 + (i as f32 + jitter) * step);
+        let (u0, u1) = (i as f32 * du, (i + 1) as f32 * du);
+        ts.push(shell_t(start, extent, u0 + jitter * du));
+        deltas.push(shell_t(start, extent, u1) - shell_t(start, extent, u0));
     }
-    step
+}
+
+/// The sample distances along one ray and their step lengths: the box's then the shell's;
+/// returns how many lie in the box.
+fn sample_ts(
+    field: &TriplaneField,
+    o: Vec3,
+    d: Vec3,
+    settings: &VolumeSettings,
+    pixel: usize,
+    ts: &mut Vec<f32>,
+    deltas: &mut Vec<f32>,
+) -> usize {
+    ts.clear();
+    deltas.clear();
+    let mut rng = settings.stratified.map(|seed| SplitMix64::new(seed ^ (pixel as u64).wrapping_mul(0x9E37_79B9)));
+    let span = box_span(o, d, field.extent);
+    if let Some(span) = span {
+        let n = settings.samples.max(1);
+        let step = (span.1 - span.0) / n as f32;
+        for i in 0..n {
+            let jitter = rng.as_mut().map_or(0.5, |r| r.uniform());
+            ts.push(span.0 + (i as f32 + jitter) * step);
+            deltas.push(step);
+        }
+    }
+    let inner = ts.len();
+    if field.shell > 0.0 && settings.shell_samples > 0 {
+        let start = span.map_or(0.0, |s| s.1);
+        shell_ts(start, field.extent, settings.shell_samples, rng.as_mut(), ts, deltas);
+    }
+    inner
 }
 
 /// What one thread reuses from ray to ray.
 #[derive(Default)]
 struct RayScratch {
     ts: Vec<f32>,
+    deltas: Vec<f32>,
+    /// Transmittance before each sample (the backward's).
+    trans: Vec<f32>,
     point: PointCache,
     /// Per sample: its cache, density and colour (the backward's).
     samples: Vec<(PointCache, f32, [f32; 3])>,
     grad: Vec<f32>,
 }
 
-/// One ray's colour and step; with `keep`, every sample's values stay in `scratch.samples`.
+/// One ray's colour and sample count; with `keep`, every sample's values stay in `scratch.samples`.
 fn march(
     field: &TriplaneField,
     w1t: &[f32],
@@ -92,14 +148,14 @@ fn march(
     scratch: &mut RayScratch,
     keep: bool,
     occupancy: Option<&Occupancy>,
-) -> ([f32; 3], f32, usize) {
+) -> ([f32; 3], usize) {
     let bg = settings.background;
-    let Some(span) = box_span(o, d, field.extent) else { return (bg, 0.0, 0) };
-    let delta = sample_ts(span, settings, pixel, &mut scratch.ts);
+    let inner = sample_ts(field, o, d, settings, pixel, &mut scratch.ts, &mut scratch.deltas);
     let (mut rgb, mut t) = ([0f32; 3], 1f32);
     for i in 0..scratch.ts.len() {
         let p = o + d * scratch.ts[i];
-        if occupancy.is_some_and(|occ| !occ.occupied(p)) {
+        // The grid covers the box; the shell is never skipped.
+        if i < inner && occupancy.is_some_and(|occ| !occ.occupied(p)) {
             continue;
         }
         let sample = if keep {
@@ -112,7 +168,7 @@ fn march(
         } else {
             field.query_with(w1t, p, &mut scratch.point)
         };
-        let alpha = 1.0 - (-sample.sigma * delta).exp();
+        let alpha = 1.0 - (-sample.sigma * scratch.deltas[i]).exp();
         for k in 0..3 {
             rgb[k] += t * alpha * sample.rgb[k];
         }
@@ -125,7 +181,7 @@ fn march(
     for k in 0..3 {
         rgb[k] += t * bg[k];
     }
-    (rgb, delta, scratch.ts.len())
+    (rgb, scratch.ts.len())
 }
 
 /// Renders `field` from `camera`: row-major RGB, one value per pixel.
@@ -209,8 +265,8 @@ pub fn backward_pixels(
                     }
                     let p = p as usize;
                     let (o, d) = camera.ray((p / w) as f32, (p % w) as f32);
-                    let (_, delta, n) = march(field, &w1t, o, d, p, settings, &mut scratch, true, None);
-                    ray_backward(field, &mut scratch, n, delta, g, settings.background, &mut grads);
+                    let (_, n) = march(field, &w1t, o, d, p, settings, &mut scratch, true, None);
+                    ray_backward(field, &mut scratch, n, g, settings.background, &mut grads);
                 }
                 (grads, scratch)
             },
@@ -227,22 +283,21 @@ pub fn backward_pixels(
 
 /// One ray's backward over its first `n` kept samples: with `S_i = sum_{j>i} T_j alpha_j c_j
 /// + T_N bg` (what lies behind sample i), `dC/dc_i = T_i alpha_i` and
-/// `dC/dsigma_i = delta (T_{i+1} c_i - S_i)`.
+/// `dC/dsigma_i = delta_i (T_{i+1} c_i - S_i)`.
 fn ray_backward(
     field: &TriplaneField,
     scratch: &mut RayScratch,
     n: usize,
-    delta: f32,
     g: [f32; 3],
     bg: [f32; 3],
     grads: &mut [f32],
 ) {
     let samples = &scratch.samples[..n];
-    // Transmittance before each sample (reusing the ts buffer).
-    let trans = &mut scratch.ts;
+    let deltas = &scratch.deltas[..n];
+    let trans = &mut scratch.trans;
     trans.clear();
     let mut t = 1f32;
-    for (_, sigma, _) in samples {
+    for ((_, sigma, _), delta) in samples.iter().zip(deltas) {
         trans.push(t);
         t *= (-sigma * delta).exp();
     }
@@ -251,6 +306,7 @@ fn ray_backward(
     let mut behind = dot(g, bg) * trans[n];
     for i in (0..n).rev() {
         let (cache, sigma, rgb) = &samples[i];
+        let delta = deltas[i];
         let alpha = 1.0 - (-sigma * delta).exp();
         let w = trans[i] * alpha;
         let gc = dot(g, *rgb);

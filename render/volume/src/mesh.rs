@@ -1,7 +1,9 @@
 //! A triplane field's surface: its density sampled on a grid over the box,
 //! marching cubes at a density threshold (`ttt_scene::mesh`), and each
 //! vertex coloured by the field's colour MLP there (the colour is not
-//! view-dependent, so one colour per vertex is the field's own).
+//! view-dependent, so one colour per vertex is the field's own). Only the box
+//! is meshed: a field's shell (space beyond the box, contracted) holds a
+//! room's far walls or a capture's background, not the object.
 
 use glam::Vec3;
 use rayon::prelude::*;

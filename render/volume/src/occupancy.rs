@@ -1,5 +1,7 @@
 //! Empty-space skipping for the viewport: the field's density on the grid of
-//! its own cell corners (R + 1 points a side), a cell marked occupied when the
+//! its own cell corners (R + 1 points a side over the box; with a shell the
+//! box holds fewer than R cells, so the grid is finer than they are), a cell
+//! of that grid marked occupied when the
 //! largest density at its corners reaches `sigma_min`, then grown by one cell
 //! each way. A ray's samples in unmarked cells are skipped (no MLP).
 //!

@@ -15,6 +15,8 @@ pub struct RenderFieldOp {
     pub channels: usize,
     pub hidden: usize,
     pub extent: f32,
+    /// The field's contracted shell (`TriplaneField::shell`; 0: none).
+    pub shell: f32,
     /// Render only these pixels (row-major indices; output `[n, 3]`); the whole image when `None`.
     pub pixels: Option<std::sync::Arc<Vec<u32>>>,
 }
@@ -31,7 +33,8 @@ impl RenderFieldOp {
                 packed.len()
             );
         }
-        Ok(TriplaneField::from_packed(packed, self.resolution, self.channels, self.hidden, self.extent))
+        Ok(TriplaneField::from_packed(packed, self.resolution, self.channels, self.hidden, self.extent)
+            .with_shell(self.shell))
     }
 }
 

@@ -46,14 +46,23 @@ fn an_opaque_field_shows_its_colour() {
 }
 
 /// The backward against central differences of the rendered loss, for every parameter
-/// group (planes, both layers), fixed and stratified sampling.
+/// group (planes, both layers), fixed and stratified sampling, without and with a shell
+/// (its steps of unequal length; a camera inside the box, as the data's are, so the shell
+/// shows through the box's thinner fog).
 #[test]
 fn the_render_backward_matches_finite_differences() {
-    let f = field(3);
-    let cam = camera(6, 5);
-    for settings in [
-        VolumeSettings { samples: 12, ..VolumeSettings::WHITE },
-        VolumeSettings { samples: 12, stratified: Some(9), ..VolumeSettings::WHITE },
+    let inside = Camera::look_at(6, 5, 1.2, Vec3::new(0.2, -0.1, -0.4), Vec3::new(0.0, 0.0, 1.0), Vec3::NEG_Y);
+    let mut shelled = field(3).with_shell(0.5);
+    shelled.mlp.b2[0] = -2.0;
+    for (f, cam, settings) in [
+        (field(3), camera(6, 5), VolumeSettings { samples: 12, ..VolumeSettings::WHITE }),
+        (field(3), camera(6, 5), VolumeSettings { samples: 12, stratified: Some(9), ..VolumeSettings::WHITE }),
+        (shelled.clone(), inside, VolumeSettings { samples: 8, shell_samples: 6, ..VolumeSettings::WHITE }),
+        (
+            shelled,
+            inside,
+            VolumeSettings { samples: 8, shell_samples: 6, stratified: Some(2), ..VolumeSettings::WHITE },
+        ),
     ] {
         let pixels = (cam.width * cam.height) as usize;
         let weights: Vec<[f32; 3]> =
@@ -80,7 +89,7 @@ fn the_render_backward_matches_finite_differences() {
             let (mut hi, mut lo) = (packed.clone(), packed.clone());
             hi[i] += eps;
             lo[i] -= eps;
-            let rebuild = |p: &[f32]| TriplaneField::from_packed(p, r, c, h, f.extent);
+            let rebuild = |p: &[f32]| TriplaneField::from_packed(p, r, c, h, f.extent).with_shell(f.shell);
             let (up, mid, down) = (loss(&rebuild(&hi)), loss(&f), loss(&rebuild(&lo)));
             let fd = (up - down) / (2.0 * eps as f64);
             let g = grads[i] as f64;
@@ -112,6 +121,7 @@ fn the_op_renders_like_the_renderer_and_reaches_the_field() {
         channels: f.channels,
         hidden: f.mlp.hidden,
         extent: f.extent,
+        shell: f.shell,
         pixels: None,
     };
     let img = render_packed(packed.as_tensor(), op).unwrap();
@@ -164,4 +174,51 @@ fn the_viewport_render_is_the_exact_one_within_an_8_bit_step() {
     assert!(exact.iter().any(|p| (p[0] - 1.0).abs() > 0.1 || (p[1] - 1.0).abs() > 0.1));
     let fog = field(4);
     assert_eq!(Occupancy::of(&fog, Occupancy::VIEWPORT_SIGMA).fraction(), 1.0);
+}
+
+/// The shell's bins tile `[start, shell_t(REACH)]` without gaps, grow with distance, and
+/// hold their samples; a field with a shell draws what lies beyond the box (a ray from
+/// inside meets an opaque shell's colour, which the box's samples alone never reach).
+#[test]
+fn the_shell_is_sampled_beyond_the_box_in_growing_steps() {
+    let (mut ts, mut deltas) = (Vec::new(), Vec::new());
+    shell_ts(1.5, 1.0, 8, None, &mut ts, &mut deltas);
+    let mut edge = 1.5;
+    for (t, d) in ts.iter().zip(&deltas) {
+        assert!(*t > edge && *t < edge + d, "sample {t} outside its bin [{edge}, {}]", edge + d);
+        edge += d;
+    }
+    assert!((edge - shell_t(1.5, 1.0, SHELL_REACH)).abs() < 1e-4 && (edge - 10.5).abs() < 1e-3, "{edge}");
+    assert!(deltas.windows(2).all(|w| w[1] > w[0]), "{deltas:?}");
+    // Stratified samples stay in their bins.
+    let (mut ts2, mut deltas2) = (Vec::new(), Vec::new());
+    shell_ts(1.5, 1.0, 8, Some(&mut SplitMix64::new(3)), &mut ts2, &mut deltas2);
+    assert_eq!(deltas2, deltas);
+    assert!(ts2.iter().zip(&ts).all(|(a, b)| (a - b).abs() < 0.5 * deltas[7]) && ts2 != ts);
+
+    // Empty inside the box (|p|_inf < 1: the plane coordinates stay within 1/1.5), opaque
+    // red beyond it: channel 0 of every plane holds its cell's max-norm, so the summed feature
+    // is about 2 |z| + max(|x|, |y|) along these near-axial rays, and hidden unit 0 fires past
+    // 1.6 (|z| past 0.8 on the axis: in the shell).
+    let (r, c, h) = (24, 2, 4);
+    let mut f =
+        TriplaneField::from_packed(&vec![0.0; TriplaneField::packed_len(r, c, h)], r, c, h, 1.0).with_shell(0.5);
+    for plane in 0..3 {
+        for row in 0..r {
+            for col in 0..r {
+                let x = ((col as f32 + 0.5) / r as f32) * 2.0 - 1.0;
+                let y = ((row as f32 + 0.5) / r as f32) * 2.0 - 1.0;
+                f.planes[((plane * r + row) * r + col) * c] = x.abs().max(y.abs());
+            }
+        }
+    }
+    f.mlp.w1[0] = 1.0;
+    f.mlp.b1[0] = -1.6;
+    f.mlp.w2[0] = 400.0;
+    f.mlp.b2 = vec![-30.0, 6.0, -6.0, -6.0];
+    let cam = Camera::look_at(6, 4, 0.6, Vec3::ZERO, Vec3::Z, Vec3::NEG_Y);
+    let with_shell = render(&f, &cam, &VolumeSettings::WHITE);
+    assert!(with_shell.iter().all(|p| p[0] > 0.9 && p[1] < 0.1), "{with_shell:?}");
+    let boxed = render(&f, &cam, &VolumeSettings { shell_samples: 0, ..VolumeSettings::WHITE });
+    assert!(boxed.iter().all(|p| p[1] > 0.99), "the box alone is empty: {boxed:?}");
 }

@@ -1,6 +1,8 @@
 // Volume rendering of a triplane field, one invocation per pixel: the same
 // sampling, field evaluation and compositing as the CPU reference
-// (ttt-volume, ttt_scene::triplane), fixed midpoint samples.
+// (ttt-volume, ttt_scene::triplane), fixed midpoint samples: `samples` in
+// the box, then, for a field with a shell, `shell_samples` beyond it in the
+// contracted space (ttt_volume::shell_ts).
 //
 // A render is several dispatches, each marching samples [sample_begin,
 // sample_end) and carrying (rgb, transmittance) in out_rgba to the next:
@@ -22,6 +24,12 @@ struct FieldFrame {
     samples: u32,
     sample_begin: u32,
     sample_end: u32,
+    // The shell's width (units of the box half-side; 0: none), its samples' reach.
+    shell: vec4<f32>,
+    shell_samples: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
 };
 
 @group(0) @binding(0) var<uniform> frame: FieldFrame;
@@ -79,7 +87,14 @@ fn query(pt: vec3<f32>) -> vec4<f32> {
     let c = frame.channels;
     let h = frame.hidden;
     let e = frame.background_extent.w;
-    let q = (pt / e + 1.0) * 0.5 * f32(frame.resolution) - 0.5;
+    let shell = frame.shell.x;
+    var u = pt / e;
+    if (shell > 0.0) {
+        let m = max(max(abs(u.x), abs(u.y)), abs(u.z));
+        if (m > 1.0) { u = u * ((1.0 + shell * (1.0 - 1.0 / m)) / m); }
+        u = u / (1.0 + shell);
+    }
+    let q = (u + 1.0) * 0.5 * f32(frame.resolution) - 0.5;
     var feature: array<f32, 64>;
     for (var ch = 0u; ch < MAX_CHANNELS; ch = ch + 1u) { feature[ch] = 0.0; }
     add_plane(0u, q.x, q.y, &feature);
@@ -99,6 +114,11 @@ fn query(pt: vec3<f32>) -> vec4<f32> {
         o = o + act * vec4<f32>(mlp[w2_at + j], mlp[w2_at + h + j], mlp[w2_at + 2u * h + j], mlp[w2_at + 3u * h + j]);
     }
     return vec4<f32>(sigmoid(o.y), sigmoid(o.z), sigmoid(o.w), softplus(o.x + DENSITY_SHIFT));
+}
+
+// Distance at shell parameter u: start + e u / (1 - u).
+fn shell_t(start: f32, e: f32, u: f32) -> f32 {
+    return start + e * u / (1.0 - u);
 }
 
 @compute @workgroup_size(8, 8, 1)
@@ -125,16 +145,31 @@ fn render_field(@builtin(global_invocation_id) gid: vec3<u32>) {
         trans = out_rgba[pixel].w;
     }
     let n = max(frame.samples, 1u);
-    if (far > near) {
-        let step = (far - near) / f32(n);
-        for (var i = frame.sample_begin; i < frame.sample_end; i = i + 1u) {
-            let s = query(o + d * (near + (f32(i) + 0.5) * step));
-            let alpha = 1.0 - exp(-s.w * step);
-            rgb = rgb + trans * alpha * s.xyz;
-            trans = trans * (1.0 - alpha);
+    let hits = far > near;
+    var shell_n = 0u;
+    if (frame.shell.x > 0.0) { shell_n = frame.shell_samples; }
+    // The shell starts where the ray leaves the box, or at the camera if it misses it.
+    var start = 0.0;
+    if (hits) { start = far; }
+    let du = frame.shell.y / f32(max(shell_n, 1u));
+    for (var i = frame.sample_begin; i < min(frame.sample_end, n + shell_n); i = i + 1u) {
+        var t = 0.0;
+        var delta = 0.0;
+        if (i < n) {
+            if (!hits) { continue; }
+            delta = (far - near) / f32(n);
+            t = near + (f32(i) + 0.5) * delta;
+        } else {
+            let u0 = f32(i - n) * du;
+            t = shell_t(start, e, u0 + 0.5 * du);
+            delta = shell_t(start, e, u0 + du) - shell_t(start, e, u0);
         }
+        let s = query(o + d * t);
+        let alpha = 1.0 - exp(-s.w * delta);
+        rgb = rgb + trans * alpha * s.xyz;
+        trans = trans * (1.0 - alpha);
     }
-    if (frame.sample_end >= n) {
+    if (frame.sample_end >= n + shell_n) {
         out_rgba[pixel] = vec4<f32>(rgb, 1.0 - trans);
     } else {
         out_rgba[pixel] = vec4<f32>(rgb, trans);
