@@ -354,8 +354,10 @@ fn train_resume_and_model_card_from_the_command_line() {
         s(&out),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let o = studio(&["model-card", "--dir", s(&ckpt), "--scenes", "1", "--refine", "2"]);
+    // Three scenes: two of objects, one room; beside itself, the table splits them.
+    let o = studio(&["model-card", "--dir", s(&ckpt), "--scenes", "3", "--refine", "2", "--beside", s(&ckpt)]);
     assert!(o.status.success(), "{}", stderr(&o));
     let card = std::fs::read_to_string(ckpt.join("MODEL_CARD.md")).unwrap();
     assert!(card.contains("## Metrics at step 3") && card.contains("Predict&Merge"), "{card}");
+    assert!(card.contains("| feed-forward, objects (2) | feed-forward, rooms (1) |"), "{card}");
 }

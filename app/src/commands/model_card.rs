@@ -154,6 +154,14 @@ pub(crate) fn write_card(dir: &Path, t: &Trainer) -> Result<()> {
     Ok(())
 }
 
+/// What the card calls a kind of procedural scene.
+fn kind_name(kind: ttt_train::procedural::SceneKind) -> &'static str {
+    match kind {
+        ttt_train::procedural::SceneKind::Objects => "objects",
+        ttt_train::procedural::SceneKind::Room => "rooms",
+    }
+}
+
 /// `ttt-studio model-card`: scores a checkpoint folder's model on the
 /// procedural test set and on a real dataset and appends the numbers to its MODEL_CARD.md.
 fn load_folder(dir: &Path) -> Result<(std::sync::Arc<ttt_model::TttLrm>, u64)> {
@@ -177,7 +185,8 @@ fn score_and_append(
         write_card(dir, &trainer)?;
     }
     let start = Instant::now();
-    let s = ttt_train::model_eval::procedural_test_set(&model, scenes, refine_steps)?;
+    let set = ttt_train::model_eval::procedural_test_set(&model, scenes, refine_steps)?;
+    let s = set.all;
     let mut text = format!(
         "\n## Metrics at step {step}\n\nProcedural test set: {scenes} scenes (seed {}), 8 input views and 4 held-out views each, \
          {}, PSNR / SSIM on the held-out views (white background):\n\n| reconstruction | PSNR | SSIM |\n| --- | ---: | ---: |\n\
@@ -208,22 +217,48 @@ fn score_and_append(
     if let Some(other) = beside {
         let (b, b_step) = load_folder(other)?;
         let o = ttt_train::model_eval::procedural_test_set(&b, scenes, 0)?;
-        let row = |name: String, ff: (f64, f64), st: (f64, f64)| {
-            format!("| {name} | {:.2} dB / {:.4} | {:.2} dB / {:.4} |\n", ff.0, ff.1, st.0, st.1)
+        // Feed-forward PSNR per kind of scene, in the kinds' order.
+        let kinds: Vec<String> = set.by_kind.iter().map(|(k, n, _)| format!("{} ({n})", kind_name(*k))).collect();
+        let per_kind = |t: &ttt_train::model_eval::TestSetScores, triplane: bool| -> String {
+            t.by_kind
+                .iter()
+                .map(|(_, _, s)| {
+                    let ff = if triplane { s.triplane_feed_forward } else { Some(s.feed_forward) };
+                    ff.map_or("-".into(), |v| format!("{:.2} dB", v.0))
+                })
+                .collect::<Vec<_>>()
+                .join(" | ")
         };
-        text.push_str(
-            "\nSide by side on the same test set (feed-forward and streaming-regenerate, PSNR / SSIM):\n\n\
-             | decoder (checkpoint) | feed-forward | streaming, 4-view chunks, regenerate |\n| --- | ---: | ---: |\n",
-        );
+        let row = |name: String, ff: (f64, f64), st: (f64, f64), kinds: String| {
+            format!("| {name} | {:.2} dB / {:.4} | {:.2} dB / {:.4} | {kinds} |\n", ff.0, ff.1, st.0, st.1)
+        };
+        text.push_str(&format!(
+            "\nSide by side on the same test set (feed-forward and streaming-regenerate, PSNR / SSIM; then feed-forward \
+             PSNR per kind of scene):\n\n\
+             | decoder (checkpoint) | feed-forward | streaming, 4-view chunks, regenerate | {} |\n| --- | ---: | ---: |{}\n",
+            kinds.iter().map(|k| format!("feed-forward, {k}")).collect::<Vec<_>>().join(" | "),
+            " ---: |".repeat(kinds.len())
+        ));
         let name =
             |d: &Path| d.file_name().map_or_else(|| d.display().to_string(), |n| n.to_string_lossy().into_owned());
-        text.push_str(&row(format!("Gaussians ({} at step {b_step})", name(other)), o.feed_forward, o.regenerate));
-        if let (Some(ff), Some(st)) = (o.triplane_feed_forward, o.triplane_streaming) {
-            text.push_str(&row(format!("triplane ({} at step {b_step})", name(other)), ff, st));
+        let oa = &o.all;
+        text.push_str(&row(
+            format!("Gaussians ({} at step {b_step})", name(other)),
+            oa.feed_forward,
+            oa.regenerate,
+            per_kind(&o, false),
+        ));
+        if let (Some(ff), Some(st)) = (oa.triplane_feed_forward, oa.triplane_streaming) {
+            text.push_str(&row(format!("triplane ({} at step {b_step})", name(other)), ff, st, per_kind(&o, true)));
         }
-        text.push_str(&row(format!("Gaussians ({} at step {step})", name(dir)), s.feed_forward, s.regenerate));
+        text.push_str(&row(
+            format!("Gaussians ({} at step {step})", name(dir)),
+            s.feed_forward,
+            s.regenerate,
+            per_kind(&set, false),
+        ));
         if let (Some(ff), Some(st)) = (s.triplane_feed_forward, s.triplane_streaming) {
-            text.push_str(&row(format!("triplane ({} at step {step})", name(dir)), ff, st));
+            text.push_str(&row(format!("triplane ({} at step {step})", name(dir)), ff, st, per_kind(&set, true)));
         }
     }
     if let Some(real) = real {

@@ -35,6 +35,15 @@ pub fn procedural_views(seed: u64, index: u64, views: usize, resolution: Resolut
     procedural_views_with_geometry(seed, index, views, resolution).into_iter().map(|(v, _)| v).collect()
 }
 
+/// The kind of procedural scene `index` is: every third a room, the others objects.
+pub fn procedural_kind(index: u64) -> SceneKind {
+    if index % 3 == 2 {
+        SceneKind::Room
+    } else {
+        SceneKind::Objects
+    }
+}
+
 /// `procedural_views` with each view's geometry (for the point loss).
 pub fn procedural_views_with_geometry(
     seed: u64,
@@ -42,7 +51,7 @@ pub fn procedural_views_with_geometry(
     views: usize,
     resolution: Resolution,
 ) -> Vec<(PreparedView, ViewGeometry)> {
-    let kind = if index % 3 == 2 { SceneKind::Room } else { SceneKind::Objects };
+    let kind = procedural_kind(index);
     let scene =
         generate(seed.wrapping_mul(1_000_003).wrapping_add(index), kind, views, resolution.width, resolution.height);
     scene

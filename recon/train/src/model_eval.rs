@@ -14,6 +14,7 @@ use ttt_pipeline::streaming::{StreamRun, StreamSettings};
 use ttt_scene::GaussianSet;
 
 use crate::data::{procedural_views, split_even};
+use crate::procedural::SceneKind;
 
 /// Seed of the procedural test scenes (training uses `seed * 1_000_003 + step`).
 pub const TEST_SEED: u64 = 77;
@@ -137,22 +138,27 @@ pub fn score_scene(
     Ok(s)
 }
 
-/// Means over the procedural test set: `scenes` scenes, 8 input views and 4 held-out views each.
-pub fn procedural_test_set(model: &Arc<TttLrm>, scenes: usize, refine_steps: usize) -> Result<Scores> {
-    let resolution = model.config.resolution();
+/// The procedural test set's scores: over every scene, and over each kind of scene.
+#[derive(Clone, Debug, Default)]
+pub struct TestSetScores {
+    pub all: Scores,
+    /// Per kind of scene (objects on a ring, rooms walked through): how many, and their means.
+    pub by_kind: Vec<(SceneKind, usize, Scores)>,
+}
+
+/// The mean of each score over `list` (an optional score over the scenes that have it).
+fn mean_scores(list: &[Scores]) -> Scores {
+    let n = list.len().max(1) as f64;
     let mut total = Scores::default();
-    for i in 0..scenes {
-        let views = procedural_views(TEST_SEED, i as u64, 12, resolution);
-        let (inputs, targets) = split_even(views.len(), 8);
-        let s = score_scene(model, &views, &inputs, &targets, refine_steps)?;
+    for s in list {
         for (t, v) in [
             (&mut total.feed_forward, s.feed_forward),
             (&mut total.regenerate, s.regenerate),
             (&mut total.predict_merge, s.predict_merge),
             (&mut total.refined, s.refined),
         ] {
-            t.0 += v.0 / scenes as f64;
-            t.1 += v.1 / scenes as f64;
+            t.0 += v.0 / n;
+            t.1 += v.1 / n;
         }
         for (t, v) in [
             (&mut total.novel_feed_forward, s.novel_feed_forward),
@@ -162,10 +168,34 @@ pub fn procedural_test_set(model: &Arc<TttLrm>, scenes: usize, refine_steps: usi
         ] {
             if let Some(v) = v {
                 let t = t.get_or_insert((0.0, 0.0));
-                t.0 += v.0 / scenes as f64;
-                t.1 += v.1 / scenes as f64;
+                t.0 += v.0 / n;
+                t.1 += v.1 / n;
             }
         }
     }
-    Ok(total)
+    total
+}
+
+/// Means over the procedural test set: `scenes` scenes, 8 input views and 4 held-out views
+/// each, and the same per kind of scene.
+pub fn procedural_test_set(model: &Arc<TttLrm>, scenes: usize, refine_steps: usize) -> Result<TestSetScores> {
+    let resolution = model.config.resolution();
+    let mut each = Vec::new();
+    for i in 0..scenes {
+        let views = procedural_views(TEST_SEED, i as u64, 12, resolution);
+        let (inputs, targets) = split_even(views.len(), 8);
+        each.push((
+            crate::data::procedural_kind(i as u64),
+            score_scene(model, &views, &inputs, &targets, refine_steps)?,
+        ));
+    }
+    let all: Vec<Scores> = each.iter().map(|(_, s)| *s).collect();
+    let by_kind = [SceneKind::Objects, SceneKind::Room]
+        .into_iter()
+        .filter_map(|kind| {
+            let of: Vec<Scores> = each.iter().filter(|(k, _)| *k == kind).map(|(_, s)| *s).collect();
+            (!of.is_empty()).then(|| (kind, of.len(), mean_scores(&of)))
+        })
+        .collect();
+    Ok(TestSetScores { all: mean_scores(&all), by_kind })
 }
