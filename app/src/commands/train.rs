@@ -289,7 +289,12 @@ impl TrainArgs {
                 match (trainer.state.objective, &c.init) {
                     (Objective::Gaussians, None) => String::new(),
                     (o, None) => format!("{}: ", o.name()),
-                    (o, Some(d)) => format!("{} from {}: ", o.name(), d.display()),
+                    (o, Some(d)) => format!(
+                        "{} from {}{}: ",
+                        o.name(),
+                        d.display(),
+                        c.grow_shell.map_or(String::new(), |k| format!(" grown a shell of {k} tokens a side"))
+                    ),
                 } + &trainer
                     .state
                     .trainable
