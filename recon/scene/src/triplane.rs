@@ -226,6 +226,20 @@ impl TriplaneField {
         [&self.planes[..], &m.w1, &m.b1, &m.w2, &m.b2].concat()
     }
 
+    /// The point whose plane coordinates are `c` (the inverse of
+    /// [`TriplaneField::plane_coordinates`]); `c` on or past the planes' edge (infinitely far
+    /// with a shell) is pulled in to 0.999 of the way from the box to it.
+    pub fn point_at(&self, c: Vec3) -> Vec3 {
+        let q = c * (1.0 + self.shell);
+        let m = q.abs().max_element();
+        if self.shell <= 0.0 || m <= 1.0 {
+            return q * self.extent;
+        }
+        let band = ((m - 1.0) / self.shell).min(0.999);
+        let real = 1.0 / (1.0 - band);
+        q * (real / m) * self.extent
+    }
+
     /// Whether `p` lies in the box.
     pub fn contains(&self, p: Vec3) -> bool {
         p.abs().max_element() <= self.extent

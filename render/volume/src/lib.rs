@@ -92,8 +92,7 @@ pub fn shell_ts(
     }
 }
 
-/// The sample distances along one ray and their step lengths: the box's then the shell's;
-/// returns how many lie in the box.
+/// The sample distances along one ray and their step lengths: the box's then the shell's.
 fn sample_ts(
     field: &TriplaneField,
     o: Vec3,
@@ -102,7 +101,7 @@ fn sample_ts(
     pixel: usize,
     ts: &mut Vec<f32>,
     deltas: &mut Vec<f32>,
-) -> usize {
+) {
     ts.clear();
     deltas.clear();
     let mut rng = settings.stratified.map(|seed| SplitMix64::new(seed ^ (pixel as u64).wrapping_mul(0x9E37_79B9)));
@@ -116,12 +115,10 @@ fn sample_ts(
             deltas.push(step);
         }
     }
-    let inner = ts.len();
     if field.shell > 0.0 && settings.shell_samples > 0 {
         let start = span.map_or(0.0, |s| s.1);
         shell_ts(start, field.extent, settings.shell_samples, rng.as_mut(), ts, deltas);
     }
-    inner
 }
 
 /// What one thread reuses from ray to ray.
@@ -150,12 +147,11 @@ fn march(
     occupancy: Option<&Occupancy>,
 ) -> ([f32; 3], usize) {
     let bg = settings.background;
-    let inner = sample_ts(field, o, d, settings, pixel, &mut scratch.ts, &mut scratch.deltas);
+    sample_ts(field, o, d, settings, pixel, &mut scratch.ts, &mut scratch.deltas);
     let (mut rgb, mut t) = ([0f32; 3], 1f32);
     for i in 0..scratch.ts.len() {
         let p = o + d * scratch.ts[i];
-        // The grid covers the box; the shell is never skipped.
-        if i < inner && occupancy.is_some_and(|occ| !occ.occupied(p)) {
+        if occupancy.is_some_and(|occ| !occ.occupied(p)) {
             continue;
         }
         let sample = if keep {

@@ -174,6 +174,34 @@ fn the_viewport_render_is_the_exact_one_within_an_8_bit_step() {
     assert!(exact.iter().any(|p| (p[0] - 1.0).abs() > 0.1 || (p[1] - 1.0).abs() > 0.1));
     let fog = field(4);
     assert_eq!(Occupancy::of(&fog, Occupancy::VIEWPORT_SIGMA).fraction(), 1.0);
+    // With a shell: the sphere sits in the box (radius 0.75 of it), the shell is empty and
+    // skipped too, the long shell rays within the same step.
+    let shelled = TriplaneField::sphere(48, 4, 8, 0.5, 7).with_shell(0.5);
+    for cam in [cam, Camera::look_at(30, 20, 1.2, Vec3::new(0.1, -0.2, -0.9), Vec3::ZERO, Vec3::NEG_Y)] {
+        let exact = render(&shelled, &cam, &VolumeSettings::WHITE);
+        let occupancy = Occupancy::of(&shelled, Occupancy::VIEWPORT_SIGMA);
+        assert!(occupancy.fraction() < 0.2, "a sphere in a shelled field fills {}", occupancy.fraction());
+        let fast = render_viewport(&shelled, &cam, &VolumeSettings::VIEWPORT, Some(&occupancy));
+        let worst =
+            exact.iter().zip(&fast).flat_map(|(a, b)| (0..3).map(move |k| (a[k] - b[k]).abs())).fold(0f32, f32::max);
+        assert!(worst < 1.0 / 255.0, "shelled: worst difference {worst}");
+        assert!(exact.iter().any(|p| (p[0] - 1.0).abs() > 0.1 || (p[1] - 1.0).abs() > 0.1));
+    }
+}
+
+/// The inverse contraction: plane coordinates back to the point, and the edge pulled in.
+#[test]
+fn point_at_inverts_the_plane_coordinates() {
+    for f in [field(1), field(1).with_shell(0.5)] {
+        for p in [Vec3::new(0.2, -0.7, 0.4), Vec3::new(1.5, 0.3, -0.2), Vec3::new(-4.0, 7.0, 30.0)] {
+            let back = f.point_at(f.plane_coordinates(p));
+            if f.shell > 0.0 || p.abs().max_element() <= 1.0 {
+                assert!((back - p).length() < 1e-3 * p.length().max(1.0), "{p} -> {back} (shell {})", f.shell);
+            }
+        }
+    }
+    let f = field(1).with_shell(0.5);
+    assert!(f.point_at(Vec3::new(1.0, 0.0, 0.0)).is_finite());
 }
 
 /// The shell's bins tile `[start, shell_t(REACH)]` without gaps, grow with distance, and
