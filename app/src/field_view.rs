@@ -5,7 +5,7 @@
 //!
 //! - while the camera moves: a preview at a fraction of each side and half the
 //!   samples, stretched over the viewport; the fraction adapts so a preview
-//!   takes about 30-100 ms (a quarter of each side to start: about 30 ms for an
+//!   takes about 30-100 ms (a quarter of each side to start: about 50 ms for an
 //!   object at 1280x720 on two cores, see docs/benchmarks.md; a field that is
 //!   fog everywhere skips nothing and gets coarser previews);
 //! - once the camera has stopped: the viewport's full size, 64 samples (and

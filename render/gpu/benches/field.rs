@@ -43,7 +43,8 @@ fn main() {
         .collect();
     let cpu_ms = median(cpu) * 1e3;
     println!("CPU volume renderer: {cpu_ms:.0} ms at 1280x720, {samples} + {} samples", samples / 2);
-    let sphere = TriplaneField::sphere(r, c, h, 0.5, 5).with_shell(0.5);
+    // Radius 0.5 of the box (a third of the planes' half side, which the shell makes 1.5 box half-sides).
+    let sphere = TriplaneField::sphere(r, c, h, 0.5 / 1.5, 5).with_shell(0.5);
     let occupancy_time = Instant::now();
     let occupancy = ttt_volume::Occupancy::of(&sphere, ttt_volume::Occupancy::VIEWPORT_SIGMA);
     let occupancy_ms = occupancy_time.elapsed().as_secs_f64() * 1e3;
