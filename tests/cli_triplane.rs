@@ -19,7 +19,8 @@ fn a_triplane_reconstruction_writes_the_field_and_its_surface() {
         studio(&["reconstruct", "--input", &scene(), "--decoder", "triplane", "--out", field_path.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let placed = ttt_formats::field_file::read_field(&field_path).expect("the field reads back");
-    assert_eq!((placed.field.resolution, placed.field.channels), (64, 32));
+    // The bundled model's shape: 96^2 cells, the box on the middle 64^2 and a shell of 0.5 around it.
+    assert_eq!((placed.field.resolution, placed.field.channels, placed.field.shell), (96, 32, 0.5));
     // A threshold the field certainly crosses: half its densest point on the grid.
     let grid = ttt_volume::mesh::density_grid(&placed.field, 48);
     let threshold = grid.values.iter().copied().fold(0f32, f32::max) * 0.5;
@@ -79,7 +80,8 @@ fn eval_scores_the_triplane_decoder_on_held_out_views() {
     let o = studio(&["eval", "--input", &scene(), "--decoder", "triplane", "--json", json.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
-    assert_eq!(m["decoder"]["triplane"]["resolution"], 64);
+    assert_eq!(m["decoder"]["triplane"]["resolution"], 96);
+    assert_eq!(m["decoder"]["triplane"]["shell"], 0.5);
     assert!(m["gaussians"].is_null());
     let psnr = m["mean"]["psnr"].as_f64().unwrap();
     assert!(psnr.is_finite() && psnr > 5.0, "{psnr}");
