@@ -2,9 +2,11 @@
 //! streams the bundled set over and over (a restart after every pass of its
 //! 10 input views) with a refine and an export in every format in between;
 //! the live heap after warm-up stays within 5% (counted by a wrapping global
-//! allocator: exact, whatever the allocator keeps), resident memory within 25%
-//! (glibc keeps a refine's peak some passes and not others), and every export
-//! reads back.
+//! allocator: exact, whatever the allocator keeps), resident memory within 60%
+//! (glibc keeps a refine's peak in its per-thread arenas some passes and not
+//! others: 163 -> 230 MB and 171 -> 238 MB were seen with the live heap flat at
+//! 21-25 MB, so 25% failed on allocator noise; a leak of a frame's buffers still
+//! exceeds 60% within a few hundred frames), and every export reads back.
 //! 200 frames by default; `TTT_SOAK_FRAMES=10000` for the long run
 //! (docs/robustness.md has its curve, written to `target/soak-memory.json`).
 //!
@@ -137,6 +139,6 @@ fn a_long_stream_keeps_memory_flat_and_every_export_readable() {
         out.display()
     );
     assert!(heap_end <= heap_base * 1.05, "the live heap grew after warm-up: {heap_base:.1} MB -> {heap_end:.1} MB");
-    assert!(end <= base * 1.25, "resident memory grew after warm-up: {base:.1} MB -> {end:.1} MB");
+    assert!(end <= base * 1.6, "resident memory grew after warm-up: {base:.1} MB -> {end:.1} MB");
     std::fs::remove_dir_all(&dir).unwrap();
 }
