@@ -104,6 +104,18 @@ impl PlacedField {
     }
 }
 
+/// Where `p` lands on planes over the box `[-extent, extent]^3` with `shell` beyond it, in
+/// units of their half side (the module note's contraction; `shell` 0: `p / extent`).
+pub fn contract(p: Vec3, extent: f32, shell: f32) -> Vec3 {
+    let q = p / extent;
+    if shell <= 0.0 {
+        return q;
+    }
+    let m = q.abs().max_element();
+    let c = if m > 1.0 { q * ((1.0 + shell * (1.0 - 1.0 / m)) / m) } else { q };
+    c / (1.0 + shell)
+}
+
 /// The (plane, column axis, row axis) of the three planes.
 pub const PLANE_AXES: [(usize, usize); 3] = [(0, 1), (0, 2), (1, 2)];
 
@@ -184,13 +196,7 @@ impl TriplaneField {
 
     /// Where `p` lands on the planes, in units of their half side (`[-1, 1]` per axis).
     pub fn plane_coordinates(&self, p: Vec3) -> Vec3 {
-        let q = p / self.extent;
-        if self.shell <= 0.0 {
-            return q;
-        }
-        let m = q.abs().max_element();
-        let c = if m > 1.0 { q * ((1.0 + self.shell * (1.0 - 1.0 / m)) / m) } else { q };
-        c / (1.0 + self.shell)
+        contract(p, self.extent, self.shell)
     }
 
     /// An opaque sphere of `radius` (under 0.7) at the centre of the unit box, colours from

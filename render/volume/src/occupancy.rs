@@ -80,14 +80,7 @@ impl Occupancy {
     #[inline]
     pub fn occupied(&self, p: Vec3) -> bool {
         let r = self.resolution;
-        let mut c = p / self.extent;
-        if self.shell > 0.0 {
-            let m = c.abs().max_element();
-            if m > 1.0 {
-                c *= (1.0 + self.shell * (1.0 - 1.0 / m)) / m;
-            }
-            c /= 1.0 + self.shell;
-        }
+        let c = ttt_scene::triplane::contract(p, self.extent, self.shell);
         let cell = |v: f32| (((v + 1.0) * 0.5 * r as f32) as isize).clamp(0, r as isize - 1) as usize;
         self.cells[(cell(c.z) * r + cell(c.y)) * r + cell(c.x)]
     }
