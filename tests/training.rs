@@ -218,8 +218,12 @@ fn the_triplane_objective_trains_the_backbone_and_the_triplane_decoder() {
     use ttt_model::triplane::{random_triplane, TriplaneShape};
     let config = tiny_config();
     let mut tensors = random_state_dict(&config, 1, &candle_core::Device::Cpu).unwrap().tensors().clone();
-    let shape = TriplaneShape { resolution: 16, patch: 4, channels: 8, hidden: 16, extent: 1.0, shell: 0.5 };
+    let shape = TriplaneShape { resolution: 16, patch: 4, channels: 8, hidden: 16, extent: 1.0, shell: 0.5, detail: 8 };
     tensors.extend(random_triplane(config.d, shape, 1, &candle_core::Device::Cpu).unwrap());
+    // The detail path's output layer starts at zero, which stops the gradient into its hidden
+    // layer until it has moved: a trained one shows that the path's every weight learns.
+    let down = candle_core::Tensor::rand(-0.1f32, 0.1, (4 * 4 * 8, 8), &candle_core::Device::Cpu).unwrap();
+    tensors.insert("triplane.detail.2.weight".into(), down);
     let weights = ttt_model::StateDict::from_tensors("<test>".into(), tensors);
     let model = TrainableModel::from_state_dict(config.clone(), &weights).unwrap();
     let data = TrainData::Procedural { seed: 5 };

@@ -70,6 +70,14 @@ fn triplane_paragraph(t: &Trainer) -> String {
     let patch = ((proj / channels.max(1)) as f64).sqrt().round() as usize;
     let r = side * patch;
     let shell = get(ttt_model::triplane::SHELL_KEY).and_then(|t| t.to_vec1::<f32>().ok()).map_or(0.0, |v| v[0]);
+    let detail = get(ttt_model::triplane::DETAIL_UP_KEY).map_or(0, |w| w.dims()[0]);
+    let decoded = match detail {
+        0 => format!("decoded into {channels}-channel planes (a linear map of each token to its patch)"),
+        d => format!(
+            "decoded into {channels}-channel planes (a linear map of each token to its patch plus a {d}-unit GELU \
+             MLP of it, the detail path)"
+        ),
+    };
     let (samples, shell_samples) =
         (ttt_train::lrm::TRIPLANE_TRAIN_SAMPLES, ttt_train::lrm::TRIPLANE_TRAIN_SHELL_SAMPLES);
     let space = if shell > 0.0 {
@@ -89,11 +97,12 @@ fn triplane_paragraph(t: &Trainer) -> String {
     };
     format!(
         "- Triplane decoder (`recon/model/src/triplane.rs`, ours; the release has none): 3 x {per_plane} learnable plane \
-         tokens (XY, XZ, YZ; {space}), apply-only through the backbone, decoded into {channels}-channel planes; summed \
+         tokens (XY, XZ, YZ; {space}), apply-only through the backbone, {decoded}; summed \
          bilinear features through a {hidden}-unit ReLU MLP to density and colour, volume-rendered on white \
          (`render/volume`). Runs whose recipe starts with `triplane` train it and the backbone together: L2 on a \
          random quarter of every target's pixels, {sampling}; the backbone starts from the bundled Gaussian model \
-         (`--init`; a model trained without the shell grows one with `--grow-shell`), the virtual-view decoder is \
+         (`--init`; a model trained without the shell or the detail path grows them with `--grow-shell` and \
+         `--grow-detail`), the virtual-view decoder is \
          carried along untrained.\n\
          - Continue training: `ttt-studio train --out assets/models/tttlrm-small-triplane --resume --decoder triplane \
          --steps N` from the source tree.\n\n"

@@ -110,7 +110,8 @@ pub struct TrainArgs {
     /// Which decoder the steps train: `triplane` renders the triplane decoder's field at the
     /// targets (the decoder is added, randomly initialised, to --init weights that lack it;
     /// shape R 96 in 8x8 patches, 32 channels, 64 hidden units, the unit box with a shell of
-    /// 0.5 around it) and sets the objective; `gaussian` (default) keeps --objective.
+    /// 0.5 around it, a detail path of 128 units) and sets the objective; `gaussian`
+    /// (default) keeps --objective.
     #[arg(long, value_enum, conflicts_with = "objective")]
     pub decoder: Option<DecoderArg>,
     /// With --init weights whose triplane decoder has no shell: grow each plane by a ring of
@@ -118,6 +119,10 @@ pub struct TrainArgs {
     /// an 8x8-token model the default's 0.5).
     #[arg(long, requires = "init")]
     pub grow_shell: Option<usize>,
+    /// With --init weights whose triplane decoder has no detail path: add one of this many
+    /// hidden units (its output layer starts at zero, so the model starts where it was).
+    #[arg(long, requires = "init")]
+    pub grow_detail: Option<usize>,
 }
 
 /// The decoder a run trains.
@@ -152,6 +157,7 @@ fn init_weights(
     seed: u64,
     triplane: bool,
     grow_shell: Option<usize>,
+    grow_detail: Option<usize>,
 ) -> Result<(ModelConfig, StateDict)> {
     let config = ModelConfig::from_file(&dir.join("config.json"))
         .with_context(|| format!("{}: cannot read the config to start from", dir.display()))?;
@@ -167,6 +173,9 @@ fn init_weights(
         ttt_model::triplane::grow_shell(&mut tensors, ring).with_context(|| format!("{}", dir.display()))?;
         // The grown tokens and the shell are this run's; the random ones would not fit.
         random.retain(|name, _| !name.starts_with("triplane."));
+    }
+    if let Some(hidden) = grow_detail {
+        ttt_model::triplane::grow_detail(&mut tensors, hidden, seed).with_context(|| format!("{}", dir.display()))?;
     }
     for (name, t) in &random {
         match tensors.get(name) {
@@ -206,7 +215,9 @@ impl TrainArgs {
                 );
             }
             let (config, weights) = match (&c.init, &c.config) {
-                (Some(dir), _) => init_weights(dir, c.seed, c.decoder == Some(DecoderArg::Triplane), c.grow_shell)?,
+                (Some(dir), _) => {
+                    init_weights(dir, c.seed, c.decoder == Some(DecoderArg::Triplane), c.grow_shell, c.grow_detail)?
+                }
                 (None, Some(p)) => {
                     let config = ModelConfig::from_file(p)?;
                     let w = random_state_dict(&config, c.seed, &candle_core::Device::Cpu)?;
@@ -294,6 +305,7 @@ impl TrainArgs {
                         o.name(),
                         d.display(),
                         c.grow_shell.map_or(String::new(), |k| format!(" grown a shell of {k} tokens a side"))
+                            + &c.grow_detail.map_or(String::new(), |k| format!(" grown a detail path of {k} units"))
                     ),
                 } + &trainer
                     .state

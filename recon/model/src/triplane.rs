@@ -26,14 +26,21 @@
 //! - Token decoder: LayerNorm + bias-free Linear to the token's `pt x pt x C`
 //!   patch of features (laid out row, column, channel like the tokenizer),
 //!   giving the three `R x R x C` planes; the field's MLP is a weight of the
-//!   model, shared by every scene.
+//!   model, shared by every scene. A linear map of a `d`-wide token makes each
+//!   patch's `pt pt C` features a point of a `d`-dimensional subspace (64 of
+//!   2048 in the bundled shape), which blurs a patch's detail; the optional
+//!   detail path adds a GELU MLP of the same normalised token (`D` hidden
+//!   units) to the linear map's features. Its output layer starts at zero
+//!   (`grow_detail`), so a model grown with it starts exactly where it was.
 //!
 //! Key names: `triplane.tokens` `[3 T, d]`, `triplane.plane_embed` `[3, d]`,
 //! `triplane.decoder.0.weight` `[d]`, `triplane.decoder.1.weight`
 //! `[pt pt C, d]`, `triplane.mlp.0.weight` `[H, C]`, `triplane.mlp.0.bias`
 //! `[H]`, `triplane.mlp.2.weight` `[4, H]`, `triplane.mlp.2.bias` `[4]`,
-//! `triplane.extent` `[1]`, `triplane.shell` `[1]` (optional: 0). The sizes
-//! are read from the shapes.
+//! `triplane.extent` `[1]`, `triplane.shell` `[1]` (optional: 0); the detail
+//! path (optional, all three or none) `triplane.detail.0.weight` `[D, d]`,
+//! `triplane.detail.0.bias` `[D]`, `triplane.detail.2.weight` `[pt pt C, D]`.
+//! The sizes are read from the shapes.
 
 use std::collections::HashMap;
 
@@ -52,6 +59,10 @@ const LN_EPS: f64 = 1e-5;
 pub const TOKENS_KEY: &str = "triplane.tokens";
 /// The shell's width (absent: no shell).
 pub const SHELL_KEY: &str = "triplane.shell";
+/// The detail path's hidden layer (absent: no detail path).
+pub const DETAIL_UP_KEY: &str = "triplane.detail.0.weight";
+const DETAIL_UP_BIAS_KEY: &str = "triplane.detail.0.bias";
+const DETAIL_DOWN_KEY: &str = "triplane.detail.2.weight";
 
 /// The sizes of a triplane decoder.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -68,13 +79,15 @@ pub struct TriplaneShape {
     pub extent: f32,
     /// The contracted band of the planes beyond the box, in units of `extent` (0: none).
     pub shell: f32,
+    /// The token decoder's detail path's hidden width, D (0: none).
+    pub detail: usize,
 }
 
 impl Default for TriplaneShape {
-    /// R 96 in 8 x 8 patches (3 x 144 tokens), 32 channels, 64 hidden units, the unit box
-    /// and a shell of 0.5 (the box on the middle 64 x 64 cells).
+    /// R 96 in 8 x 8 patches (3 x 144 tokens), 32 channels, 64 hidden units, the unit box,
+    /// a shell of 0.5 (the box on the middle 64 x 64 cells) and a detail path of 128 units.
     fn default() -> Self {
-        Self { resolution: 96, patch: 8, channels: 32, hidden: 64, extent: 1.0, shell: 0.5 }
+        Self { resolution: 96, patch: 8, channels: 32, hidden: 64, extent: 1.0, shell: 0.5, detail: 128 }
     }
 }
 
@@ -97,6 +110,8 @@ pub struct TriplaneHead {
     pub b1: Tensor,
     pub w2: Tensor,
     pub b2: Tensor,
+    /// The detail path: hidden weight `[D, d]`, its bias `[D]`, output weight `[pt pt C, D]`.
+    pub detail: Option<(Tensor, Tensor, Tensor)>,
 }
 
 impl TriplaneHead {
@@ -128,8 +143,19 @@ impl TriplaneHead {
         if !(0.0..=16.0).contains(&shell) {
             return Err(bad(format!("{SHELL_KEY} is {shell}, expected 0 to 16")));
         }
-        let shape = TriplaneShape { resolution: side * patch, patch, channels, hidden, extent, shell };
+        let detail_hidden = sd.tensors().get(DETAIL_UP_KEY).map_or(0, |t| t.dims()[0]);
+        let detail = match detail_hidden {
+            0 => None,
+            h => Some((
+                sd.get(DETAIL_UP_KEY, &[h, d])?,
+                sd.get(DETAIL_UP_BIAS_KEY, &[h])?,
+                sd.get(DETAIL_DOWN_KEY, &[patch * patch * channels, h])?,
+            )),
+        };
+        let shape =
+            TriplaneShape { resolution: side * patch, patch, channels, hidden, extent, shell, detail: detail_hidden };
         Ok(Some(Self {
+            detail,
             tokens: sd.get(TOKENS_KEY, &[3 * per_plane, d])?,
             plane_embed: sd.get("triplane.plane_embed", &[3, d])?,
             ln: sd.get("triplane.decoder.0.weight", &[d])?,
@@ -154,8 +180,13 @@ impl TriplaneHead {
     pub fn decode(&self, out: &Tensor) -> Result<Tensor> {
         let TriplaneShape { resolution: r, patch: p, channels: c, .. } = self.shape;
         let g = r / p;
-        let feats = linear(&layer_norm(out, &self.ln, LN_EPS)?, &self.proj)?; // [3 g g, p p C]
-                                                                              // [3, g, g, p, p, C] -> [3, g, p, g, p, C] = [3, R, R, C]
+        let normed = layer_norm(out, &self.ln, LN_EPS)?;
+        let mut feats = linear(&normed, &self.proj)?; // [3 g g, p p C]
+        if let Some((up, bias, down)) = &self.detail {
+            let hidden = linear(&normed, up)?.broadcast_add(bias)?.gelu()?; // [3 g g, D]
+            feats = (feats + linear(&hidden, down)?)?;
+        }
+        // [3, g, g, p, p, C] -> [3, g, p, g, p, C] = [3, R, R, C]
         let planes = feats.reshape((3, g, g, p, p, c))?.permute((0, 1, 3, 2, 4, 5))?.reshape((3 * c * r * r,))?;
         Tensor::cat(
             &[
@@ -229,15 +260,8 @@ impl TttLrm {
 /// first layer, small second layer, zero biases), from their own seeded stream.
 pub fn random_triplane(d: usize, shape: TriplaneShape, seed: u64, device: &Device) -> Result<HashMap<String, Tensor>> {
     let mut rng = SplitMix64::new(seed ^ 0x5452_4950_4c41_4e45);
-    let mut normal = |n: usize, std: f32| -> Vec<f32> {
-        (0..n)
-            .map(|_| {
-                let (u1, u2) = (rng.uniform().max(1e-7), rng.uniform());
-                std * (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
-            })
-            .collect()
-    };
-    let TriplaneShape { patch: p, channels: c, hidden: h, .. } = shape;
+    let mut normal = |n: usize, std: f32| normal_samples(&mut rng, n, std);
+    let TriplaneShape { patch: p, channels: c, hidden: h, detail, .. } = shape;
     let t = shape.tokens_per_plane();
     let mut out = HashMap::new();
     let mut put = |name: &str, data: Vec<f32>, dims: &[usize]| -> Result<()> {
@@ -254,7 +278,61 @@ pub fn random_triplane(d: usize, shape: TriplaneShape, seed: u64, device: &Devic
     put("triplane.mlp.2.bias", vec![0.0; 4], &[4])?;
     put("triplane.extent", vec![shape.extent], &[1])?;
     put(SHELL_KEY, vec![shape.shell], &[1])?;
+    if detail > 0 {
+        out.extend(detail_path(d, p * p * c, detail, &mut normal, device)?);
+    }
     Ok(out)
+}
+
+/// `n` draws of N(0, std^2) (Box-Muller).
+fn normal_samples(rng: &mut SplitMix64, n: usize, std: f32) -> Vec<f32> {
+    (0..n)
+        .map(|_| {
+            let (u1, u2) = (rng.uniform().max(1e-7), rng.uniform());
+            std * (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+        })
+        .collect()
+}
+
+/// A detail path of `hidden` units from `d`-wide tokens to `rows` features: He-initialised
+/// hidden layer, zero bias, zero output layer (it adds nothing until trained).
+fn detail_path(
+    d: usize,
+    rows: usize,
+    hidden: usize,
+    normal: &mut impl FnMut(usize, f32) -> Vec<f32>,
+    device: &Device,
+) -> Result<HashMap<String, Tensor>> {
+    Ok(HashMap::from([
+        (
+            DETAIL_UP_KEY.to_string(),
+            Tensor::from_vec(normal(hidden * d, (2.0 / d as f32).sqrt()), (hidden, d), device)?,
+        ),
+        (DETAIL_UP_BIAS_KEY.to_string(), Tensor::zeros(hidden, candle_core::DType::F32, device)?),
+        (DETAIL_DOWN_KEY.to_string(), Tensor::zeros((rows, hidden), candle_core::DType::F32, device)?),
+    ]))
+}
+
+/// Adds a detail path of `hidden` units to a triplane decoder that has none (`tensors`
+/// holds its weights), seeded by `seed`; its zero output layer leaves the decoded planes
+/// unchanged. For fine-tuning a trained model into one with the path.
+pub fn grow_detail(tensors: &mut HashMap<String, Tensor>, hidden: usize, seed: u64) -> Result<()> {
+    let bad = |why: String| candle_core::Error::Msg(format!("cannot grow the triplane's detail path: {why}"));
+    if tensors.contains_key(DETAIL_UP_KEY) {
+        return Err(bad("it already has one".into()));
+    }
+    if hidden == 0 {
+        return Err(bad("0 hidden units".into()));
+    }
+    let (d, rows) = match (tensors.get(TOKENS_KEY), tensors.get("triplane.decoder.1.weight")) {
+        (Some(t), Some(p)) => (t.dims2()?.1, p.dims2()?.0),
+        _ => return Err(bad("the model has no triplane decoder".into())),
+    };
+    let device = tensors[TOKENS_KEY].device().clone();
+    let mut rng = SplitMix64::new(seed ^ 0x4445_5441_494c);
+    let mut normal = |n: usize, std: f32| normal_samples(&mut rng, n, std);
+    tensors.extend(detail_path(d, rows, hidden, &mut normal, &device)?);
+    Ok(())
 }
 
 /// A triplane decoder without a shell (`tensors` holds its weights) grown by a ring of `ring`
@@ -310,7 +388,8 @@ mod tests {
     fn model() -> TttLrm {
         let cfg = ModelConfig { miniupdate_views: 1, ..ModelConfig::new(32, 2, 8, 16, 2) };
         let mut sd = random_state_dict(&cfg, 3, &Device::Cpu).unwrap().tensors().clone();
-        let shape = TriplaneShape { resolution: 16, patch: 4, channels: 4, hidden: 8, extent: 1.0, shell: 0.0 };
+        let shape =
+            TriplaneShape { resolution: 16, patch: 4, channels: 4, hidden: 8, extent: 1.0, shell: 0.0, detail: 0 };
         sd.extend(random_triplane(32, shape, 3, &Device::Cpu).unwrap());
         let sd = StateDict::from_tensors("<test>".into(), sd);
         TttLrm::from_state_dict(cfg, &sd, &Device::Cpu).unwrap()
@@ -322,7 +401,7 @@ mod tests {
         let head = m.triplane.as_ref().unwrap();
         assert_eq!(
             head.shape,
-            TriplaneShape { resolution: 16, patch: 4, channels: 4, hidden: 8, extent: 1.0, shell: 0.0 }
+            TriplaneShape { resolution: 16, patch: 4, channels: 4, hidden: 8, extent: 1.0, shell: 0.0, detail: 0 }
         );
         assert_eq!(head.tokens.dims(), [3 * 16, 32]);
         let cfg = ModelConfig::new(32, 2, 8, 16, 2);
@@ -426,7 +505,8 @@ mod tests {
         let m = model();
         let cfg = m.config.clone();
         let mut sd = random_state_dict(&cfg, 3, &Device::Cpu).unwrap().tensors().clone();
-        let shape = TriplaneShape { resolution: 16, patch: 4, channels: 4, hidden: 8, extent: 1.0, shell: 0.0 };
+        let shape =
+            TriplaneShape { resolution: 16, patch: 4, channels: 4, hidden: 8, extent: 1.0, shell: 0.0, detail: 0 };
         sd.extend(random_triplane(32, shape, 3, &Device::Cpu).unwrap());
         let old = sd[TOKENS_KEY].to_vec2::<f32>().unwrap();
         grow_shell(&mut sd, 2).unwrap();
@@ -448,5 +528,43 @@ mod tests {
         assert_eq!(head.shape, TriplaneShape { resolution: 32, shell: 1.0, ..shape });
         let field = head.field(&grown.read_triplane(&grown.initial_states().unwrap()).unwrap()).unwrap();
         assert_eq!((field.resolution, field.shell), (32, 1.0));
+    }
+
+    /// A grown detail path starts at zero: the planes decode bit-identically; trained (its
+    /// output layer nonzero) it changes them; it loads with its width, refuses a second
+    /// growth, and a path of the wrong shape is refused naming the tensor.
+    #[test]
+    fn a_grown_detail_path_starts_where_the_model_was() {
+        let m = model();
+        let cfg = m.config.clone();
+        let mut sd = random_state_dict(&cfg, 3, &Device::Cpu).unwrap().tensors().clone();
+        let shape =
+            TriplaneShape { resolution: 16, patch: 4, channels: 4, hidden: 8, extent: 1.0, shell: 0.0, detail: 0 };
+        sd.extend(random_triplane(32, shape, 3, &Device::Cpu).unwrap());
+        let load = |sd: &HashMap<String, Tensor>| {
+            TttLrm::from_state_dict(cfg.clone(), &StateDict::from_tensors("<test>".into(), sd.clone()), &Device::Cpu)
+        };
+        let images = Tensor::rand(0f32, 1.0, (2, 3, 32, 32), &Device::Cpu).unwrap();
+        let cams: Vec<ViewCamera> = (0..2).map(camera).collect();
+        let field = |m: &TttLrm| m.forward_triplane(&images, &cams, Schedule::Full).unwrap().to_vec1::<f32>().unwrap();
+        let before = field(&load(&sd).unwrap());
+        grow_detail(&mut sd, 24, 9).unwrap();
+        let grown = load(&sd).unwrap();
+        assert_eq!(grown.triplane.as_ref().unwrap().shape, TriplaneShape { detail: 24, ..shape });
+        assert_eq!(field(&grown), before, "a zero output layer adds nothing");
+        let e = grow_detail(&mut sd, 24, 9).unwrap_err().to_string();
+        assert!(e.contains("already has one"), "{e}");
+        let mut trained = sd.clone();
+        trained.insert(DETAIL_DOWN_KEY.into(), Tensor::rand(-0.1f32, 0.1, (64, 24), &Device::Cpu).unwrap());
+        let after = field(&load(&trained).unwrap());
+        let planes = 3 * 16 * 16 * 4;
+        assert_ne!(after[..planes], before[..planes], "a trained path changes the planes");
+        assert_eq!(after[planes..], before[planes..], "and not the field MLP");
+        trained.insert(DETAIL_DOWN_KEY.into(), Tensor::zeros((64, 23), candle_core::DType::F32, &Device::Cpu).unwrap());
+        let e = load(&trained).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains(DETAIL_DOWN_KEY), "{e}");
+        let mut plain = random_state_dict(&cfg, 3, &Device::Cpu).unwrap().tensors().clone();
+        let e = grow_detail(&mut plain, 8, 1).unwrap_err().to_string();
+        assert!(e.contains("no triplane decoder"), "{e}");
     }
 }
