@@ -498,16 +498,21 @@ mod tests {
         }
     }
 
-    /// Growing the shell keeps each old token at its cells (now the box's), copies the edge
-    /// outward, records the shell, and the grown model loads with the shell it was given.
-    #[test]
-    fn a_grown_shell_keeps_the_old_tokens_in_the_box() {
-        let m = model();
-        let cfg = m.config.clone();
+    /// The test model's config, its triplane's shape (no shell, no detail path) and its weights.
+    fn small_weights() -> (ModelConfig, TriplaneShape, HashMap<String, Tensor>) {
+        let cfg = model().config.clone();
         let mut sd = random_state_dict(&cfg, 3, &Device::Cpu).unwrap().tensors().clone();
         let shape =
             TriplaneShape { resolution: 16, patch: 4, channels: 4, hidden: 8, extent: 1.0, shell: 0.0, detail: 0 };
         sd.extend(random_triplane(32, shape, 3, &Device::Cpu).unwrap());
+        (cfg, shape, sd)
+    }
+
+    /// Growing the shell keeps each old token at its cells (now the box's), copies the edge
+    /// outward, records the shell, and the grown model loads with the shell it was given.
+    #[test]
+    fn a_grown_shell_keeps_the_old_tokens_in_the_box() {
+        let (cfg, shape, mut sd) = small_weights();
         let old = sd[TOKENS_KEY].to_vec2::<f32>().unwrap();
         grow_shell(&mut sd, 2).unwrap();
         let grown = sd[TOKENS_KEY].to_vec2::<f32>().unwrap();
@@ -535,12 +540,7 @@ mod tests {
     /// growth, and a path of the wrong shape is refused naming the tensor.
     #[test]
     fn a_grown_detail_path_starts_where_the_model_was() {
-        let m = model();
-        let cfg = m.config.clone();
-        let mut sd = random_state_dict(&cfg, 3, &Device::Cpu).unwrap().tensors().clone();
-        let shape =
-            TriplaneShape { resolution: 16, patch: 4, channels: 4, hidden: 8, extent: 1.0, shell: 0.0, detail: 0 };
-        sd.extend(random_triplane(32, shape, 3, &Device::Cpu).unwrap());
+        let (cfg, shape, mut sd) = small_weights();
         let load = |sd: &HashMap<String, Tensor>| {
             TttLrm::from_state_dict(cfg.clone(), &StateDict::from_tensors("<test>".into(), sd.clone()), &Device::Cpu)
         };
