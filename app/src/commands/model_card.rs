@@ -59,18 +59,13 @@ pub(crate) fn recent_psnr(t: &Trainer, step: usize) -> f64 {
 /// The card's paragraph on the triplane decoder, for a model that has one (its shape read
 /// from the weights).
 fn triplane_paragraph(t: &Trainer) -> String {
-    let get = |name: &str| {
-        t.model.vars.get(name).map(|v| v.as_tensor().clone()).or_else(|| t.model.frozen.get(name).cloned())
+    // The shape as the model reads it (the tensors' sizes, checked against each other).
+    let d = t.model.config.d;
+    let Ok(Some(head)) = ttt_model::triplane::TriplaneHead::from_state_dict(&t.model.state_dict(), d) else {
+        return String::new();
     };
-    let Some(tokens) = get(ttt_model::triplane::TOKENS_KEY) else { return String::new() };
-    let per_plane = tokens.dims()[0] / 3;
-    let side = (per_plane as f64).sqrt().round() as usize;
-    let (channels, hidden) = get("triplane.mlp.0.weight").map_or((0, 0), |w| (w.dims()[1], w.dims()[0]));
-    let proj = get("triplane.decoder.1.weight").map_or(0, |w| w.dims()[0]);
-    let patch = ((proj / channels.max(1)) as f64).sqrt().round() as usize;
-    let r = side * patch;
-    let shell = get(ttt_model::triplane::SHELL_KEY).and_then(|t| t.to_vec1::<f32>().ok()).map_or(0.0, |v| v[0]);
-    let detail = get(ttt_model::triplane::DETAIL_UP_KEY).map_or(0, |w| w.dims()[0]);
+    let ttt_model::triplane::TriplaneShape { resolution: r, patch, channels, hidden, shell, detail, .. } = head.shape;
+    let per_plane = head.shape.tokens_per_plane();
     let decoded = match detail {
         0 => format!("decoded into {channels}-channel planes (a linear map of each token to its patch)"),
         d => format!(

@@ -11,8 +11,8 @@ use super::config::ModelConfig;
 use super::weights::StateDict;
 use ttt_scene::demo::SplitMix64;
 
-fn normal(rng: &mut SplitMix64, n: usize, std: f32) -> Vec<f32> {
-    // Box-Muller.
+/// `n` draws of N(0, std^2) from `rng` (Box-Muller).
+pub(crate) fn normal(rng: &mut SplitMix64, n: usize, std: f32) -> Vec<f32> {
     (0..n)
         .map(|_| {
             let u1 = rng.uniform().max(1e-7);

@@ -260,7 +260,7 @@ impl TttLrm {
 /// first layer, small second layer, zero biases), from their own seeded stream.
 pub fn random_triplane(d: usize, shape: TriplaneShape, seed: u64, device: &Device) -> Result<HashMap<String, Tensor>> {
     let mut rng = SplitMix64::new(seed ^ 0x5452_4950_4c41_4e45);
-    let mut normal = |n: usize, std: f32| normal_samples(&mut rng, n, std);
+    let mut normal = |n: usize, std: f32| crate::random_init::normal(&mut rng, n, std);
     let TriplaneShape { patch: p, channels: c, hidden: h, detail, .. } = shape;
     let t = shape.tokens_per_plane();
     let mut out = HashMap::new();
@@ -282,16 +282,6 @@ pub fn random_triplane(d: usize, shape: TriplaneShape, seed: u64, device: &Devic
         out.extend(detail_path(d, p * p * c, detail, &mut normal, device)?);
     }
     Ok(out)
-}
-
-/// `n` draws of N(0, std^2) (Box-Muller).
-fn normal_samples(rng: &mut SplitMix64, n: usize, std: f32) -> Vec<f32> {
-    (0..n)
-        .map(|_| {
-            let (u1, u2) = (rng.uniform().max(1e-7), rng.uniform());
-            std * (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
-        })
-        .collect()
 }
 
 /// A detail path of `hidden` units from `d`-wide tokens to `rows` features: He-initialised
@@ -330,7 +320,7 @@ pub fn grow_detail(tensors: &mut HashMap<String, Tensor>, hidden: usize, seed: u
     };
     let device = tensors[TOKENS_KEY].device().clone();
     let mut rng = SplitMix64::new(seed ^ 0x4445_5441_494c);
-    let mut normal = |n: usize, std: f32| normal_samples(&mut rng, n, std);
+    let mut normal = |n: usize, std: f32| crate::random_init::normal(&mut rng, n, std);
     tensors.extend(detail_path(d, rows, hidden, &mut normal, &device)?);
     Ok(())
 }
