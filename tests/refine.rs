@@ -1,6 +1,7 @@
 //! Refinement through the differentiable rasterizer on the real capture
 //! (`../shared/data/colmap-figurine`, read in place), starting from its
-//! COLMAP points: held-out PSNR must rise; cancellation stops early.
+//! COLMAP points (alone or with fill points): held-out PSNR must rise;
+//! cancellation stops early.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -107,4 +108,28 @@ fn densifying_refine_grows_the_set_and_beats_the_fixed_count() {
     let (d, f) = (mean_psnr(&dense.scene, &prepared.tests), mean_psnr(&fixed.scene, &prepared.tests));
     eprintln!("held-out PSNR after {steps} steps: densifying {d:.2} dB, fixed count {f:.2} dB");
     assert!(d > f, "densification must pay off: {d:.2} vs {f:.2} dB");
+}
+
+/// Fill points where the input views agree on the colour cover the desk and
+/// walls that COLMAP's points miss: the start scores far above the points alone
+/// on the held-out views (at this size 12.5 against 7.2 dB when written), and
+/// after the same densifying refine it is still well ahead (18.4 against 14.8 dB).
+#[test]
+fn fill_points_start_above_the_sparse_points_alone() {
+    let Some((ds, prepared, views)) = figurine() else { return };
+    let fill = ttt_train::fill::FillOptions::default();
+    let (filled, count) = ttt_train::fill::filled_start(&prepared.inputs, &ds.points, 3, &fill);
+    let sparse = gaussians_from_points(&ds.points, 3);
+    assert_eq!(filled.len(), sparse.len() + count);
+    assert!(count > 1000, "the views agree on {count} fill points");
+    let (s0, f0) = (mean_psnr(&sparse, &prepared.tests), mean_psnr(&filled, &prepared.tests));
+    eprintln!("held-out PSNR of the start: sparse points {s0:.2} dB, with fill {f0:.2} dB");
+    assert!(f0 > s0 + 2.0, "the fill must cover the background: {s0:.2} vs {f0:.2} dB");
+    let renderer = CpuDiffRenderer { settings: RenderSettings::WHITE };
+    let opts = RefineOptions::densifying(200, ttt_train::held_out::camera_extent(&views));
+    let cancel = AtomicBool::new(false);
+    let run = |init: &GaussianSet| refine(init, &views, &renderer, &opts, &mut |_| {}, &cancel).unwrap().scene;
+    let (s1, f1) = (mean_psnr(&run(&sparse), &prepared.tests), mean_psnr(&run(&filled), &prepared.tests));
+    eprintln!("after 200 steps: sparse points {s1:.2} dB, with fill {f1:.2} dB");
+    assert!(f1 > s1 + 1.5, "the filled start must stay ahead: {s1:.2} vs {f1:.2} dB");
 }

@@ -122,7 +122,7 @@ pub struct RefineArgs {
     /// Densify every this many steps (default: scaled to --steps).
     #[arg(long)]
     pub densify_every: Option<usize>,
-    /// Last densifying step, as a fraction of --steps (default 0.6).
+    /// Last densifying step, as a fraction of --steps (default 0.5).
     #[arg(long)]
     pub densify_until: Option<f64>,
     /// Mean screen-space gradient (NDC) above which Gaussians are cloned or split (default 0.0002).

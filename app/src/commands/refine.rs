@@ -8,7 +8,7 @@ use anyhow::{bail, Result};
 use ttt_datasets::prepare::{prepare, PrepareOptions};
 use ttt_formats::scene_file::{read_scene, write_scene};
 use ttt_scene::Resolution;
-use ttt_train::init::gaussians_from_points;
+use ttt_train::fill::{filled_start, FillOptions};
 
 use super::args::{parse_resolution, RefineArgs};
 use super::support::{bar, mean, name_of, open, refine_watched, score, write_json, RefineSettings};
@@ -25,6 +25,10 @@ pub struct RefineCommandArgs {
     /// Start from the dataset's sparse points (COLMAP points3D) instead.
     #[arg(long)]
     pub from_points: bool,
+    /// With --from-points, also start this many fill points where the input views agree on
+    /// the colour (the floor and walls the sparse points miss); 0: the sparse points alone.
+    #[arg(long, default_value_t = ttt_train::fill::FillOptions::default().count)]
+    pub fill_points: usize,
     /// SH degree to refine with: Gaussians made from points get it, a start scene
     /// of a lower degree is raised to it (new coefficients zero); the degree used
     /// in the renders grows to it during the run unless --no-densify.
@@ -68,20 +72,16 @@ impl RefineCommandArgs {
             bail!("--sh-degree must be 0..=3");
         }
         let dataset = open(&self.input)?;
-        let init = match (&self.scene, self.from_points) {
-            (Some(p), _) => read_scene(p)?,
-            (None, true) => {
-                if dataset.points.is_empty() {
-                    bail!(
-                        "{}: the dataset has no sparse points (only COLMAP models carry points3D); start from --scene",
-                        dataset.source.display()
-                    );
-                }
-                gaussians_from_points(&dataset.points, self.sh_degree)
-            }
+        // The start scene is read (or the points checked) before the images load: bad input fails fast.
+        let from_file = match (&self.scene, self.from_points) {
+            (Some(p), _) => Some(read_scene(p)?),
+            (None, true) if dataset.points.is_empty() => bail!(
+                "{}: the dataset has no sparse points (only COLMAP models carry points3D); start from --scene",
+                dataset.source.display()
+            ),
+            (None, true) => None,
             (None, false) => bail!("refine needs --scene or --from-points"),
         };
-        let init = init.with_sh_degree(self.sh_degree);
         let first = &dataset.frames[0].camera;
         let resolution =
             self.resolution.unwrap_or_else(|| default_resolution(first.width, first.height, self.max_size));
@@ -99,6 +99,18 @@ impl RefineCommandArgs {
             pb.set_position(done as u64);
         })?;
         pb.finish_and_clear();
+        let init = match from_file {
+            Some(set) => set,
+            None => {
+                let fill = FillOptions { count: self.fill_points, ..FillOptions::default() };
+                let (set, filled) = filled_start(&prepared.inputs, &dataset.points, self.sh_degree, &fill);
+                if self.fill_points > 0 {
+                    eprintln!("{} sparse points and {filled} fill points", dataset.points.len());
+                }
+                set
+            }
+        };
+        let init = init.with_sh_degree(self.sh_degree);
         let before = score(&init, &prepared.tests, None)?;
         let settings = RefineSettings {
             steps: self.refine.steps,

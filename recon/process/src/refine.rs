@@ -1,7 +1,7 @@
 //! The workbench's Refine on the stream worker: the views streamed so far,
 //! re-read at the dataset's own resolution (capped), optimised with 3DGS's
 //! density control and a growing SH degree from the streamed Gaussians or
-//! from the dataset's sparse points; a copy of the scene and its held-out
+//! from the dataset's sparse points (and their fill); a copy of the scene and its held-out
 //! scores every few steps, so the viewport and the plot follow the run.
 
 use std::sync::atomic::AtomicBool;
@@ -13,10 +13,10 @@ use ttt_datasets::Dataset;
 use ttt_scene::triplane::PlacedField;
 use ttt_scene::{Camera, GaussianSet, Resolution};
 use ttt_train::field_refine::{refine_field, FieldRefineOptions, FieldTarget};
+use ttt_train::fill::{filled_start, FillOptions};
 use ttt_train::held_out::{
     camera_extent, mean, refine_on_white, refine_targets, render_and_score, score_field_view, ViewScore,
 };
-use ttt_train::init::gaussians_from_points;
 use ttt_train::{RefineOptions, RefineResult};
 
 /// Steps between the snapshots a refine sends to the window.
@@ -177,7 +177,8 @@ pub(crate) fn run_refine(
                     "this dataset has no sparse points (only COLMAP models carry them): refine the streamed Gaussians"
                 );
             }
-            gaussians_from_points(&dataset.points, REFINE_SH_DEGREE)
+            // With fill points where the views agree: the floor and walls the sparse points miss.
+            filled_start(&inputs[..n], &dataset.points, REFINE_SH_DEGREE, &FillOptions::default()).0
         }
     }
     .with_sh_degree(REFINE_SH_DEGREE);

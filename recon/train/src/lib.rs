@@ -8,6 +8,7 @@ pub mod adam;
 pub mod data;
 pub mod densify;
 pub mod field_refine;
+pub mod fill;
 pub mod held_out;
 pub mod init;
 pub mod losses;
