@@ -255,8 +255,13 @@ fn refine_from_colmap_points_and_after_reconstruct() {
     assert!(o.status.success(), "{}", stderr(&o));
     let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     let (before, after) = (m["mean"]["psnr_before"].as_f64().unwrap(), m["mean"]["psnr_after"].as_f64().unwrap());
-    assert!(after > before + 2.0, "{before} -> {after}");
+    // The filled start is at 12.5 dB already; 40 steps add about 2 (when written).
+    assert!(after > before + 1.0 && after > 13.5, "{before} -> {after}");
     assert_eq!(m["steps"], 40);
+    // From points: fill points beside COLMAP's 1,443, and SH degree 1 unless asked.
+    assert!(stderr(&o).contains("1443 sparse points and "), "{}", stderr(&o));
+    assert!(m["gaussians"]["before"].as_u64().unwrap() > 1443 + 500, "{}", m["gaussians"]);
+    assert_eq!(m["sh_degree"], 1);
     assert_eq!(ttt_formats::ply::read_ply(&out).unwrap().len(), m["gaussians"]["after"].as_u64().unwrap() as usize);
     // Refining the refined scene again starts where it ended.
     let again = dir.join("again.ply");

@@ -57,7 +57,9 @@ pub(crate) enum WorkbenchEvent {
 }
 
 /// Refine's default steps and image size: what fits about two minutes on two
-/// CPU cores at that size (docs/benchmarks.md, refine against wall time).
+/// CPU cores at that size from the streamed Gaussians; from the sparse points
+/// with their fill about seven (18.8 dB held out on the figurine; docs/benchmarks.md,
+/// refine against wall time).
 pub const DEFAULT_REFINE_STEPS: usize = 600;
 /// See `DEFAULT_REFINE_STEPS`.
 pub const DEFAULT_REFINE_MAX_SIZE: u32 = 512;

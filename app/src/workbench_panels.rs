@@ -69,7 +69,7 @@ impl Workbench {
                             .on_hover_text("The Gaussians on screen");
                         ui.add_enabled_ui(has_points, |ui| {
                             ui.radio_value(&mut self.refine_start, RefineStart::SparsePoints, "sparse points")
-                                .on_hover_text("The dataset's COLMAP points, as 3DGS starts")
+                                .on_hover_text("The dataset's COLMAP points, as 3DGS starts, and fill points where the views agree on the colour (the floor and walls the points miss)")
                                 .on_disabled_hover_text("Only COLMAP datasets carry sparse points");
                         });
                     })

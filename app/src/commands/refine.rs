@@ -29,11 +29,12 @@ pub struct RefineCommandArgs {
     /// the colour (the floor and walls the sparse points miss); 0: the sparse points alone.
     #[arg(long, default_value_t = ttt_train::fill::FillOptions::default().count)]
     pub fill_points: usize,
-    /// SH degree to refine with: Gaussians made from points get it, a start scene
-    /// of a lower degree is raised to it (new coefficients zero); the degree used
-    /// in the renders grows to it during the run unless --no-densify.
-    #[arg(long, default_value_t = 3)]
-    pub sh_degree: u32,
+    /// SH degree to refine with (default 3 from a scene, 1 from points): Gaussians made
+    /// from points get it, a start scene of a lower degree is raised to it (new coefficients
+    /// zero); the degree used in the renders grows to it during the run unless --no-densify.
+    /// From the 20 views of a real capture degree 3 overfit the view-dependent colour.
+    #[arg(long)]
+    pub sh_degree: Option<u32>,
     #[command(flatten)]
     pub refine: RefineArgs,
     /// Image size as HxW (default: the dataset's own, scaled down to --max-size on its long side).
@@ -68,7 +69,8 @@ impl RefineCommandArgs {
     pub fn run(self) -> Result<()> {
         ttt_formats::scene_file::SceneFormat::from_path(&self.out)?;
         let total = Instant::now();
-        if self.sh_degree > 3 {
+        let sh_degree = self.sh_degree.unwrap_or(if self.from_points { 1 } else { 3 });
+        if sh_degree > 3 {
             bail!("--sh-degree must be 0..=3");
         }
         let dataset = open(&self.input)?;
@@ -103,14 +105,14 @@ impl RefineCommandArgs {
             Some(set) => set,
             None => {
                 let fill = FillOptions { count: self.fill_points, ..FillOptions::default() };
-                let (set, filled) = filled_start(&prepared.inputs, &dataset.points, self.sh_degree, &fill);
+                let (set, filled) = filled_start(&prepared.inputs, &dataset.points, sh_degree, &fill);
                 if self.fill_points > 0 {
                     eprintln!("{} sparse points and {filled} fill points", dataset.points.len());
                 }
                 set
             }
         };
-        let init = init.with_sh_degree(self.sh_degree);
+        let init = init.with_sh_degree(sh_degree);
         let before = score(&init, &prepared.tests, None)?;
         let settings = RefineSettings {
             steps: self.refine.steps,
@@ -158,7 +160,7 @@ impl RefineCommandArgs {
                 "losses": result.losses,
                 "curve": curve,
                 "densify": settings.densify.map(|d| serde_json::json!({"from": d.from, "until": d.until, "every": d.every, "grad_threshold": d.grad_threshold, "max_gaussians": d.max_gaussians, "reset_every": d.reset_every})),
-                "sh_degree": self.sh_degree,
+                "sh_degree": sh_degree,
                 "timings": {"refine_s": result.seconds - scoring, "scoring_s": scoring, "steps_per_s": result.steps_done as f64 / result.seconds.max(1e-9), "total_s": total.elapsed().as_secs_f64()},
             });
             write_json(json, &report)?;

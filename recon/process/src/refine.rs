@@ -22,8 +22,12 @@ use ttt_train::{RefineOptions, RefineResult};
 /// Steps between the snapshots a refine sends to the window.
 pub const SNAPSHOT_EVERY: usize = 25;
 
-/// The SH degree the workbench refines with (grown from 0 during the run).
+/// The SH degree the workbench refines the streamed Gaussians with (grown from 0 during the run).
 pub const REFINE_SH_DEGREE: u32 = 3;
+
+/// The SH degree of a refine from sparse points: on the real capture degree 3 overfit the
+/// view-dependent colour of 20 views (2000 steps at 256 px: 18.42 dB held out, degree 1 19.44).
+pub const POINTS_SH_DEGREE: u32 = 1;
 
 /// What a refine starts from.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -168,7 +172,7 @@ pub(crate) fn run_refine(
     let n = if views_done == 0 { inputs.len() } else { views_done.min(inputs.len()) };
     let init = match req.start {
         RefineStart::Streamed => match current {
-            Some(set) => prepared.transform.gaussians_to_original(set),
+            Some(set) => prepared.transform.gaussians_to_original(set).with_sh_degree(REFINE_SH_DEGREE),
             None => bail!("nothing to refine yet: push a chunk first, or start from the sparse points"),
         },
         RefineStart::SparsePoints => {
@@ -178,10 +182,9 @@ pub(crate) fn run_refine(
                 );
             }
             // With fill points where the views agree: the floor and walls the sparse points miss.
-            filled_start(&inputs[..n], &dataset.points, REFINE_SH_DEGREE, &FillOptions::default()).0
+            filled_start(&inputs[..n], &dataset.points, POINTS_SH_DEGREE, &FillOptions::default()).0
         }
-    }
-    .with_sh_degree(REFINE_SH_DEGREE);
+    };
     // The original frame, as `ttt-studio refine`: the learning rates follow the cameras' own extent.
     let targets = refine_targets(&inputs[..n], None)?;
     let opts = RefineOptions {
