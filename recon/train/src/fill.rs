@@ -102,9 +102,10 @@ pub fn fill_points(views: &[PreparedView], sparse: &[ScenePoint], opts: &FillOpt
     let (mid, half) = ((lo + hi) * 0.5, (hi - lo) * 0.5 * opts.box_scale.max(1e-3));
     // A flat box (cameras on one level, no points) keeps a tenth of its widest side.
     let half = half.max(Vec3::splat(0.1 * half.max_element()));
-    // Nothing closer to a camera than a twentieth of the box (it would fill one view's frame).
+    // Nothing closer to a camera than a twentieth of the box's half-side (it would fill one view's frame).
     let near = 0.05 * half.max_element().max(1e-6);
-    let total = opts.count.saturating_mul(opts.candidates_per_point.max(1));
+    // At most 16M draws (192 MiB of candidates), whatever count is asked for.
+    let total = opts.count.saturating_mul(opts.candidates_per_point.max(1)).min(1 << 24);
     let mut rng = SplitMix64::new(opts.seed ^ 0xF111_9017);
     let unit = |r: &mut SplitMix64| (r.next_u64() >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0;
     let draws: Vec<Vec3> =
