@@ -8,7 +8,7 @@ use anyhow::{bail, Result};
 use ttt_datasets::prepare::{prepare, PrepareOptions};
 use ttt_formats::scene_file::{read_scene, write_scene};
 use ttt_scene::Resolution;
-use ttt_train::fill::{filled_start, FillOptions};
+use ttt_train::fill::{filled_start, FillOptions, POINTS_SH_DEGREE};
 
 use super::args::{parse_resolution, RefineArgs};
 use super::support::{bar, mean, name_of, open, refine_watched, score, write_json, RefineSettings};
@@ -27,7 +27,7 @@ pub struct RefineCommandArgs {
     pub from_points: bool,
     /// With --from-points, also start this many fill points where the input views agree on
     /// the colour (the floor and walls the sparse points miss); 0: the sparse points alone.
-    #[arg(long, default_value_t = ttt_train::fill::FillOptions::default().count)]
+    #[arg(long, default_value_t = FillOptions::default().count)]
     pub fill_points: usize,
     /// SH degree to refine with (default 3 from a scene, 1 from points): Gaussians made
     /// from points get it, a start scene of a lower degree is raised to it (new coefficients
@@ -69,7 +69,7 @@ impl RefineCommandArgs {
     pub fn run(self) -> Result<()> {
         ttt_formats::scene_file::SceneFormat::from_path(&self.out)?;
         let total = Instant::now();
-        let sh_degree = self.sh_degree.unwrap_or(if self.from_points { 1 } else { 3 });
+        let sh_degree = self.sh_degree.unwrap_or(if self.from_points { POINTS_SH_DEGREE } else { 3 });
         if sh_degree > 3 {
             bail!("--sh-degree must be 0..=3");
         }

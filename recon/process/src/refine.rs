@@ -13,7 +13,7 @@ use ttt_datasets::Dataset;
 use ttt_scene::triplane::PlacedField;
 use ttt_scene::{Camera, GaussianSet, Resolution};
 use ttt_train::field_refine::{refine_field, FieldRefineOptions, FieldTarget};
-use ttt_train::fill::{filled_start, FillOptions};
+use ttt_train::fill::{filled_start, FillOptions, POINTS_SH_DEGREE};
 use ttt_train::held_out::{
     camera_extent, mean, refine_on_white, refine_targets, render_and_score, score_field_view, ViewScore,
 };
@@ -24,10 +24,6 @@ pub const SNAPSHOT_EVERY: usize = 25;
 
 /// The SH degree the workbench refines the streamed Gaussians with (grown from 0 during the run).
 pub const REFINE_SH_DEGREE: u32 = 3;
-
-/// The SH degree of a refine from sparse points: on the real capture degree 3 overfit the
-/// view-dependent colour of 20 views (2000 steps at 256 px: 18.42 dB held out, degree 1 19.44).
-pub const POINTS_SH_DEGREE: u32 = 1;
 
 /// What a refine starts from.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

@@ -17,6 +17,11 @@ use ttt_scene::GaussianSet;
 
 use crate::init::gaussians_from_points;
 
+/// The SH degree of a refine from sparse points (the CLI's default and the workbench's): on the
+/// real capture degree 3 overfit the view-dependent colour of 20 views (2000 steps at 256 px:
+/// 18.42 dB held out, degree 1 19.44).
+pub const POINTS_SH_DEGREE: u32 = 1;
+
 /// How many fill points to draw and where.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FillOptions {
@@ -93,9 +98,8 @@ pub fn fill_points(views: &[PreparedView], sparse: &[ScenePoint], opts: &FillOpt
     if views.is_empty() || opts.count == 0 {
         return Vec::new();
     }
-    let centres: Vec<Vec3> = views.iter().map(|v| v.camera.center()).collect();
     let (mut lo, mut hi) = (Vec3::splat(f32::MAX), Vec3::splat(f32::MIN));
-    for p in centres.iter().copied().chain(sparse.iter().map(|p| Vec3::from(p.xyz.map(|v| v as f32)))) {
+    for p in views.iter().map(|v| v.camera.center()).chain(sparse.iter().map(|p| Vec3::from(p.xyz.map(|v| v as f32)))) {
         lo = lo.min(p);
         hi = hi.max(p);
     }
@@ -146,7 +150,6 @@ pub fn filled_start(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use glam::Vec3;
     use image::{Rgb, Rgb32FImage};
     use ttt_scene::Camera;
 
