@@ -263,6 +263,26 @@ fn refine_from_colmap_points_and_after_reconstruct() {
     assert!(m["gaussians"]["before"].as_u64().unwrap() > 1443 + 500, "{}", m["gaussians"]);
     assert_eq!(m["sh_degree"], 1);
     assert_eq!(ttt_formats::ply::read_ply(&out).unwrap().len(), m["gaussians"]["after"].as_u64().unwrap() as usize);
+    // Fill points from the depth sweep alone; a share outside [0, 1] is refused by name.
+    let (swept, swept_ply) = (dir.join("swept.json"), dir.join("swept.ply"));
+    let args = [
+        "refine",
+        "--input",
+        s(&input),
+        "--from-points",
+        "--fill-points",
+        "2000",
+        "--steps",
+        "0",
+        "--out",
+        s(&swept_ply),
+    ];
+    let o = studio(&[&args[..], &["--resolution", "64x96", "--fill-sweep", "1", "--json", s(&swept)]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&swept).unwrap()).unwrap();
+    assert!(m["gaussians"]["before"].as_u64().unwrap() > 1443 + 200, "{}", m["gaussians"]);
+    let o = studio(&[&args[..], &["--fill-sweep", "1.5"]].concat());
+    assert!(!o.status.success() && stderr(&o).contains("--fill-sweep"), "{}", stderr(&o));
     // Refining the refined scene again starts where it ended.
     let again = dir.join("again.ply");
     let o = studio(&[

@@ -240,6 +240,14 @@ pub fn parse_resolution(s: &str) -> Result<Resolution, String> {
     }
 }
 
+/// Parses a share: a number in 0..=1.
+pub fn parse_share(s: &str) -> Result<f32, String> {
+    match s.trim().parse::<f32>() {
+        Ok(v) if (0.0..=1.0).contains(&v) => Ok(v),
+        _ => Err(format!("expected a number from 0 to 1, got \"{s}\"")),
+    }
+}
+
 /// Parses "r,g,b" with components in 0..=1.
 pub fn parse_rgb(s: &str) -> Result<[f32; 3], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
@@ -267,6 +275,14 @@ mod tests {
         assert!(parse_rgb("255,0,0").unwrap_err().contains("outside"));
         assert!(parse_rgb("1,1").is_err());
         assert!(parse_rgb("a,1,1").unwrap_err().contains("not a number"));
+    }
+
+    #[test]
+    fn share_parsing() {
+        assert_eq!(parse_share(" 0.5"), Ok(0.5));
+        assert_eq!(parse_share("1"), Ok(1.0));
+        assert!(parse_share("1.5").unwrap_err().contains("from 0 to 1"));
+        assert!(parse_share("-0").is_ok() && parse_share("half").is_err() && parse_share("NaN").is_err());
     }
 
     #[test]

@@ -10,7 +10,7 @@ use ttt_formats::scene_file::{read_scene, write_scene};
 use ttt_scene::Resolution;
 use ttt_train::fill::{filled_start, FillOptions, POINTS_SH_DEGREE};
 
-use super::args::{parse_resolution, RefineArgs};
+use super::args::{parse_resolution, parse_share, RefineArgs};
 use super::support::{bar, mean, name_of, open, refine_watched, score, write_json, RefineSettings};
 
 /// Refine a scene (or the dataset's sparse points) by gradient descent against the input views.
@@ -29,6 +29,11 @@ pub struct RefineCommandArgs {
     /// the colour (the floor and walls the sparse points miss); 0: the sparse points alone.
     #[arg(long, default_value_t = FillOptions::default().count)]
     pub fill_points: usize,
+    /// The share of the fill points found by a per-pixel depth sweep (textured surfaces at
+    /// their depth) instead of random draws in the region the cameras see, in [0, 1]. On the
+    /// real capture 0.5 helped at 256 px and hurt at 96 px (docs/benchmarks.md).
+    #[arg(long, default_value_t = FillOptions::default().sweep_share, value_parser = parse_share)]
+    pub fill_sweep: f32,
     /// SH degree to refine with (default 3 from a scene, 1 from points): Gaussians made
     /// from points get it, a start scene of a lower degree is raised to it (new coefficients
     /// zero); the degree used in the renders grows to it during the run unless --no-densify.
@@ -104,7 +109,8 @@ impl RefineCommandArgs {
         let init = match from_file {
             Some(set) => set,
             None => {
-                let fill = FillOptions { count: self.fill_points, ..FillOptions::default() };
+                let fill =
+                    FillOptions { count: self.fill_points, sweep_share: self.fill_sweep, ..FillOptions::default() };
                 let (set, filled) = filled_start(&prepared.inputs, &dataset.points, sh_degree, &fill);
                 if self.fill_points > 0 {
                     eprintln!("{} sparse points and {filled} fill points", dataset.points.len());
