@@ -72,6 +72,35 @@ type Candidates = Vec<(f32, Vec3, [f32; 3])>;
 /// Half-width in pixels of the patch compared across views (3x3: one pixel agrees by chance
 /// far more often than nine, on flat or two-tone texture).
 const PATCH: i64 = 1;
+const SIDE: usize = (2 * PATCH + 1) as usize;
+
+/// A patch's pixels, row by row.
+type Patch = [[f32; 3]; SIDE * SIDE];
+
+/// The pixel where `view` sees `p`: `None` unless `p` is more than `near` in front of the camera
+/// and inside the image.
+fn pixel_of(view: &PreparedView, p: Vec3, near: f32) -> Option<(i64, i64)> {
+    let c = view.camera.to_camera(p);
+    if c.z <= near {
+        return None;
+    }
+    let k = view.camera.intrinsics;
+    let (u, w) = (k.fx * c.x / c.z + k.cx, k.fy * c.y / c.z + k.cy);
+    let (width, height) = view.rgb.dimensions();
+    (u >= 0.0 && w >= 0.0 && u < width as f32 && w < height as f32).then_some((u as i64, w as i64))
+}
+
+/// The patch of `view` around pixel (x, y), edge pixels repeated.
+fn patch(view: &PreparedView, x: i64, y: i64) -> Patch {
+    let (width, height) = view.rgb.dimensions();
+    let mut out = [[0.0f32; 3]; SIDE * SIDE];
+    for (j, (dy, dx)) in (-PATCH..=PATCH).flat_map(|dy| (-PATCH..=PATCH).map(move |dx| (dy, dx))).enumerate() {
+        let px = (x + dx).clamp(0, width as i64 - 1) as u32;
+        let py = (y + dy).clamp(0, height as i64 - 1) as u32;
+        out[j] = view.rgb.get_pixel(px, py).0;
+    }
+    out
+}
 
 /// Up to `opts.count` points where the `views` agree: the best of each source's candidates,
 /// split by `sweep_share`; empty without views.

@@ -11,36 +11,13 @@ use rayon::prelude::*;
 use ttt_datasets::prepare::PreparedView;
 use ttt_scene::camera::pixel_direction;
 
-use super::{Candidates, FillOptions, PATCH};
-
-const SIDE: usize = (2 * PATCH + 1) as usize;
-
-/// The patch of `view` around pixel (x, y), edge pixels repeated.
-fn patch(view: &PreparedView, x: i64, y: i64) -> [[f32; 3]; SIDE * SIDE] {
-    let (width, height) = view.rgb.dimensions();
-    let mut out = [[0.0f32; 3]; SIDE * SIDE];
-    for (j, (dy, dx)) in (-PATCH..=PATCH).flat_map(|dy| (-PATCH..=PATCH).map(move |dx| (dy, dx))).enumerate() {
-        let px = (x + dx).clamp(0, width as i64 - 1) as u32;
-        let py = (y + dy).clamp(0, height as i64 - 1) as u32;
-        out[j] = view.rgb.get_pixel(px, py).0;
-    }
-    out
-}
+use super::{patch, pixel_of, Candidates, FillOptions, Patch, SIDE};
 
 /// Mean squared difference per channel between `reference` and the patch where `view` sees `p`;
 /// `None` behind the camera or outside its image.
-fn patch_cost(p: Vec3, view: &PreparedView, reference: &[[f32; 3]; SIDE * SIDE]) -> Option<f32> {
-    let c = view.camera.to_camera(p);
-    if c.z <= 0.0 {
-        return None;
-    }
-    let k = view.camera.intrinsics;
-    let (u, w) = (k.fx * c.x / c.z + k.cx, k.fy * c.y / c.z + k.cy);
-    let (width, height) = view.rgb.dimensions();
-    if !(u >= 0.0 && w >= 0.0 && u < width as f32 && w < height as f32) {
-        return None;
-    }
-    let other = patch(view, u as i64, w as i64);
+fn patch_cost(p: Vec3, view: &PreparedView, reference: &Patch) -> Option<f32> {
+    let (u, w) = pixel_of(view, p, 0.0)?;
+    let other = patch(view, u, w);
     let ssd: f32 = reference.iter().zip(&other).flat_map(|(a, b)| (0..3).map(move |c| (a[c] - b[c]).powi(2))).sum();
     Some(ssd / (3 * SIDE * SIDE) as f32)
 }

@@ -10,7 +10,7 @@ use rayon::prelude::*;
 use ttt_datasets::prepare::PreparedView;
 use ttt_scene::demo::SplitMix64;
 
-use super::{Candidates, FillOptions, PATCH};
+use super::{patch, pixel_of, Candidates, FillOptions, SIDE};
 
 /// Uniform draws per point asked for (the most colour-consistent are kept).
 const VOLUME_DRAWS_PER_POINT: usize = 8;
@@ -22,25 +22,11 @@ const MIN_VIEWS: usize = 3;
 /// A candidate's colour over the views that see it: the mean of its pixel, the variance across
 /// views of the patch around it (summed over channels, averaged over the patch) and the view count.
 fn observe(p: Vec3, views: &[PreparedView], near: f32) -> Option<([f32; 3], f32, usize)> {
-    const SIDE: usize = (2 * PATCH + 1) as usize;
     let (mut sum, mut sq) = ([[0.0f32; 3]; SIDE * SIDE], [0.0f32; SIDE * SIDE]);
     let mut n = 0usize;
     for v in views {
-        let c = v.camera.to_camera(p);
-        if c.z <= near {
-            continue;
-        }
-        let k = v.camera.intrinsics;
-        let (u, w) = (k.fx * c.x / c.z + k.cx, k.fy * c.y / c.z + k.cy);
-        let (width, height) = v.rgb.dimensions();
-        if !(u >= 0.0 && w >= 0.0 && u < width as f32 && w < height as f32) {
-            continue;
-        }
-        let (u, w) = (u as i64, w as i64);
-        for (j, (dy, dx)) in (-PATCH..=PATCH).flat_map(|dy| (-PATCH..=PATCH).map(move |dx| (dy, dx))).enumerate() {
-            let x = (u + dx).clamp(0, width as i64 - 1) as u32;
-            let y = (w + dy).clamp(0, height as i64 - 1) as u32;
-            let px = v.rgb.get_pixel(x, y).0;
+        let Some((u, w)) = pixel_of(v, p, near) else { continue };
+        for (j, px) in patch(v, u, w).into_iter().enumerate() {
             for a in 0..3 {
                 sum[j][a] += px[a];
                 sq[j] += px[a] * px[a];
