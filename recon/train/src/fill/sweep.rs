@@ -22,19 +22,18 @@ fn patch_cost(p: Vec3, view: &PreparedView, reference: &Patch) -> Option<f32> {
     Some(ssd / (3 * SIDE * SIDE) as f32)
 }
 
-/// One swept pixel: its cost at each depth hypothesis (`INFINITY` where too few neighbours see it).
+/// One swept pixel: its cost at each depth hypothesis (`INFINITY` where too few neighbours see
+/// it), and its ray (centre, direction): hypothesis k is `centre + direction / inverse_depths[k]`.
 fn sweep_costs(
     view: &PreparedView,
-    neighbours: &[&PreparedView],
+    (centre, neighbours): (Vec3, &[&PreparedView]),
     (x, y): (i64, i64),
     inverse_depths: &[f32],
     min_views: usize,
-) -> (Vec<f32>, Vec<Vec3>) {
+) -> (Vec<f32>, Vec3) {
     let reference = patch(view, x, y);
     let dir = view.camera.rotation().transpose() * pixel_direction(view.camera.intrinsics, y as f32, x as f32);
-    let centre = view.camera.center();
     let mut costs = Vec::with_capacity(inverse_depths.len());
-    let mut points = Vec::with_capacity(inverse_depths.len());
     let mut seen = Vec::with_capacity(neighbours.len());
     for &inv in inverse_depths {
         let p = centre + dir / inv;
@@ -47,9 +46,8 @@ fn sweep_costs(
             f32::INFINITY
         };
         costs.push(cost);
-        points.push(p);
     }
-    (costs, points)
+    (costs, dir)
 }
 
 /// Candidates (cost, point, colour) where the `views` agree: for pixels on a grid over each view
@@ -79,8 +77,8 @@ pub(super) fn sweep_points(
                 .flat_map(move |r| (0..w / stride).map(move |c| (i, c * stride + stride / 2, r * stride + stride / 2)))
         })
         .collect();
-    // Each view's nearest others by camera centre, and its depth range.
-    let setup: Vec<(Vec<&PreparedView>, Vec<f32>)> = views
+    // Each view's centre, its nearest others by camera centre, and its depth range.
+    let setup: Vec<(Vec3, Vec<&PreparedView>, Vec<f32>)> = views
         .iter()
         .enumerate()
         .map(|(i, v)| {
@@ -98,7 +96,7 @@ pub(super) fn sweep_points(
             let (inv_near, inv_far) = (1.0 / (0.1 * reach), 1.0 / (4.0 * reach));
             let steps = opts.depths - 1;
             let inverse = (0..opts.depths).map(|k| inv_near + (inv_far - inv_near) * k as f32 / steps as f32).collect();
-            (near, inverse)
+            (c, near, inverse)
         })
         .collect();
     let cut = opts.max_std * opts.max_std;
@@ -106,8 +104,8 @@ pub(super) fn sweep_points(
         .par_iter()
         .filter_map(|&(i, x, y)| {
             let view = &views[i];
-            let (neighbours, inverse) = &setup[i];
-            let (costs, points) = sweep_costs(view, neighbours, (x, y), inverse, min_views);
+            let (centre, neighbours, inverse) = &setup[i];
+            let (costs, dir) = sweep_costs(view, (*centre, neighbours), (x, y), inverse, min_views);
             let (best, &cost) = costs.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1))?;
             if cost > cut {
                 return None;
@@ -115,11 +113,12 @@ pub(super) fn sweep_points(
             // A flat region matches at every depth: its best is no better than the rest, and its
             // point would land anywhere along the ray (a floater in the other views).
             let mut seen: Vec<f32> = costs.iter().copied().filter(|c| c.is_finite()).collect();
-            seen.sort_by(f32::total_cmp);
-            if !(cost < opts.max_cost_ratio * seen[seen.len() / 2]) {
+            let half = seen.len() / 2;
+            let median = *seen.select_nth_unstable_by(half, f32::total_cmp).1;
+            if !(cost < opts.max_cost_ratio * median) {
                 return None;
             }
-            let p = refine_minimum(&costs, &points, best);
+            let p = refine_minimum(&costs, |k| *centre + dir / inverse[k], best);
             Some((cost, p, view.rgb.get_pixel(x as u32, y as u32).0))
         })
         .collect()
@@ -127,21 +126,21 @@ pub(super) fn sweep_points(
 
 /// The point at the minimum of a parabola through the cost at `best` and its two neighbours
 /// (interpolated between their points, so within half a step of `best`); `best`'s own at the ends.
-fn refine_minimum(costs: &[f32], points: &[Vec3], best: usize) -> Vec3 {
+fn refine_minimum(costs: &[f32], point: impl Fn(usize) -> Vec3, best: usize) -> Vec3 {
     if best == 0 || best + 1 >= costs.len() {
-        return points[best];
+        return point(best);
     }
     let (a, b, c) = (costs[best - 1], costs[best], costs[best + 1]);
     let curve = a - 2.0 * b + c;
     if !(curve.is_finite() && curve > 1e-12) {
-        return points[best];
+        return point(best);
     }
     let t = (0.5 * (a - c) / curve).clamp(-0.5, 0.5);
     // Linear in the point between the hypotheses: they are uniform in inverse depth, so this is
     // approximate by the depth step's curvature, well under the step itself.
     if t >= 0.0 {
-        points[best].lerp(points[best + 1], t)
+        point(best).lerp(point(best + 1), t)
     } else {
-        points[best].lerp(points[best - 1], -t)
+        point(best).lerp(point(best - 1), -t)
     }
 }
