@@ -283,6 +283,8 @@ fn refine_from_colmap_points_and_after_reconstruct() {
     assert!(m["gaussians"]["before"].as_u64().unwrap() > 1443 + 200, "{}", m["gaussians"]);
     let o = studio(&[&args[..], &["--fill-sweep", "1.5"]].concat());
     assert!(!o.status.success() && stderr(&o).contains("--fill-sweep"), "{}", stderr(&o));
+    let o = studio(&[&args[..], &["--opacity-reg=-1"]].concat());
+    assert!(!o.status.success() && stderr(&o).contains("--opacity-reg"), "{}", stderr(&o));
     // Refining the refined scene again starts where it ended.
     let again = dir.join("again.ply");
     let o = studio(&[

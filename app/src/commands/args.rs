@@ -131,6 +131,9 @@ pub struct RefineArgs {
     /// Most Gaussians densification may grow to.
     #[arg(long)]
     pub max_gaussians: Option<usize>,
+    /// Weight of the mean opacity in the loss (fades Gaussians that do not earn their opacity; 0: off).
+    #[arg(long, default_value_t = 0.0, value_parser = parse_weight)]
+    pub opacity_reg: f32,
 }
 
 impl RefineArgs {
@@ -248,6 +251,14 @@ pub fn parse_share(s: &str) -> Result<f32, String> {
     }
 }
 
+/// Parses a loss weight: a finite number at or above 0.
+pub fn parse_weight(s: &str) -> Result<f32, String> {
+    match s.trim().parse::<f32>() {
+        Ok(v) if v >= 0.0 && v.is_finite() => Ok(v),
+        _ => Err(format!("expected a number at or above 0, got \"{s}\"")),
+    }
+}
+
 /// Parses "r,g,b" with components in 0..=1.
 pub fn parse_rgb(s: &str) -> Result<[f32; 3], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
@@ -283,6 +294,14 @@ mod tests {
         assert_eq!(parse_share("1"), Ok(1.0));
         assert!(parse_share("1.5").unwrap_err().contains("from 0 to 1"));
         assert!(parse_share("-0").is_ok() && parse_share("half").is_err() && parse_share("NaN").is_err());
+    }
+
+    #[test]
+    fn weight_parsing() {
+        assert_eq!(parse_weight("0.01"), Ok(0.01));
+        assert_eq!(parse_weight("0"), Ok(0.0));
+        assert!(parse_weight("-1").unwrap_err().contains("at or above 0"));
+        assert!(parse_weight("inf").is_err() && parse_weight("NaN").is_err() && parse_weight("much").is_err());
     }
 
     #[test]

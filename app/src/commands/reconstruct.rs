@@ -211,7 +211,14 @@ fn model_resolution(args: &ModelArgs, model: &TttLrm) -> Result<Resolution> {
 
 /// The `--refine N` step of `reconstruct` and `eval`.
 pub(crate) fn refine_settings(args: &ModelArgs) -> RefineSettings {
-    RefineSettings { steps: args.refine, prune_every: 100, lr_scale: 1.0, seed: args.seed, densify: None }
+    RefineSettings {
+        steps: args.refine,
+        prune_every: 100,
+        lr_scale: 1.0,
+        seed: args.seed,
+        densify: None,
+        opacity_reg: 0.0,
+    }
 }
 
 /// A triplane field reconstruction, for `reconstruct` and `eval` with `--decoder triplane`.

@@ -126,6 +126,7 @@ impl RefineCommandArgs {
             lr_scale: self.refine.lr_scale,
             seed: 0,
             densify: self.refine.densify(),
+            opacity_reg: self.refine.opacity_reg,
         };
         // The held-out curve: scored on the snapshots, the scoring time left out of the seconds.
         let mut curve = vec![serde_json::json!({"step": 0, "seconds": 0.0, "gaussians": init.len(),

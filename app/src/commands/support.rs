@@ -147,6 +147,8 @@ pub struct RefineSettings {
     pub seed: u64,
     /// 3DGS density control (and a growing SH degree); `None` keeps the count.
     pub densify: Option<ttt_train::densify::DensifyOptions>,
+    /// Weight of the opacity regulariser (`RefineOptions::opacity_reg`; 0: off).
+    pub opacity_reg: f32,
 }
 
 /// Refines `init` against `views` (original world frame) on white with a progress bar.
@@ -180,6 +182,7 @@ pub fn refine_watched(
         opts.prune_every = s.prune_every;
     }
     opts.seed = s.seed;
+    opts.opacity_reg = s.opacity_reg;
     let pb = bar(s.steps as u64, "refining");
     let result = refine_on_white(
         init,

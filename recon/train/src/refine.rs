@@ -78,6 +78,10 @@ pub struct RefineOptions {
     /// The centres' learning rate decays exponentially to this fraction of
     /// `lr.means` by the last step (3DGS: 0.01); 1 keeps it constant.
     pub means_lr_final: f64,
+    /// Weight of the mean opacity added to the loss (3DGS-MCMC's opacity
+    /// regulariser: Gaussians that do not earn their opacity fade and are
+    /// pruned); 0 turns it off.
+    pub opacity_reg: f32,
 }
 
 impl RefineOptions {
@@ -95,6 +99,7 @@ impl RefineOptions {
             sh_degree_every: 0,
             snapshot_every: 0,
             means_lr_final: 1.0,
+            opacity_reg: 0.0,
         }
     }
 
@@ -213,7 +218,7 @@ pub fn refine(
         let tensors: Vec<&Tensor> = adam.params.iter().map(|p| p.var.as_tensor()).collect();
         let packed = Tensor::cat(&tensors, 1)?;
         let image = renderer.render_tracked(&packed, &view.camera, degree, active_degree, screen.clone())?;
-        let loss = weighted(&image, &view.image, &opts.loss)?;
+        let loss = regularised(weighted(&image, &view.image, &opts.loss)?, &adam, opts)?;
         let grads = loss.backward()?;
         adam.step(&grads)?;
         let value = loss.to_scalar::<f32>()?;
@@ -253,6 +258,17 @@ pub fn refine(
     Ok(RefineResult { scene, steps_done: losses.len(), cancelled, seconds, losses })
 }
 
+/// `loss` plus the opacity regulariser of `opts` on the current parameters.
+fn regularised(loss: Tensor, adam: &Adam, opts: &RefineOptions) -> Result<Tensor> {
+    let mut loss = loss;
+    if opts.opacity_reg > 0.0 {
+        let logits = adam.params[3].var.as_tensor();
+        let opacity = (logits.neg()?.exp()? + 1.0)?.recip()?.mean_all()?;
+        loss = (loss + (opacity * opts.opacity_reg as f64)?)?;
+    }
+    Ok(loss)
+}
+
 /// Drops Gaussians whose opacity fell below `threshold` (keeps at least one).
 fn prune(adam: &mut Adam, threshold: f32) -> Result<()> {
     let logits: Vec<f32> = adam.params[3].var.as_tensor().squeeze(D::Minus1)?.to_vec1()?;
@@ -267,4 +283,52 @@ fn prune(adam: &mut Adam, threshold: f32) -> Result<()> {
     tracing::debug!(before = logits.len(), after = keep.len(), "pruned by opacity");
     let idx = Tensor::new(keep.as_slice(), &Device::Cpu)?;
     adam.select_rows(&idx)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two Gaussians' parameter groups (means, log-scales, rotations, opacity logits, SH DC).
+    fn two(opacities: [f32; 2]) -> Adam {
+        let dev = Device::Cpu;
+        let logits: Vec<f32> = opacities.iter().map(|&o| ttt_scene::gaussians::logit(o)).collect();
+        let groups = [
+            Tensor::zeros((2, 3), candle_core::DType::F32, &dev),
+            Tensor::zeros((2, 3), candle_core::DType::F32, &dev),
+            Tensor::from_vec([1.0f32, 0.0, 0.0, 0.0].repeat(2), (2, 4), &dev),
+            Tensor::from_vec(logits, (2, 1), &dev),
+            Tensor::zeros((2, 3), candle_core::DType::F32, &dev),
+        ];
+        Adam::new(groups.into_iter().map(|t| (Var::from_tensor(&t.unwrap()).unwrap(), 1e-2)).collect()).unwrap()
+    }
+
+    /// Gradient of `regularised(0)` with respect to parameter group `i` (`None`: not in the graph).
+    fn reg_grad(adam: &Adam, opts: &RefineOptions, i: usize) -> Option<Vec<f32>> {
+        let zero = Tensor::new(0.0f32, &Device::Cpu).unwrap();
+        let loss = regularised(zero, adam, opts).unwrap();
+        let grads = loss.backward().unwrap();
+        grads.get(adam.params[i].var.as_tensor()).map(|g| g.flatten_all().unwrap().to_vec1().unwrap())
+    }
+
+    #[test]
+    fn opacity_regulariser_pulls_opacity_down_as_its_formula_says() {
+        let adam = two([0.5, 0.9]);
+        let opts = RefineOptions { opacity_reg: 0.02, ..RefineOptions::new(10, 2.0) };
+        // d/dlogit of w * mean(sigmoid) = w * s (1 - s) / N.
+        let g = reg_grad(&adam, &opts, 3).expect("the opacity logits get a gradient");
+        for (gi, s) in g.iter().zip([0.5f32, 0.9]) {
+            let want = 0.02 * s * (1.0 - s) / 2.0;
+            assert!((gi - want).abs() < 1e-7, "opacity gradient {gi} against {want}");
+        }
+        // No other group is touched.
+        for i in [0, 1, 2, 4] {
+            assert!(reg_grad(&adam, &opts, i).is_none_or(|g| g.iter().all(|&v| v == 0.0)), "group {i}");
+        }
+        // Off by default: the loss passes through untouched.
+        let plain = RefineOptions::new(10, 2.0);
+        let loss = regularised(Tensor::new(0.25f32, &Device::Cpu).unwrap(), &adam, &plain).unwrap();
+        assert_eq!(loss.to_scalar::<f32>().unwrap(), 0.25);
+        assert_eq!(plain.opacity_reg, 0.0);
+    }
 }
