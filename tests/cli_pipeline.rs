@@ -262,6 +262,7 @@ fn refine_from_colmap_points_and_after_reconstruct() {
     assert!(stderr(&o).contains("1443 sparse points and "), "{}", stderr(&o));
     assert!(m["gaussians"]["before"].as_u64().unwrap() > 1443 + 500, "{}", m["gaussians"]);
     assert_eq!(m["sh_degree"], 1);
+    assert_eq!(m["opacity_reg"].as_f64(), Some(0.0), "the opacity regulariser is off unless asked");
     assert_eq!(ttt_formats::ply::read_ply(&out).unwrap().len(), m["gaussians"]["after"].as_u64().unwrap() as usize);
     // Fill points from the depth sweep alone; a share outside [0, 1] is refused by name.
     let (swept, swept_ply) = (dir.join("swept.json"), dir.join("swept.ply"));

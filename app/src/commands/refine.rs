@@ -168,6 +168,7 @@ impl RefineCommandArgs {
                 "curve": curve,
                 "densify": settings.densify.map(|d| serde_json::json!({"from": d.from, "until": d.until, "every": d.every, "grad_threshold": d.grad_threshold, "max_gaussians": d.max_gaussians, "reset_every": d.reset_every})),
                 "sh_degree": sh_degree,
+                "opacity_reg": settings.opacity_reg,
                 "timings": {"refine_s": result.seconds - scoring, "scoring_s": scoring, "steps_per_s": result.steps_done as f64 / result.seconds.max(1e-9), "total_s": total.elapsed().as_secs_f64()},
             });
             write_json(json, &report)?;
