@@ -261,8 +261,7 @@ pub fn refine(
 /// `loss` plus the opacity regulariser of `opts` on the current parameters.
 fn regularised(mut loss: Tensor, adam: &Adam, opts: &RefineOptions) -> Result<Tensor> {
     if opts.opacity_reg > 0.0 {
-        let logits = adam.params[3].var.as_tensor();
-        let opacity = (logits.neg()?.exp()? + 1.0)?.recip()?.mean_all()?;
+        let opacity = ttt_model::layers::sigmoid(adam.params[3].var.as_tensor())?.mean_all()?;
         loss = (loss + (opacity * opts.opacity_reg as f64)?)?;
     }
     Ok(loss)
