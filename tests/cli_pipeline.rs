@@ -263,6 +263,8 @@ fn refine_from_colmap_points_and_after_reconstruct() {
     assert!(m["gaussians"]["before"].as_u64().unwrap() > 1443 + 500, "{}", m["gaussians"]);
     assert_eq!(m["sh_degree"], 1);
     assert_eq!(m["opacity_reg"].as_f64(), Some(0.0), "the opacity regulariser is off unless asked");
+    assert_eq!((m["seed"].as_u64(), m["exposure_lr"].as_f64()), (Some(0), Some(0.0)));
+    assert_eq!(m["exposures"].as_array().map(Vec::len), Some(0), "no exposures unless asked");
     assert_eq!(ttt_formats::ply::read_ply(&out).unwrap().len(), m["gaussians"]["after"].as_u64().unwrap() as usize);
     // Fill points from the depth sweep alone; a share outside [0, 1] is refused by name.
     let (swept, swept_ply) = (dir.join("swept.json"), dir.join("swept.ply"));
@@ -278,14 +280,23 @@ fn refine_from_colmap_points_and_after_reconstruct() {
         "--out",
         s(&swept_ply),
     ];
-    let o = studio(&[&args[..], &["--resolution", "64x96", "--fill-sweep", "1", "--json", s(&swept)]].concat());
+    let o = studio(
+        &[&args[..], &["--resolution", "64x96", "--fill-sweep", "1", "--exposure-lr", "0.01", "--json", s(&swept)]]
+            .concat(),
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&swept).unwrap()).unwrap();
+    // One exposure per input view, each the identity before any step.
+    let exposures = m["exposures"].as_array().unwrap();
+    assert_eq!(exposures.len() as u64, m["input_views"].as_u64().unwrap());
+    assert!(exposures.iter().all(|e| e["gain"] == serde_json::json!([0.0, 0.0, 0.0])), "{exposures:?}");
     assert!(m["gaussians"]["before"].as_u64().unwrap() > 1443 + 200, "{}", m["gaussians"]);
     let o = studio(&[&args[..], &["--fill-sweep", "1.5"]].concat());
     assert!(!o.status.success() && stderr(&o).contains("--fill-sweep"), "{}", stderr(&o));
     let o = studio(&[&args[..], &["--opacity-reg=-1"]].concat());
     assert!(!o.status.success() && stderr(&o).contains("--opacity-reg"), "{}", stderr(&o));
+    let o = studio(&[&args[..], &["--exposure-lr", "nan"]].concat());
+    assert!(!o.status.success() && stderr(&o).contains("--exposure-lr"), "{}", stderr(&o));
     // Refining the refined scene again starts where it ended.
     let again = dir.join("again.ply");
     let o = studio(&[

@@ -133,3 +133,65 @@ fn fill_points_start_above_the_sparse_points_alone() {
     eprintln!("after 200 steps: sparse points {s1:.2} dB, with fill {f1:.2} dB");
     assert!(f1 > s1 + 1.5, "the filled start must stay ahead: {s1:.2} vs {f1:.2} dB");
 }
+
+/// Per-view exposure compensation on a scene with known truth: eight views of
+/// a random scene on black, one photographed at 0.8x and one at 1.2x (so the
+/// views' mean exposure is the truth's). Refining the truth's geometry from grey
+/// with the exposures learnt recovers those two gains (and leaves the others
+/// near 0), and the colours it learns are the truth's: an unseen view renders
+/// within 1% of it (41.6 dB when written). The refine without exposures is
+/// run beside it as a check of the setup: here, where every Gaussian is seen
+/// by the dark and the bright view alike, their average is the truth and it
+/// does as well (45.5 dB); on the real capture the exposures change with the
+/// part of the scene in view (docs/benchmarks.md).
+#[test]
+fn learnt_exposures_recover_the_photos_gains_and_keep_the_scene() {
+    use candle_core::{Device, Tensor};
+    use glam::Vec3;
+    let truth = ttt_scene::demo::random_scene(120, 0, 11);
+    let renderer = CpuDiffRenderer { settings: RenderSettings::default() };
+    let ring = |a: f32| {
+        ttt_scene::Camera::look_at(48, 32, 0.9, Vec3::new(6.0 * a.cos(), 1.0, 6.0 * a.sin()), Vec3::ZERO, Vec3::NEG_Y)
+    };
+    let gains = [1.0f32, 1.0, 0.8, 1.0, 1.0, 1.2, 1.0, 1.0];
+    let views: Vec<RefineView> = gains
+        .iter()
+        .enumerate()
+        .map(|(i, &g)| {
+            let camera = ring(i as f32 * std::f32::consts::TAU / 8.0);
+            let img = ttt_raster::cpu::render(&truth, &camera, &renderer.settings);
+            let rgb: Vec<f32> = img.rgb.iter().flatten().map(|c| (c * g).min(1.0)).collect();
+            RefineView { camera, image: Tensor::from_vec(rgb, (32, 48, 3), &Device::Cpu).unwrap() }
+        })
+        .collect();
+    let unseen = ring(0.3);
+    let render = |s: &GaussianSet| -> Vec<f32> {
+        ttt_raster::cpu::render(s, &unseen, &renderer.settings).rgb.into_iter().flatten().collect()
+    };
+    let truth_img = render(&truth);
+    let grey = GaussianSet { sh: vec![[0.0; 3]; truth.sh.len()], ..truth.clone() };
+    let cancel = AtomicBool::new(false);
+    let run = |exposure_lr: f64| {
+        let mut opts = RefineOptions { prune_every: 0, exposure_lr, ..RefineOptions::new(600, 12.0) };
+        opts.lr.sh_dc = 0.02;
+        refine(&grey, &views, &renderer, &opts, &mut |_| {}, &cancel).unwrap()
+    };
+    let (with, without) = (run(0.01), run(0.0));
+    assert!(without.exposures.is_empty());
+    assert_eq!(with.exposures.len(), 8);
+    for (i, (e, g)) in with.exposures.iter().zip(gains).enumerate() {
+        let gain = e[..3].iter().sum::<f32>() / 3.0;
+        let bias = e[3..].iter().sum::<f32>() / 3.0;
+        eprintln!("view {i}: learnt gain {gain:+.3} (photographed at {g}), bias {bias:+.3}");
+        assert!((gain - (g - 1.0)).abs() < 0.05, "view {i}: gain {gain:+.3} for a photo at {g}x");
+        assert!(bias.abs() < 0.03, "view {i}: bias {bias:+.3}");
+    }
+    let (p_grey, p_with, p_without) = (
+        psnr(&render(&grey), &truth_img),
+        psnr(&render(&with.scene), &truth_img),
+        psnr(&render(&without.scene), &truth_img),
+    );
+    eprintln!("unseen view against the truth: grey start {p_grey:.2} dB, {p_with:.2} dB with exposures, {p_without:.2} without");
+    assert!(p_with > 38.0 && p_with > p_grey + 15.0, "the colours are the truth's: {p_grey:.2} -> {p_with:.2} dB");
+    assert!(p_without > 38.0, "the setup: the plain refine learns the colours too ({p_without:.2} dB)");
+}

@@ -134,6 +134,10 @@ pub struct RefineArgs {
     /// Weight of the mean opacity in the loss (fades Gaussians that do not earn their opacity; 0: off).
     #[arg(long, default_value_t = 0.0, value_parser = parse_weight)]
     pub opacity_reg: f32,
+    /// Learning rate of a per-view affine colour (gain and bias per channel, the capture's
+    /// changing exposure and white balance; held-out views render without it; 0: off).
+    #[arg(long, default_value_t = 0.0, value_parser = parse_weight)]
+    pub exposure_lr: f32,
 }
 
 impl RefineArgs {

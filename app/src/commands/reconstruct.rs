@@ -218,6 +218,7 @@ pub(crate) fn refine_settings(args: &ModelArgs) -> RefineSettings {
         seed: args.seed,
         densify: None,
         opacity_reg: 0.0,
+        exposure_lr: 0.0,
     }
 }
 

@@ -48,6 +48,10 @@ pub struct RefineCommandArgs {
     /// Longest image side of the default resolution.
     #[arg(long, default_value_t = 1024)]
     pub max_size: u32,
+    /// Seed of the view order and of the split samples: runs that differ only in it show the
+    /// refine's spread (one run moves by about 0.7 dB; docs/benchmarks.md).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
     /// Score the held-out views every this many steps into the JSON's curve (0: before and after only).
     #[arg(long, default_value_t = 0)]
     pub eval_every: usize,
@@ -124,9 +128,10 @@ impl RefineCommandArgs {
             steps: self.refine.steps,
             prune_every: self.refine.prune_every,
             lr_scale: self.refine.lr_scale,
-            seed: 0,
+            seed: self.seed,
             densify: self.refine.densify(),
             opacity_reg: self.refine.opacity_reg,
+            exposure_lr: self.refine.exposure_lr as f64,
         };
         // The held-out curve: scored on the snapshots, the scoring time left out of the seconds.
         let mut curve = vec![serde_json::json!({"step": 0, "seconds": 0.0, "gaussians": init.len(),
@@ -169,6 +174,11 @@ impl RefineCommandArgs {
                 "densify": settings.densify.map(|d| serde_json::json!({"from": d.from, "until": d.until, "every": d.every, "grad_threshold": d.grad_threshold, "max_gaussians": d.max_gaussians, "reset_every": d.reset_every})),
                 "sh_degree": sh_degree,
                 "opacity_reg": settings.opacity_reg,
+                "seed": settings.seed,
+                "exposure_lr": settings.exposure_lr,
+                "exposures": prepared.inputs.iter().zip(&result.exposures).map(|(v, e)| serde_json::json!({
+                    "image": name_of(v), "gain": &e[..3], "bias": &e[3..],
+                })).collect::<Vec<_>>(),
                 "timings": {"refine_s": result.seconds - scoring, "scoring_s": scoring, "steps_per_s": result.steps_done as f64 / result.seconds.max(1e-9), "total_s": total.elapsed().as_secs_f64()},
             });
             write_json(json, &report)?;

@@ -149,6 +149,8 @@ pub struct RefineSettings {
     pub densify: Option<ttt_train::densify::DensifyOptions>,
     /// Weight of the opacity regulariser (`RefineOptions::opacity_reg`; 0: off).
     pub opacity_reg: f32,
+    /// Learning rate of the per-view exposures (`RefineOptions::exposure_lr`; 0: off).
+    pub exposure_lr: f64,
 }
 
 /// Refines `init` against `views` (original world frame) on white with a progress bar.
@@ -183,6 +185,7 @@ pub fn refine_watched(
     }
     opts.seed = s.seed;
     opts.opacity_reg = s.opacity_reg;
+    opts.exposure_lr = s.exposure_lr;
     let pb = bar(s.steps as u64, "refining");
     let result = refine_on_white(
         init,

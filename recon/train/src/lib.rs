@@ -7,6 +7,7 @@
 pub mod adam;
 pub mod data;
 pub mod densify;
+pub mod exposure;
 pub mod field_refine;
 pub mod fill;
 pub mod held_out;

@@ -14,6 +14,7 @@ pub use ttt_raster::diff::DifferentiableRenderer;
 
 use super::adam::Adam;
 use super::densify::{densify, reset_opacity, DensifyOptions};
+use super::exposure::ViewExposure;
 use super::losses::{weighted, LossWeights};
 use ttt_raster::diff::ScreenGradients;
 use ttt_scene::camera::Camera;
@@ -82,6 +83,9 @@ pub struct RefineOptions {
     /// regulariser: Gaussians that do not earn their opacity fade and are
     /// pruned); 0 turns it off.
     pub opacity_reg: f32,
+    /// Learning rate of a per-view affine colour (`crate::exposure`: the
+    /// captures' changing exposure and white balance); 0 turns it off.
+    pub exposure_lr: f64,
 }
 
 impl RefineOptions {
@@ -100,6 +104,7 @@ impl RefineOptions {
             snapshot_every: 0,
             means_lr_final: 1.0,
             opacity_reg: 0.0,
+            exposure_lr: 0.0,
         }
     }
 
@@ -149,6 +154,8 @@ pub struct RefineResult {
     pub seconds: f64,
     /// Loss of each step.
     pub losses: Vec<f32>,
+    /// The learnt exposure of each input view, `[gain r, g, b, bias r, g, b]` (empty when off).
+    pub exposures: Vec<[f32; 6]>,
 }
 
 /// Column ranges of the parameter groups in the packed layout.
@@ -192,6 +199,8 @@ pub fn refine(
     let mut losses = Vec::with_capacity(opts.steps);
     let mut cancelled = false;
     let mut screen = opts.densify.map(|_| Arc::new(ScreenGradients::new(init.len())));
+    let mut exposure =
+        if opts.exposure_lr > 0.0 { Some(ViewExposure::new(views.len(), opts.exposure_lr)?) } else { None };
     let mut active_degree = if opts.sh_degree_every > 0 { 0 } else { degree };
     let current = |adam: &Adam| -> Result<GaussianSet> {
         let tensors: Vec<&Tensor> = adam.params.iter().map(|p| p.var.as_tensor()).collect();
@@ -212,15 +221,23 @@ pub fn refine(
                 order.swap(i, (rng.next_u64() % (i as u64 + 1)) as usize);
             }
         }
-        let view = &views[order.pop().unwrap_or(0)];
+        let index = order.pop().unwrap_or(0);
+        let view = &views[index];
         let t = step as f64 / opts.steps.saturating_sub(1).max(1) as f64;
         adam.params[0].lr = opts.lr.means * opts.means_lr_final.max(1e-12).powf(t);
         let tensors: Vec<&Tensor> = adam.params.iter().map(|p| p.var.as_tensor()).collect();
         let packed = Tensor::cat(&tensors, 1)?;
         let image = renderer.render_tracked(&packed, &view.camera, degree, active_degree, screen.clone())?;
+        let image = match &exposure {
+            Some(e) => e.apply(&image, index)?,
+            None => image,
+        };
         let loss = regularised(weighted(&image, &view.image, &opts.loss)?, &adam, opts)?;
         let grads = loss.backward()?;
         adam.step(&grads)?;
+        if let Some(e) = &mut exposure {
+            e.step(&grads)?;
+        }
         let value = loss.to_scalar::<f32>()?;
         losses.push(value);
         let done = step + 1;
@@ -255,7 +272,11 @@ pub fn refine(
     let scene = current(&adam)?;
     let seconds = start.elapsed().as_secs_f64();
     tracing::info!(steps = losses.len(), seconds, gaussians = scene.len(), "refined");
-    Ok(RefineResult { scene, steps_done: losses.len(), cancelled, seconds, losses })
+    let exposures = match &exposure {
+        Some(e) => (0..views.len()).map(|v| e.values(v)).collect::<Result<Vec<_>>>()?,
+        None => Vec::new(),
+    };
+    Ok(RefineResult { scene, steps_done: losses.len(), cancelled, seconds, losses, exposures })
 }
 
 /// `loss` plus the opacity regulariser of `opts` on the current parameters.
