@@ -262,9 +262,12 @@ fn refine_from_colmap_points_and_after_reconstruct() {
     assert!(stderr(&o).contains("1443 sparse points and "), "{}", stderr(&o));
     assert!(m["gaussians"]["before"].as_u64().unwrap() > 1443 + 500, "{}", m["gaussians"]);
     assert_eq!(m["sh_degree"], 1);
-    assert_eq!(m["opacity_reg"].as_f64(), Some(0.0), "the opacity regulariser is off unless asked");
-    assert_eq!((m["seed"].as_u64(), m["exposure_lr"].as_f64()), (Some(0), Some(0.0)));
-    assert_eq!(m["exposures"].as_array().map(Vec::len), Some(0), "no exposures unless asked");
+    // The opacity regulariser and the per-view exposures are on by default.
+    assert!((m["opacity_reg"].as_f64().unwrap() - ttt_train::refine::OPACITY_REG as f64).abs() < 1e-6);
+    assert_eq!((m["seed"].as_u64(), m["exposure_lr"].as_f64()), (Some(0), Some(ttt_train::refine::EXPOSURE_LR)));
+    let exposures = m["exposures"].as_array().unwrap();
+    assert_eq!(exposures.len() as u64, m["input_views"].as_u64().unwrap(), "one exposure per input view");
+    assert!(exposures.iter().any(|e| e["gain"] != serde_json::json!([0.0, 0.0, 0.0])), "40 steps move them");
     assert_eq!(ttt_formats::ply::read_ply(&out).unwrap().len(), m["gaussians"]["after"].as_u64().unwrap() as usize);
     // Fill points from the depth sweep alone; a share outside [0, 1] is refused by name.
     let (swept, swept_ply) = (dir.join("swept.json"), dir.join("swept.ply"));
@@ -281,15 +284,13 @@ fn refine_from_colmap_points_and_after_reconstruct() {
         s(&swept_ply),
     ];
     let o = studio(
-        &[&args[..], &["--resolution", "64x96", "--fill-sweep", "1", "--exposure-lr", "0.01", "--json", s(&swept)]]
+        &[&args[..], &["--resolution", "64x96", "--fill-sweep", "1", "--exposure-lr", "0", "--json", s(&swept)]]
             .concat(),
     );
     assert!(o.status.success(), "{}", stderr(&o));
     let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&swept).unwrap()).unwrap();
-    // One exposure per input view, each the identity before any step.
-    let exposures = m["exposures"].as_array().unwrap();
-    assert_eq!(exposures.len() as u64, m["input_views"].as_u64().unwrap());
-    assert!(exposures.iter().all(|e| e["gain"] == serde_json::json!([0.0, 0.0, 0.0])), "{exposures:?}");
+    // --exposure-lr 0 turns the exposures off.
+    assert_eq!(m["exposures"].as_array().map(Vec::len), Some(0), "{}", m["exposures"]);
     assert!(m["gaussians"]["before"].as_u64().unwrap() > 1443 + 200, "{}", m["gaussians"]);
     let o = studio(&[&args[..], &["--fill-sweep", "1.5"]].concat());
     assert!(!o.status.success() && stderr(&o).contains("--fill-sweep"), "{}", stderr(&o));

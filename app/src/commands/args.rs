@@ -132,12 +132,12 @@ pub struct RefineArgs {
     #[arg(long)]
     pub max_gaussians: Option<usize>,
     /// Weight of the mean opacity in the loss (fades Gaussians that do not earn their opacity; 0: off).
-    #[arg(long, default_value_t = 0.0, value_parser = parse_weight)]
+    #[arg(long, default_value_t = ttt_train::refine::OPACITY_REG, value_parser = parse_weight)]
     pub opacity_reg: f32,
     /// Learning rate of a per-view affine colour (gain and bias per channel, the capture's
     /// changing exposure and white balance; held-out views render without it; 0: off).
-    #[arg(long, default_value_t = 0.0, value_parser = parse_weight)]
-    pub exposure_lr: f32,
+    #[arg(long, default_value_t = ttt_train::refine::EXPOSURE_LR, value_parser = parse_rate)]
+    pub exposure_lr: f64,
 }
 
 impl RefineArgs {
@@ -263,6 +263,14 @@ pub fn parse_weight(s: &str) -> Result<f32, String> {
     }
 }
 
+/// Parses a learning rate: a finite number at or above 0.
+pub fn parse_rate(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v >= 0.0 && v.is_finite() => Ok(v),
+        _ => Err(format!("expected a learning rate at or above 0, got \"{s}\"")),
+    }
+}
+
 /// Parses "r,g,b" with components in 0..=1.
 pub fn parse_rgb(s: &str) -> Result<[f32; 3], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
@@ -306,6 +314,9 @@ mod tests {
         assert_eq!(parse_weight("0"), Ok(0.0));
         assert!(parse_weight("-1").unwrap_err().contains("at or above 0"));
         assert!(parse_weight("inf").is_err() && parse_weight("NaN").is_err() && parse_weight("much").is_err());
+        assert_eq!(parse_rate("0.005"), Ok(0.005));
+        assert!(parse_rate("-0.1").unwrap_err().contains("at or above 0"));
+        assert!(parse_rate("inf").is_err() && parse_rate("nan").is_err());
     }
 
     #[test]

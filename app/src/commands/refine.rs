@@ -49,7 +49,7 @@ pub struct RefineCommandArgs {
     #[arg(long, default_value_t = 1024)]
     pub max_size: u32,
     /// Seed of the view order and of the split samples: runs that differ only in it show the
-    /// refine's spread (one run moves by about 0.7 dB; docs/benchmarks.md).
+    /// refine's spread (the held-out PSNR of one run moves by about 0.5 dB; docs/benchmarks.md).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Score the held-out views every this many steps into the JSON's curve (0: before and after only).
@@ -131,7 +131,7 @@ impl RefineCommandArgs {
             seed: self.seed,
             densify: self.refine.densify(),
             opacity_reg: self.refine.opacity_reg,
-            exposure_lr: self.refine.exposure_lr as f64,
+            exposure_lr: self.refine.exposure_lr,
         };
         // The held-out curve: scored on the snapshots, the scoring time left out of the seconds.
         let mut curve = vec![serde_json::json!({"step": 0, "seconds": 0.0, "gaussians": init.len(),

@@ -56,6 +56,14 @@ impl LearningRates {
     }
 }
 
+/// The opacity regulariser's weight in the densifying recipe: over five
+/// seeds of the view order on the real capture, with `EXPOSURE_LR`, 1000
+/// steps ended 0.9 dB above the recipe without either (docs/benchmarks.md).
+pub const OPACITY_REG: f32 = 0.01;
+
+/// The per-view exposures' learning rate in the densifying recipe (see `OPACITY_REG`).
+pub const EXPOSURE_LR: f64 = 0.005;
+
 /// How to refine.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RefineOptions {
@@ -109,9 +117,10 @@ impl RefineOptions {
     }
 
     /// The full 3DGS recipe for `steps` steps: densification on (it prunes by
-    /// itself), the SH degree growing over the first half of the run, and, in
-    /// runs under 3000 steps, twice 3DGS's learning rates (tuned for 30000
-    /// steps; on the real capture twice them gained 0.8 dB in 600 steps).
+    /// itself), the SH degree growing over the first half of the run, in runs
+    /// under 3000 steps twice 3DGS's learning rates (tuned for 30000 steps; on
+    /// the real capture twice them gained 0.8 dB in 600 steps), the opacity
+    /// regulariser and per-view exposures.
     pub fn densifying(steps: usize, extent: f64) -> Self {
         let mut lr = LearningRates::for_extent(extent);
         if steps < 3000 {
@@ -127,6 +136,8 @@ impl RefineOptions {
             prune_every: 0,
             sh_degree_every: (steps / 6).clamp(1, 1000),
             means_lr_final: 0.01,
+            opacity_reg: OPACITY_REG,
+            exposure_lr: EXPOSURE_LR,
             ..Self::new(steps, extent)
         }
     }
