@@ -7,10 +7,10 @@
 //! refined scene shows the capture's average exposure, and held-out views are
 //! rendered without any compensation.
 
+use candle_core::backprop::GradStore;
 use candle_core::{DType, Device, Result, Tensor, Var};
 
 use super::adam::Adam;
-use candle_core::backprop::GradStore;
 
 /// The learnt gains and biases of every input view, with their optimiser.
 pub struct ViewExposure {

@@ -58,7 +58,8 @@ impl LearningRates {
 
 /// The opacity regulariser's weight in the densifying recipe: over five
 /// seeds of the view order on the real capture, with `EXPOSURE_LR`, 1000
-/// steps ended 0.9 dB above the recipe without either (docs/benchmarks.md).
+/// steps ended 0.8 dB above the recipe without either, higher on every seed
+/// (docs/benchmarks.md).
 pub const OPACITY_REG: f32 = 0.01;
 
 /// The per-view exposures' learning rate in the densifying recipe (see `OPACITY_REG`).
