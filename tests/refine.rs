@@ -78,7 +78,8 @@ fn refining_colmap_points_raises_held_out_psnr() {
 /// The 3DGS recipe (densification, a growing SH degree, a decaying centre
 /// rate) on the same points and views: the set grows, snapshots come every
 /// `snapshot_every` steps, and after the same steps it scores above the
-/// fixed-count refine (at this size: 15.7 against 15.3 dB when written).
+/// fixed-count refine (at this size: 16.7 against 15.3 dB with the opacity
+/// regulariser and exposures).
 #[test]
 fn densifying_refine_grows_the_set_and_beats_the_fixed_count() {
     let Some((ds, prepared, views)) = figurine() else { return };
@@ -113,7 +114,8 @@ fn densifying_refine_grows_the_set_and_beats_the_fixed_count() {
 /// Fill points where the input views agree on the colour cover the desk and
 /// walls that COLMAP's points miss: the start scores far above the points alone
 /// on the held-out views (at this size 12.5 against 7.2 dB when written), and
-/// after the same densifying refine it is still well ahead (18.4 against 14.8 dB).
+/// after the same densifying refine it is still well ahead (18.0 against 15.2
+/// dB; 18.4 against 14.8 before the opacity regulariser and exposures).
 #[test]
 fn fill_points_start_above_the_sparse_points_alone() {
     let Some((ds, prepared, views)) = figurine() else { return };
