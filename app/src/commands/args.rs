@@ -257,17 +257,19 @@ pub fn parse_share(s: &str) -> Result<f32, String> {
 
 /// Parses a loss weight: a finite number at or above 0.
 pub fn parse_weight(s: &str) -> Result<f32, String> {
-    match s.trim().parse::<f32>() {
-        Ok(v) if v >= 0.0 && v.is_finite() => Ok(v),
-        _ => Err(format!("expected a number at or above 0, got \"{s}\"")),
-    }
+    parse_non_negative(s)
 }
 
 /// Parses a learning rate: a finite number at or above 0.
 pub fn parse_rate(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(v) if v >= 0.0 && v.is_finite() => Ok(v),
-        _ => Err(format!("expected a learning rate at or above 0, got \"{s}\"")),
+    parse_non_negative(s)
+}
+
+/// A finite number at or above 0, as `f32` or `f64`.
+fn parse_non_negative<T: std::str::FromStr + Copy + Into<f64>>(s: &str) -> Result<T, String> {
+    match s.trim().parse::<T>() {
+        Ok(v) if v.into() >= 0.0 && v.into().is_finite() => Ok(v),
+        _ => Err(format!("expected a number at or above 0, got \"{s}\"")),
     }
 }
 
