@@ -263,7 +263,7 @@ fn refine_from_colmap_points_and_after_reconstruct() {
     assert!(m["gaussians"]["before"].as_u64().unwrap() > 1443 + 500, "{}", m["gaussians"]);
     assert_eq!(m["sh_degree"], 1);
     // The opacity regulariser and the per-view exposures are on by default.
-    assert!((m["opacity_reg"].as_f64().unwrap() - ttt_train::refine::OPACITY_REG as f64).abs() < 1e-6);
+    assert_eq!(m["opacity_reg"].as_f64(), Some(ttt_train::refine::OPACITY_REG));
     assert_eq!((m["seed"].as_u64(), m["exposure_lr"].as_f64()), (Some(0), Some(ttt_train::refine::EXPOSURE_LR)));
     let exposures = m["exposures"].as_array().unwrap();
     assert_eq!(exposures.len() as u64, m["input_views"].as_u64().unwrap(), "one exposure per input view");

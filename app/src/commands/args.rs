@@ -132,11 +132,11 @@ pub struct RefineArgs {
     #[arg(long)]
     pub max_gaussians: Option<usize>,
     /// Weight of the mean opacity in the loss (fades Gaussians that do not earn their opacity; 0: off).
-    #[arg(long, default_value_t = ttt_train::refine::OPACITY_REG, value_parser = parse_weight)]
-    pub opacity_reg: f32,
+    #[arg(long, default_value_t = ttt_train::refine::OPACITY_REG, value_parser = parse_non_negative)]
+    pub opacity_reg: f64,
     /// Learning rate of a per-view affine colour (gain and bias per channel, the capture's
     /// changing exposure and white balance; held-out views render without it; 0: off).
-    #[arg(long, default_value_t = ttt_train::refine::EXPOSURE_LR, value_parser = parse_rate)]
+    #[arg(long, default_value_t = ttt_train::refine::EXPOSURE_LR, value_parser = parse_non_negative)]
     pub exposure_lr: f64,
 }
 
@@ -255,20 +255,10 @@ pub fn parse_share(s: &str) -> Result<f32, String> {
     }
 }
 
-/// Parses a loss weight: a finite number at or above 0.
-pub fn parse_weight(s: &str) -> Result<f32, String> {
-    parse_non_negative(s)
-}
-
-/// Parses a learning rate: a finite number at or above 0.
-pub fn parse_rate(s: &str) -> Result<f64, String> {
-    parse_non_negative(s)
-}
-
-/// A finite number at or above 0, as `f32` or `f64`.
-fn parse_non_negative<T: std::str::FromStr + Copy + Into<f64>>(s: &str) -> Result<T, String> {
-    match s.trim().parse::<T>() {
-        Ok(v) if v.into() >= 0.0 && v.into().is_finite() => Ok(v),
+/// Parses a loss weight or a learning rate: a finite number at or above 0.
+pub fn parse_non_negative(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v >= 0.0 && v.is_finite() => Ok(v),
         _ => Err(format!("expected a number at or above 0, got \"{s}\"")),
     }
 }
@@ -311,14 +301,14 @@ mod tests {
     }
 
     #[test]
-    fn weight_parsing() {
-        assert_eq!(parse_weight("0.01"), Ok(0.01));
-        assert_eq!(parse_weight("0"), Ok(0.0));
-        assert!(parse_weight("-1").unwrap_err().contains("at or above 0"));
-        assert!(parse_weight("inf").is_err() && parse_weight("NaN").is_err() && parse_weight("much").is_err());
-        assert_eq!(parse_rate("0.005"), Ok(0.005));
-        assert!(parse_rate("-0.1").unwrap_err().contains("at or above 0"));
-        assert!(parse_rate("inf").is_err() && parse_rate("nan").is_err());
+    fn weight_and_rate_parsing() {
+        assert_eq!(parse_non_negative("0.01"), Ok(0.01));
+        assert_eq!(parse_non_negative(" 0"), Ok(0.0));
+        assert!(parse_non_negative("-1").unwrap_err().contains("at or above 0"));
+        assert!(parse_non_negative("-0.1").unwrap_err().contains("at or above 0"));
+        for bad in ["inf", "NaN", "nan", "much"] {
+            assert!(parse_non_negative(bad).is_err(), "{bad}");
+        }
     }
 
     #[test]

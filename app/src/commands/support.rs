@@ -148,7 +148,7 @@ pub struct RefineSettings {
     /// 3DGS density control (and a growing SH degree); `None` keeps the count.
     pub densify: Option<ttt_train::densify::DensifyOptions>,
     /// Weight of the opacity regulariser (`RefineOptions::opacity_reg`; 0: off).
-    pub opacity_reg: f32,
+    pub opacity_reg: f64,
     /// Learning rate of the per-view exposures (`RefineOptions::exposure_lr`; 0: off).
     pub exposure_lr: f64,
 }

@@ -60,7 +60,7 @@ impl LearningRates {
 /// seeds of the view order on the real capture, with `EXPOSURE_LR`, 1000
 /// steps ended 0.8 dB above the recipe without either, higher on every seed
 /// (docs/benchmarks.md).
-pub const OPACITY_REG: f32 = 0.01;
+pub const OPACITY_REG: f64 = 0.01;
 
 /// The per-view exposures' learning rate in the densifying recipe (see `OPACITY_REG`).
 pub const EXPOSURE_LR: f64 = 0.005;
@@ -91,7 +91,7 @@ pub struct RefineOptions {
     /// Weight of the mean opacity added to the loss (3DGS-MCMC's opacity
     /// regulariser: Gaussians that do not earn their opacity fade and are
     /// pruned); 0 turns it off.
-    pub opacity_reg: f32,
+    pub opacity_reg: f64,
     /// Learning rate of a per-view affine colour (`crate::exposure`: the
     /// captures' changing exposure and white balance); 0 turns it off.
     pub exposure_lr: f64,
@@ -295,7 +295,7 @@ pub fn refine(
 fn regularised(mut loss: Tensor, adam: &Adam, opts: &RefineOptions) -> Result<Tensor> {
     if opts.opacity_reg > 0.0 {
         let opacity = ttt_model::layers::sigmoid(adam.params[3].var.as_tensor())?.mean_all()?;
-        loss = (loss + (opacity * opts.opacity_reg as f64)?)?;
+        loss = (loss + (opacity * opts.opacity_reg)?)?;
     }
     Ok(loss)
 }
