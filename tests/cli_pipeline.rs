@@ -262,6 +262,9 @@ fn refine_from_colmap_points_and_after_reconstruct() {
     assert!(stderr(&o).contains("1443 sparse points and "), "{}", stderr(&o));
     assert!(m["gaussians"]["before"].as_u64().unwrap() > 1443 + 500, "{}", m["gaussians"]);
     assert_eq!(m["sh_degree"], 1);
+    // At 96 px the fill is the volume draws alone (the sweep's patch is too coarse there).
+    assert_eq!(m["fill"]["sweep_share"].as_f64(), Some(0.0), "{}", m["fill"]);
+    assert_eq!(m["fill"]["points"].as_u64(), Some(m["gaussians"]["before"].as_u64().unwrap() - 1443));
     // The opacity regulariser and the per-view exposures are on by default.
     assert_eq!(m["opacity_reg"].as_f64(), Some(ttt_train::refine::OPACITY_REG));
     assert_eq!((m["seed"].as_u64(), m["exposure_lr"].as_f64()), (Some(0), Some(ttt_train::refine::EXPOSURE_LR)));
@@ -292,6 +295,13 @@ fn refine_from_colmap_points_and_after_reconstruct() {
     // --exposure-lr 0 turns the exposures off.
     assert_eq!(m["exposures"].as_array().map(Vec::len), Some(0), "{}", m["exposures"]);
     assert!(m["gaussians"]["before"].as_u64().unwrap() > 1443 + 200, "{}", m["gaussians"]);
+    assert_eq!(m["fill"]["sweep_share"].as_f64(), Some(1.0));
+    // At 256 px and more the sweep takes half by default.
+    let o = studio(&[&args[..], &["--max-size", "256", "--json", s(&swept)]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&swept).unwrap()).unwrap();
+    assert_eq!(m["resolution"]["width"], 256);
+    assert_eq!(m["fill"]["sweep_share"].as_f64(), Some(f64::from(ttt_train::fill::SWEEP_SHARE)), "{}", m["fill"]);
     let o = studio(&[&args[..], &["--fill-sweep", "1.5"]].concat());
     assert!(!o.status.success() && stderr(&o).contains("--fill-sweep"), "{}", stderr(&o));
     let o = studio(&[&args[..], &["--opacity-reg=-1"]].concat());

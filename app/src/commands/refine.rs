@@ -30,10 +30,11 @@ pub struct RefineCommandArgs {
     #[arg(long, default_value_t = FillOptions::default().count)]
     pub fill_points: usize,
     /// The share of the fill points found by a per-pixel depth sweep (textured surfaces at
-    /// their depth) instead of random draws in the region the cameras see, in [0, 1]. On the
-    /// real capture 0.5 helped at 256 px and hurt at 96 px (docs/benchmarks.md).
-    #[arg(long, default_value_t = FillOptions::default().sweep_share, value_parser = parse_share)]
-    pub fill_sweep: f32,
+    /// their depth) instead of random draws in the region the cameras see, in [0, 1] (default
+    /// 0.5 on images of 256 to 511 px on the long side, else 0). On the real capture 0.5
+    /// helped at 256 px, hurt at 96 px and was level at 512 px (docs/benchmarks.md).
+    #[arg(long, value_parser = parse_share)]
+    pub fill_sweep: Option<f32>,
     /// SH degree to refine with (default 3 from a scene, 1 from points): Gaussians made
     /// from points get it, a start scene of a lower degree is raised to it (new coefficients
     /// zero); the degree used in the renders grows to it during the run unless --no-densify.
@@ -110,16 +111,18 @@ impl RefineCommandArgs {
             pb.set_position(done as u64);
         })?;
         pb.finish_and_clear();
-        let init = match from_file {
-            Some(set) => set,
+        let mut fill = FillOptions { count: self.fill_points, ..FillOptions::for_images(&prepared.inputs) };
+        if let Some(share) = self.fill_sweep {
+            fill.sweep_share = share;
+        }
+        let (init, filled) = match from_file {
+            Some(set) => (set, None),
             None => {
-                let fill =
-                    FillOptions { count: self.fill_points, sweep_share: self.fill_sweep, ..FillOptions::default() };
                 let (set, filled) = filled_start(&prepared.inputs, &dataset.points, sh_degree, &fill);
                 if self.fill_points > 0 {
                     eprintln!("{} sparse points and {filled} fill points", dataset.points.len());
                 }
-                set
+                (set, Some(filled))
             }
         };
         let init = init.with_sh_degree(sh_degree);
@@ -172,6 +175,7 @@ impl RefineCommandArgs {
                 "losses": result.losses,
                 "curve": curve,
                 "densify": settings.densify.map(|d| serde_json::json!({"from": d.from, "until": d.until, "every": d.every, "grad_threshold": d.grad_threshold, "max_gaussians": d.max_gaussians, "reset_every": d.reset_every})),
+                "fill": filled.map(|n| serde_json::json!({"points": n, "sweep_share": fill.sweep_share})),
                 "sh_degree": sh_degree,
                 "opacity_reg": settings.opacity_reg,
                 "seed": settings.seed,

@@ -178,7 +178,8 @@ pub(crate) fn run_refine(
                 );
             }
             // With fill points where the views agree: the floor and walls the sparse points miss.
-            filled_start(&inputs[..n], &dataset.points, POINTS_SH_DEGREE, &FillOptions::default()).0
+            let fill = FillOptions::for_images(&inputs[..n]);
+            filled_start(&inputs[..n], &dataset.points, POINTS_SH_DEGREE, &fill).0
         }
     };
     // The original frame, as `ttt-studio refine`: the learning rates follow the cameras' own extent.

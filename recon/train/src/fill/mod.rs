@@ -2,9 +2,10 @@
 //! middle of a capture, not the floor, the table or the walls around it, so a
 //! refine from them alone leaves the background to a few stretched Gaussians
 //! (the held-out error on the real capture sits there). Two sources of extra
-//! starting points, each coloured by the views: volume draws (`volume`, the
-//! default), consistent random points in the region the cameras see, and a
-//! per-pixel depth sweep (`sweep`, a share on request), which puts textured
+//! starting points, each coloured by the views: volume draws (`volume`),
+//! consistent random points in the region the cameras see, and a per-pixel
+//! depth sweep (`sweep`: half the points by default on images whose long side
+//! is in `SWEEP_SIDES`, none otherwise), which puts textured
 //! surfaces at their depth but cannot place flat regions. Crude
 //! photo-consistency both, no smoothness and no cross-checking: they only have
 //! to beat "no Gaussian at all" and leave the rest to refinement.
@@ -25,14 +26,24 @@ use crate::init::gaussians_from_points;
 /// 18.42 dB held out, degree 1 19.44).
 pub const POINTS_SH_DEGREE: u32 = 1;
 
+/// The sweep's share of the fill points on images large enough for its 3x3 patch.
+pub const SWEEP_SHARE: f32 = 0.5;
+
+/// The long image sides the sweep is used on by default. On the real capture, with the
+/// default refine recipe, half the fill from the sweep ended 1000 steps at 256x168 0.42 dB
+/// higher over five seeds (20.22 against 19.80 dB, the spread a third); at 96x64 (SH 3, the
+/// integration test's setting) it ended 200 steps 1.3 dB lower (the 3x3 patch is too coarse
+/// there), and at 512 px (the workbench's 600 steps) level, with 80% more Gaussians to step
+/// (docs/benchmarks.md).
+pub const SWEEP_SIDES: std::ops::Range<u32> = 256..512;
+
 /// How many fill points to find and how.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FillOptions {
     /// Points to keep, from both sources.
     pub count: usize,
-    /// The share of `count` given to the depth sweep (the rest to the volume draws). 0 by
-    /// default: on the real capture at 256x168 half from the sweep started 2 dB higher and ended
-    /// a 1000-step refine 0.7 dB higher, but at 96x64 it ended 1.3 dB lower and at 512 px level.
+    /// The share of `count` given to the depth sweep (the rest to the volume draws). 0 in
+    /// `Default`; `for_images` gives images whose long side is in `SWEEP_SIDES` `SWEEP_SHARE`.
     pub sweep_share: f32,
     /// Pixels swept per sweep point, on a regular grid over the views (the best-matching are kept).
     pub candidates_per_point: usize,
@@ -63,6 +74,16 @@ impl Default for FillOptions {
             min_views: 2,
             max_cost_ratio: 0.1,
         }
+    }
+}
+
+impl FillOptions {
+    /// The default fill for refining against `views`: the sweep takes `SWEEP_SHARE` of the
+    /// points when their long side is in `SWEEP_SIDES`.
+    pub fn for_images(views: &[PreparedView]) -> Self {
+        let side = views.first().map_or(0, |v| v.rgb.width().max(v.rgb.height()));
+        let sweep_share = if SWEEP_SIDES.contains(&side) { SWEEP_SHARE } else { 0.0 };
+        Self { sweep_share, ..Self::default() }
     }
 }
 
@@ -203,6 +224,28 @@ mod tests {
         let (off, near) = on_the_plane(&pts);
         assert!(off < 0.15, "mean height above the plane {off}");
         assert!(near > 100, "{near} points on the plane");
+    }
+
+    #[test]
+    fn the_default_sweeps_only_images_large_enough_for_its_patch() {
+        let small = views();
+        assert_eq!(small[0].rgb.width(), 128);
+        assert_eq!(FillOptions::for_images(&small).sweep_share, 0.0);
+        assert_eq!(FillOptions::for_images(&[]).sweep_share, 0.0);
+        let mut one = small[..1].to_vec();
+        let share = |one: &mut Vec<PreparedView>, w, h| {
+            one[0].rgb = Rgb32FImage::new(w, h);
+            FillOptions::for_images(one).sweep_share
+        };
+        assert_eq!(share(&mut one, SWEEP_SIDES.start, 100), SWEEP_SHARE);
+        assert_eq!(share(&mut one, 100, SWEEP_SIDES.end - 1), SWEEP_SHARE);
+        assert_eq!(share(&mut one, 100, SWEEP_SIDES.start - 1), 0.0);
+        assert_eq!(share(&mut one, SWEEP_SIDES.end, 300), 0.0);
+        // Only the share differs from the volume draws' default.
+        let opts = FillOptions::for_images(&one[..0]);
+        assert_eq!(opts, FillOptions::default());
+        one[0].rgb = Rgb32FImage::new(300, 200);
+        assert_eq!(FillOptions::for_images(&one), FillOptions { sweep_share: SWEEP_SHARE, ..FillOptions::default() });
     }
 
     #[test]
