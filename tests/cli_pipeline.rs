@@ -296,12 +296,14 @@ fn refine_from_colmap_points_and_after_reconstruct() {
     assert_eq!(m["exposures"].as_array().map(Vec::len), Some(0), "{}", m["exposures"]);
     assert!(m["gaussians"]["before"].as_u64().unwrap() > 1443 + 200, "{}", m["gaussians"]);
     assert_eq!(m["fill"]["sweep_share"].as_f64(), Some(1.0));
-    // At 256 px and more the sweep takes half by default.
-    let o = studio(&[&args[..], &["--max-size", "256", "--json", s(&swept)]].concat());
-    assert!(o.status.success(), "{}", stderr(&o));
-    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&swept).unwrap()).unwrap();
-    assert_eq!(m["resolution"]["width"], 256);
-    assert_eq!(m["fill"]["sweep_share"].as_f64(), Some(f64::from(ttt_train::fill::SWEEP_SHARE)), "{}", m["fill"]);
+    // At 256 to 511 px the sweep takes half by default, at 512 none.
+    for (size, share) in [(256, ttt_train::fill::SWEEP_SHARE), (512, 0.0)] {
+        let o = studio(&[&args[..], &["--max-size", &size.to_string(), "--json", s(&swept)]].concat());
+        assert!(o.status.success(), "{}", stderr(&o));
+        let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&swept).unwrap()).unwrap();
+        assert_eq!(m["resolution"]["width"], size);
+        assert_eq!(m["fill"]["sweep_share"].as_f64(), Some(f64::from(share)), "{size} px: {}", m["fill"]);
+    }
     let o = studio(&[&args[..], &["--fill-sweep", "1.5"]].concat());
     assert!(!o.status.success() && stderr(&o).contains("--fill-sweep"), "{}", stderr(&o));
     let o = studio(&[&args[..], &["--opacity-reg=-1"]].concat());

@@ -26,7 +26,7 @@ use crate::init::gaussians_from_points;
 /// 18.42 dB held out, degree 1 19.44).
 pub const POINTS_SH_DEGREE: u32 = 1;
 
-/// The sweep's share of the fill points on images large enough for its 3x3 patch.
+/// The sweep's share of the fill points on images whose long side is in `SWEEP_SIDES`.
 pub const SWEEP_SHARE: f32 = 0.5;
 
 /// The long image sides the sweep is used on by default. On the real capture, with the
@@ -43,7 +43,7 @@ pub struct FillOptions {
     /// Points to keep, from both sources.
     pub count: usize,
     /// The share of `count` given to the depth sweep (the rest to the volume draws). 0 in
-    /// `Default`; `for_images` gives images whose long side is in `SWEEP_SIDES` `SWEEP_SHARE`.
+    /// `Default`; `for_images` sets `SWEEP_SHARE` for images whose long side is in `SWEEP_SIDES`.
     pub sweep_share: f32,
     /// Pixels swept per sweep point, on a regular grid over the views (the best-matching are kept).
     pub candidates_per_point: usize,
@@ -227,7 +227,7 @@ mod tests {
     }
 
     #[test]
-    fn the_default_sweeps_only_images_large_enough_for_its_patch() {
+    fn the_default_sweeps_only_images_of_the_sizes_it_helped_at() {
         let small = views();
         assert_eq!(small[0].rgb.width(), 128);
         assert_eq!(FillOptions::for_images(&small).sweep_share, 0.0);
