@@ -16,6 +16,28 @@ pub enum Backend {
     Gpu,
 }
 
+/// Which procedural scenes (`ttt_train::procedural::ProceduralSet`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ProceduralArg {
+    /// Primitives on a ground disc and rooms, Lambert light (the bundled model's data).
+    Classic,
+    /// Turntable objects, forward-facing tables, furnished rooms walked through; shadows,
+    /// gloss, varied shapes, textures, image sizes and lenses.
+    Captures,
+    /// Half each.
+    Mixed,
+}
+
+impl From<ProceduralArg> for ttt_train::procedural::ProceduralSet {
+    fn from(s: ProceduralArg) -> Self {
+        match s {
+            ProceduralArg::Classic => Self::Classic,
+            ProceduralArg::Captures => Self::Captures,
+            ProceduralArg::Mixed => Self::Mixed,
+        }
+    }
+}
+
 /// The fast-weight schedule.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum ScheduleArg {

@@ -8,6 +8,7 @@ use std::time::Instant;
 
 use anyhow::Result;
 use ttt_model::ModelConfig;
+use ttt_train::procedural::ProceduralSet;
 use ttt_train::trainer::Trainer;
 
 /// Score a checkpoint folder on the procedural test set (and a real dataset) and append it to its MODEL_CARD.md.
@@ -126,9 +127,12 @@ pub(crate) fn write_card(dir: &Path, t: &Trainer) -> Result<()> {
          LaCT head {} (x{} hidden), patch {}, SH degree {}, {}x{} images ({tokens} tokens per view).\n\
          - Parameters: {} ({:.1} MB as float32).\n\
          - Compute: about {:.1} MFLOPs per view in the dense layers ({} tokens x 2 x {} multiply-adds).\n\
-         - Data: procedural scenes (`recon/train/src/procedural.rs`: textured spheres, boxes and cylinders on a \
-         ground disc with orbiting cameras, and textured rooms with forward-moving cameras; baked Lambert light), \
-         rendered on white by the project's CPU rasterizer. Inputs are views spread along each trajectory, targets the others.\n\
+         - Data: procedural scenes (`recon/train/src/procedural/`), rendered on white by the project's CPU rasterizer. \
+         `classic` (every run whose recipe does not name a set): textured spheres, boxes and cylinders on a \
+         ground disc with orbiting cameras, and textured rooms with forward-moving cameras; baked Lambert light. \
+         `captures`: turntable objects, forward-facing table scenes before a backdrop and furnished rooms walked through, \
+         with superquadrics, unions, thin structures and terrain, noise and cell textures, shadows and a specular term, \
+         and a random image size and lens per scene; `mixed`: half each. Inputs are views spread along each trajectory, targets the others.\n\
          - Loss: L2 on the target renders; runs whose recipe says \"point loss W\" add W times the point loss (`recon/train/src/lrm.rs`: the L1 error of the log distance of each input pixel's Gaussian to the surface it sees, from the generator's exact geometry; an auxiliary signal that is not in the paper). Optimiser: AdamW (peak lr {}, {} warm-up steps, cosine to {}x over {} steps, \
          weight decay {}, global-norm clip {}). Schedules: `mixed` alternates `full` steps and `ar` steps, which cycle through 4 and 8 input views in 4-view chunks. Runs whose recipe reads plain `mixed` (every run to step 11200) used an earlier recipe in which every `ar` step took all 8 input views, so `ar` never trained with 4.\n\
          - Novel-view head (TTT-LVSM, the paper's pretraining; `recon/model/src/novel_view.rs`): target views enter as their rays alone, apply-only, and a linear head makes each token's patch of RGB. Runs whose recipe starts with `novel-view` trained only it (L2 against the target images, no rasterizer); `gaussians + novel-view` runs sum both losses.\n\
@@ -158,14 +162,6 @@ pub(crate) fn write_card(dir: &Path, t: &Trainer) -> Result<()> {
     Ok(())
 }
 
-/// What the card calls a kind of procedural scene.
-fn kind_name(kind: ttt_train::procedural::SceneKind) -> &'static str {
-    match kind {
-        ttt_train::procedural::SceneKind::Objects => "objects",
-        ttt_train::procedural::SceneKind::Room => "rooms",
-    }
-}
-
 /// `ttt-studio model-card`: scores a checkpoint folder's model on the
 /// procedural test set and on a real dataset and appends the numbers to its MODEL_CARD.md.
 fn load_folder(dir: &Path) -> Result<(std::sync::Arc<ttt_model::TttLrm>, u64)> {
@@ -189,7 +185,7 @@ fn score_and_append(
         write_card(dir, &trainer)?;
     }
     let start = Instant::now();
-    let set = ttt_train::model_eval::procedural_test_set(&model, scenes, refine_steps)?;
+    let set = ttt_train::model_eval::procedural_test_set(&model, ProceduralSet::Classic, scenes, refine_steps)?;
     let s = set.all;
     let mut text = format!(
         "\n## Metrics at step {step}\n\nProcedural test set: {scenes} scenes (seed {}), 8 input views and 4 held-out views each, \
@@ -218,11 +214,31 @@ fn score_and_append(
     if let Some((p, q)) = s.triplane_streaming {
         text.push_str(&format!("| triplane decoder, streaming, 4-view chunks | {p:.2} dB | {q:.4} |\n"));
     }
+    // The capture-like scenes (turntable, forward-facing, walkthrough), feed-forward and streamed.
+    let captures = ttt_train::model_eval::procedural_test_set(&model, ProceduralSet::Captures, scenes, 0)?;
+    text.push_str(&format!(
+        "\nCapture-like procedural test set (`--procedural captures`): {scenes} scenes (seed {}), 8 input views and \
+         4 held-out views each, rendered at their own size and lens and resized to {}; PSNR / SSIM:\n\n\
+         | scenes | feed-forward | streaming, regenerate | streaming, Predict&Merge |\n| --- | ---: | ---: | ---: |\n",
+        ttt_train::model_eval::TEST_SEED,
+        model.config.resolution(),
+    ));
+    let cell = |v: (f64, f64)| format!("{:.2} dB / {:.4}", v.0, v.1);
+    for (name, sc) in std::iter::once((format!("all ({scenes})"), &captures.all))
+        .chain(captures.by_kind.iter().map(|(k, n, sc)| (format!("{} ({n})", k.name()), sc)))
+    {
+        text.push_str(&format!(
+            "| {name} | {} | {} | {} |\n",
+            cell(sc.feed_forward),
+            cell(sc.regenerate),
+            cell(sc.predict_merge)
+        ));
+    }
     if let Some(other) = beside {
         let (b, b_step) = load_folder(other)?;
-        let o = ttt_train::model_eval::procedural_test_set(&b, scenes, 0)?;
+        let o = ttt_train::model_eval::procedural_test_set(&b, ProceduralSet::Classic, scenes, 0)?;
         // Feed-forward PSNR per kind of scene, in the kinds' order.
-        let kinds: Vec<String> = set.by_kind.iter().map(|(k, n, _)| format!("{} ({n})", kind_name(*k))).collect();
+        let kinds: Vec<String> = set.by_kind.iter().map(|(k, n, _)| format!("{} ({n})", k.name())).collect();
         let per_kind = |t: &ttt_train::model_eval::TestSetScores, triplane: bool| -> String {
             t.by_kind
                 .iter()

@@ -18,6 +18,7 @@ use ttt_train::lrm::Objective;
 use ttt_train::recipe::{ScheduleRecipe, TrainRecipe};
 use ttt_train::trainer::{RunRecord, TrainOptions, Trainer};
 
+use super::args::ProceduralArg;
 use super::model_card::{hardware, recent_psnr, write_card};
 use super::support::bar;
 
@@ -68,6 +69,9 @@ pub struct TrainArgs {
     /// Train on this posed dataset instead of procedural scenes.
     #[arg(long)]
     pub data: Option<PathBuf>,
+    /// Which procedural scenes to train on (without --data).
+    #[arg(long, value_enum, default_value_t = ProceduralArg::Classic, conflicts_with = "data")]
+    pub procedural: ProceduralArg,
     #[arg(long, default_value_t = 8)]
     pub input_views: usize,
     #[arg(long, default_value_t = 4)]
@@ -267,7 +271,7 @@ impl TrainArgs {
         let resolution =
             ttt_scene::Resolution::from_hw(trainer.model.config.image_size.context("the config gives no image size")?);
         let data = match &c.data {
-            None => TrainData::Procedural { seed: trainer.state.options.seed },
+            None => TrainData::Procedural { seed: trainer.state.options.seed, set: c.procedural.into() },
             Some(dir) => {
                 let ds = super::support::open(dir)?;
                 let opts = ttt_datasets::prepare::PrepareOptions { resolution, holdout: false, ..Default::default() };
@@ -291,7 +295,12 @@ impl TrainArgs {
                 hardware: hardware(),
             });
         }
-        let data_name = c.data.as_ref().map(|d| d.display().to_string()).unwrap_or_else(|| "procedural".into());
+        // The classic set keeps the recipe's old wording, so earlier rows read the same.
+        let data_name = match (&c.data, c.procedural) {
+            (Some(d), _) => d.display().to_string(),
+            (None, ProceduralArg::Classic) => "procedural".into(),
+            (None, set) => format!("procedural {}", ttt_train::procedural::ProceduralSet::from(set).name()),
+        };
         trainer.state.runs.push(RunRecord {
             from_step: start_step,
             to_step: start_step,

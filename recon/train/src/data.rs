@@ -3,10 +3,10 @@
 //! normalised to the mean input camera as at inference.
 
 use crate::lrm::{SurfaceTargets, TrainSample};
-use crate::procedural::{generate, SceneKind};
+use crate::procedural::{generate, ProceduralSet};
 use candle_core::{Device, Result, Tensor};
 use image::Rgb32FImage;
-use ttt_datasets::prepare::{Normalization, PreparedView, SceneTransform};
+use ttt_datasets::prepare::{CropPlan, Normalization, PreparedView, SceneTransform};
 use ttt_model::ViewCamera;
 use ttt_pipeline::images_tensor;
 use ttt_raster::RenderSettings;
@@ -16,8 +16,8 @@ use ttt_scene::Resolution;
 
 /// Where samples come from.
 pub enum TrainData {
-    /// Procedural scenes; seed of scene `i` is `seed * 1_000_003 + i`.
-    Procedural { seed: u64 },
+    /// Procedural scenes of `set`; seed of scene `i` is `seed * 1_000_003 + i`.
+    Procedural { seed: u64, set: ProceduralSet },
     /// Views of a real dataset, prepared once at the model resolution.
     Views(Vec<PreparedView>),
 }
@@ -29,43 +29,52 @@ pub struct ViewGeometry {
     pub alpha: Vec<f32>,
 }
 
-/// The procedural scene `index` with `views` views: which kind, the views
+/// The procedural scene `index` of `set` with `views` views at `resolution`: the views
 /// rendered, in trajectory order.
-pub fn procedural_views(seed: u64, index: u64, views: usize, resolution: Resolution) -> Vec<PreparedView> {
-    procedural_views_with_geometry(seed, index, views, resolution).into_iter().map(|(v, _)| v).collect()
+pub fn procedural_views(
+    seed: u64,
+    index: u64,
+    set: ProceduralSet,
+    views: usize,
+    resolution: Resolution,
+) -> Vec<PreparedView> {
+    procedural_views_with_geometry(seed, index, set, views, resolution).into_iter().map(|(v, _)| v).collect()
 }
 
-/// The kind of procedural scene `index` is: every third a room, the others objects.
-pub fn procedural_kind(index: u64) -> SceneKind {
-    if index % 3 == 2 {
-        SceneKind::Room
-    } else {
-        SceneKind::Objects
-    }
-}
-
-/// `procedural_views` with each view's geometry (for the point loss).
+/// `procedural_views` with each view's geometry (for the point loss). Views of the
+/// capture-like kinds are rendered at their own size and lens and resized and centre-cropped
+/// to `resolution` as a real capture is prepared (`CropPlan`); their geometry is rendered at
+/// the cropped camera.
 pub fn procedural_views_with_geometry(
     seed: u64,
     index: u64,
+    set: ProceduralSet,
     views: usize,
     resolution: Resolution,
 ) -> Vec<(PreparedView, ViewGeometry)> {
-    let kind = procedural_kind(index);
+    let kind = set.kind(index);
     let scene =
         generate(seed.wrapping_mul(1_000_003).wrapping_add(index), kind, views, resolution.width, resolution.height);
+    // On white whatever the scene's background: the model renders its Gaussians on white.
+    let settings = RenderSettings::WHITE;
+    let target = (resolution.width, resolution.height);
     scene
         .cameras
         .iter()
         .enumerate()
-        .map(|(i, cam)| {
-            let img = ttt_raster::cpu::render(&scene.gaussians, cam, &RenderSettings::WHITE);
-            let rgb = Rgb32FImage::from_raw(cam.width, cam.height, img.rgb.into_iter().flatten().collect())
+        .map(|(i, native)| {
+            let img = ttt_raster::cpu::render(&scene.gaussians, native, &settings);
+            let rgb = Rgb32FImage::from_raw(native.width, native.height, img.rgb.into_iter().flatten().collect())
                 .expect("image size");
-            (
-                PreparedView { frame: i, image_path: format!("procedural-{index}-{i}").into(), camera: *cam, rgb },
-                ViewGeometry { depth: img.depth, alpha: img.alpha },
-            )
+            let (camera, rgb, geometry) = if (native.width, native.height) == target {
+                (*native, rgb, ViewGeometry { depth: img.depth, alpha: img.alpha })
+            } else {
+                let plan = CropPlan::cover((native.width, native.height), target);
+                let camera = plan.camera(native);
+                let at = ttt_raster::cpu::render(&scene.gaussians, &camera, &settings);
+                (camera, plan.image(&rgb), ViewGeometry { depth: at.depth, alpha: at.alpha })
+            };
+            (PreparedView { frame: i, image_path: format!("procedural-{index}-{i}").into(), camera, rgb }, geometry)
         })
         .collect()
 }
@@ -159,9 +168,9 @@ impl TrainData {
         patch: usize,
     ) -> Result<TrainSample> {
         match self {
-            Self::Procedural { seed } => {
+            Self::Procedural { seed, set } => {
                 let (views, geometry): (Vec<PreparedView>, Vec<ViewGeometry>) =
-                    procedural_views_with_geometry(*seed, step as u64, inputs + targets, resolution)
+                    procedural_views_with_geometry(*seed, step as u64, *set, inputs + targets, resolution)
                         .into_iter()
                         .unzip();
                 let (inp, rest) = split_even(views.len(), inputs);
@@ -181,6 +190,56 @@ impl TrainData {
                     tgt = inp.clone();
                 }
                 sample_from(all, &inp, &tgt, None)
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn capture_like_views_are_resampled_to_the_model_size_with_their_cameras() {
+        let res = Resolution::new(96, 64);
+        let mut focals = Vec::new();
+        for index in 0..6 {
+            let views = procedural_views_with_geometry(3, index, ProceduralSet::Captures, 6, res);
+            assert_eq!(views.len(), 6);
+            let scene = generate(
+                3u64.wrapping_mul(1_000_003).wrapping_add(index),
+                ProceduralSet::Captures.kind(index),
+                6,
+                96,
+                64,
+            );
+            for (v, geo) in &views {
+                assert_eq!((v.camera.width, v.camera.height), (96, 64));
+                assert_eq!(v.rgb.dimensions(), (96, 64));
+                assert_eq!((geo.depth.len(), geo.alpha.len()), (96 * 64, 96 * 64));
+                // The resized and cropped photo is what its camera sees: close to a render at that camera.
+                let direct = ttt_raster::cpu::render(&scene.gaussians, &v.camera, &RenderSettings::WHITE);
+                let diff: f32 =
+                    v.rgb.as_raw().iter().zip(direct.rgb.iter().flatten()).map(|(a, b)| (a - b).abs()).sum::<f32>()
+                        / (96 * 64 * 3) as f32;
+                assert!(diff < 0.04, "scene {index} view {}: mean difference {diff}", v.frame);
+            }
+            focals.push(views[0].0.camera.intrinsics.fx);
+        }
+        focals.sort_by(f32::total_cmp);
+        assert!(focals[5] > 1.3 * focals[0], "the lens varies between scenes: {focals:?}");
+    }
+
+    #[test]
+    fn every_set_gives_training_samples_with_surface_points() {
+        for set in [ProceduralSet::Classic, ProceduralSet::Captures, ProceduralSet::Mixed] {
+            let data = TrainData::Procedural { seed: 1, set };
+            for step in 0..3 {
+                let s = data.sample(step, 4, 2, Resolution::new(48, 32), 8).unwrap();
+                assert_eq!(s.images.dims(), &[4, 3, 32, 48]);
+                assert_eq!(s.targets.len(), 2);
+                let known: f32 = s.points.as_ref().unwrap().known.sum_all().unwrap().to_scalar().unwrap();
+                assert!(known > 0.0, "{set:?} step {step}: no input pixel sees a surface");
             }
         }
     }

@@ -14,7 +14,7 @@ use ttt_pipeline::streaming::{StreamRun, StreamSettings};
 use ttt_scene::GaussianSet;
 
 use crate::data::{procedural_views, split_even};
-use crate::procedural::SceneKind;
+use crate::procedural::{ProceduralSet, SceneKind};
 
 /// Seed of the procedural test scenes (training uses `seed * 1_000_003 + step`).
 pub const TEST_SEED: u64 = 77;
@@ -176,22 +176,26 @@ fn mean_scores(list: &[Scores]) -> Scores {
     total
 }
 
-/// Means over the procedural test set: `scenes` scenes, 8 input views and 4 held-out views
-/// each, and the same per kind of scene.
-pub fn procedural_test_set(model: &Arc<TttLrm>, scenes: usize, refine_steps: usize) -> Result<TestSetScores> {
+/// Means over a procedural test set: the first `scenes` scenes of `set` (seed `TEST_SEED`),
+/// 8 input views and 4 held-out views each, and the same per kind of scene.
+pub fn procedural_test_set(
+    model: &Arc<TttLrm>,
+    set: ProceduralSet,
+    scenes: usize,
+    refine_steps: usize,
+) -> Result<TestSetScores> {
     let resolution = model.config.resolution();
     let mut each = Vec::new();
     for i in 0..scenes {
-        let views = procedural_views(TEST_SEED, i as u64, 12, resolution);
+        let views = procedural_views(TEST_SEED, i as u64, set, 12, resolution);
         let (inputs, targets) = split_even(views.len(), 8);
-        each.push((
-            crate::data::procedural_kind(i as u64),
-            score_scene(model, &views, &inputs, &targets, refine_steps)?,
-        ));
+        each.push((set.kind(i as u64), score_scene(model, &views, &inputs, &targets, refine_steps)?));
     }
     let all: Vec<Scores> = each.iter().map(|(_, s)| *s).collect();
-    let by_kind = [SceneKind::Objects, SceneKind::Room]
-        .into_iter()
+    let by_kind = set
+        .kinds()
+        .iter()
+        .copied()
         .filter_map(|kind| {
             let of: Vec<Scores> = each.iter().filter(|(k, _)| *k == kind).map(|(_, s)| *s).collect();
             (!of.is_empty()).then(|| (kind, of.len(), mean_scores(&of)))
