@@ -94,7 +94,9 @@ fn a_long_stream_keeps_memory_flat_and_every_export_readable() {
                 cancel,
             }));
             match next(&mut client, &rx) {
-                StreamMsg::Chunk { outcome, .. } => assert_eq!(outcome.refined, Some((4, false))),
+                StreamMsg::Chunk { outcome, .. } => {
+                    assert_eq!(outcome.refined.map(|r| (r.steps, r.cancelled)), Some((4, false)))
+                }
                 other => panic!("unexpected {other:?}"),
             }
         }

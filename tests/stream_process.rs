@@ -110,10 +110,14 @@ fn a_whole_stream_runs_over_the_channels() {
     client.send(StreamCommand::Refine(request(30, RefineStart::Streamed)));
     let mut progress = 0;
     let mut snapshots = Vec::new();
+    let mut start = None;
     let refined = loop {
         match next_event(&mut client, &rx) {
             StreamMsg::RefineProgress { progress: p, .. } => {
                 assert_eq!(p.total, 30);
+                if p.step == 0 {
+                    start = p.psnr;
+                }
                 progress = p.step;
                 if let Some(scene) = &p.scene {
                     assert!(!scene.is_empty() && p.psnr.is_some(), "a snapshot carries the scene and its scores");
@@ -126,9 +130,13 @@ fn a_whole_stream_runs_over_the_channels() {
     };
     assert_eq!(progress, 30);
     assert_eq!(snapshots, [25, 30], "a snapshot every 25 steps and at the end");
-    assert_eq!(refined.refined, Some((30, false)));
-    let (p0, p1) = (before.psnr.unwrap(), refined.stats.psnr.unwrap());
+    let done = refined.refined.expect("a refine's outcome says so");
+    assert_eq!((done.steps, done.cancelled), (30, false));
+    // Scored at the refine's size (the bundled scene's own 192x128), from step 0 on.
+    assert_eq!(done.scored_at, ttt_scene::Resolution::new(192, 128));
+    let (p0, p1) = (start.expect("the start is scored"), refined.stats.psnr.unwrap());
     assert!(p1 > p0, "refine raises the held-out PSNR: {p0:.2} -> {p1:.2} dB");
+    assert!(before.psnr.is_some(), "the stream scored its chunk at the model's size");
 }
 
 /// Toggling Streaming/Feed-forward while the set is still being prepared

@@ -195,17 +195,20 @@ fn refine_reports_progress_and_cancels_and_snapping_looks_through_a_view() {
     let mut h = opened();
     click(&mut h, "Play");
     wait_idle(&mut h);
-    let before = h.state().workbench().series().points.last().copied().unwrap();
     h.state_mut().workbench_mut().refine_steps = 30;
     click(&mut h, "Refine");
     wait_idle(&mut h);
     let (refined, steps) = h.state().workbench().series().refined.expect("refine reports its scores");
     assert_eq!(steps, 30);
-    // The held-out curve: a point every 25 steps and one at the end, plotted in the Chunks panel.
-    let curve: Vec<usize> = h.state().workbench().series().refine_curve.iter().map(|p| p.step).collect();
-    assert_eq!(curve, [25, 30]);
+    // The held-out curve: the start, a point every 25 steps and one at the end, plotted in the
+    // Chunks panel, scored at the refine's size (the scene's own 192x128, not the model's 96x64).
+    let series = h.state().workbench().series().clone();
+    let curve: Vec<usize> = series.refine_curve.iter().map(|p| p.step).collect();
+    assert_eq!(curve, [0, 25, 30]);
+    assert_eq!(series.refine_scored_at, Some(ttt_scene::Resolution::new(192, 128)));
     assert!(h.query_by_label_contains("refine: held-out PSNR").is_some(), "the refine curve is plotted");
-    let (p0, p1) = (before.psnr.unwrap(), refined.psnr.expect("refine scores the held-out views"));
+    assert!(h.query_by_label_contains("refined (30 steps, at 192x128)").is_some(), "the table says the size");
+    let (p0, p1) = (series.refine_curve[0].psnr, refined.psnr.expect("refine scores the held-out views"));
     eprintln!("held-out PSNR {p0:.2} -> {p1:.2} dB after {steps} refine steps");
     assert!(p1 > p0, "refine must raise the held-out PSNR: {p0:.2} -> {p1:.2} dB");
     assert_eq!(h.state().scene().map(|s| s.len()), Some(refined.gaussians));

@@ -444,6 +444,7 @@ impl Workbench {
             StreamMsg::RefineProgress { progress, .. } => {
                 let p = *progress;
                 self.refining = Some((p.step, p.total));
+                self.series.refine_scored_at = Some(p.scored_at);
                 if let Some(psnr) = p.psnr {
                     self.series.refine_curve.push(RefinePoint { step: p.step, seconds: p.seconds, psnr, ssim: p.ssim });
                 }
@@ -524,9 +525,10 @@ impl Workbench {
         self.novel.invalidate();
         self.last_chunk = Some(Instant::now());
         match o.refined {
-            Some((steps, _cancelled)) => {
+            Some(r) => {
                 self.refining = None;
-                self.series.refined = Some((o.stats, steps));
+                self.series.refined = Some((o.stats, r.steps));
+                self.series.refine_scored_at = Some(r.scored_at);
             }
             None => {
                 self.series.points.push(o.stats);

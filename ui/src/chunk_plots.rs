@@ -19,6 +19,8 @@ pub struct RunSeries {
     pub refined: Option<(ChunkStats, usize)>,
     /// The held-out scores of the last refine as it ran.
     pub refine_curve: Vec<RefinePoint>,
+    /// The image size the refine's scores are taken at (its own, not the model's).
+    pub refine_scored_at: Option<ttt_scene::Resolution>,
     /// The triplane decoder's held-out scores, one per readout (views pushed when read).
     pub triplane: Vec<DecoderPoint>,
 }
@@ -174,10 +176,15 @@ impl ChunkPlots<'_> {
                 if let Some((r, _)) = &self.current.refined {
                     if let Some(v) = metric(r).filter(|_| i != 3) {
                         p.points(
-                            Points::new("refined", PlotPoints::from(vec![[r.views as f64, v]]))
-                                .color(REFINE)
-                                .radius(4.0)
-                                .shape(egui_plot::MarkerShape::Diamond),
+                            Points::new(
+                                self.current
+                                    .refine_scored_at
+                                    .map_or("refined".into(), |at| format!("refined (scored at {at})")),
+                                PlotPoints::from(vec![[r.views as f64, v]]),
+                            )
+                            .color(REFINE)
+                            .radius(4.0)
+                            .shape(egui_plot::MarkerShape::Diamond),
                         );
                     }
                 }
@@ -208,7 +215,8 @@ impl ChunkPlots<'_> {
             return;
         }
         let last = curve[curve.len() - 1];
-        ui.label(format!("refine: held-out PSNR (dB) against seconds, {} steps so far", last.step));
+        let at = self.current.refine_scored_at.map_or(String::new(), |r| format!(", scored at {r}"));
+        ui.label(format!("refine: held-out PSNR (dB) against seconds, {} steps so far{at}", last.step));
         let x = |p: &RefinePoint| if self.hide_timings { p.step as f64 } else { p.seconds };
         let pts: Vec<[f64; 2]> = curve.iter().map(|p| [x(p), p.psnr]).collect();
         Plot::new("refine-plot")
@@ -281,7 +289,8 @@ impl ChunkPlots<'_> {
                 ui.end_row();
             }
             if let Some((r, steps)) = &self.current.refined {
-                ui.label(format!("refined ({steps} steps)"));
+                let at = self.current.refine_scored_at.map_or(String::new(), |r| format!(", at {r}"));
+                ui.label(format!("refined ({steps} steps{at})"));
                 ui.label(format!("{} dB / {}", fmt(r.psnr, 2), fmt(r.ssim, 3)));
                 ui.end_row();
             }

@@ -19,7 +19,7 @@ pub use client::StreamClient;
 pub use composite::{CompositeCard, CompositeSummary};
 pub use geometry::{GeometryChoice, GeometryMemory, GeometrySummary};
 pub use refine::{RefineRequest, RefineSnapshot, RefineStart};
-pub use stream::{spawn_stream, StreamCommand, StreamMsg, StreamOutcome, StreamScene, StreamWorker};
+pub use stream::{spawn_stream, Refined, StreamCommand, StreamMsg, StreamOutcome, StreamScene, StreamWorker};
 
 /// Runs `work` on a new named thread.
 pub fn spawn_worker(name: &str, work: impl FnOnce() + Send + 'static) {

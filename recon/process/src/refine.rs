@@ -2,7 +2,9 @@
 //! re-read at the dataset's own resolution (capped), optimised with 3DGS's
 //! density control and a growing SH degree from the streamed Gaussians or
 //! from the dataset's sparse points (and their fill); a copy of the scene and its held-out
-//! scores every few steps, so the viewport and the plot follow the run.
+//! scores every few steps, so the viewport and the plot follow the run. The Gaussian
+//! refine scores the held-out views at the refine resolution, as `ttt-studio refine` does
+//! (so its numbers are the CLI's), from step 0.
 
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -59,6 +61,8 @@ pub struct RefineSnapshot {
     pub scene: Option<GaussianSet>,
     pub psnr: Option<f64>,
     pub ssim: Option<f64>,
+    /// The image size the held-out scores are taken at.
+    pub scored_at: Resolution,
 }
 
 /// The image size of a refine: the first frame's, scaled down to `max_size` on its long side.
@@ -68,28 +72,39 @@ pub fn refine_resolution(first: &Camera, max_size: u32) -> Resolution {
     Resolution::new(((w as f64 * s).round() as u32).max(1), ((h as f64 * s).round() as u32).max(1))
 }
 
-/// Input views prepared at a refine resolution, kept between presses.
+/// Input and held-out views prepared at a refine resolution, kept between presses.
 pub(crate) struct RefineViews {
     resolution: Resolution,
     inputs: Vec<PreparedView>,
+    tests: Vec<PreparedView>,
 }
 
-/// The input views at the refine resolution of `max_size`, prepared once and kept in `cache`.
-fn refine_inputs<'c>(
+/// The views at the refine resolution of `max_size`, prepared once and kept in `cache`.
+fn refine_views<'c>(
     dataset: &Dataset,
     base: &PrepareOptions,
     cache: &'c mut Option<RefineViews>,
     max_size: u32,
-) -> Result<&'c [PreparedView]> {
+) -> Result<&'c RefineViews> {
     let first = dataset.frames.first().map(|f| f.camera).ok_or_else(|| anyhow::anyhow!("the dataset has no frames"))?;
     let resolution = refine_resolution(&first, max_size);
     if cache.as_ref().is_none_or(|c| c.resolution != resolution) {
-        // The same selection as the stream's (same options but the size), so input i is the same frame.
+        // The same selection as the stream's (same options but the size), so input i is the
+        // same frame and the same frames are held out.
         let opts = PrepareOptions { resolution, ..base.clone() };
         let hi = prepare(dataset, &opts, &|_, _| {})?;
-        *cache = Some(RefineViews { resolution, inputs: hi.inputs });
+        *cache = Some(RefineViews { resolution, inputs: hi.inputs, tests: hi.tests });
     }
-    Ok(&cache.as_ref().expect("filled above").inputs)
+    Ok(cache.as_ref().expect("filled above"))
+}
+
+/// A Gaussian refine's result, with its held-out scores at the refine resolution.
+pub(crate) struct WorkbenchRefine {
+    /// The refine's result, its scene in the normalised frame.
+    pub result: RefineResult,
+    pub psnr: Option<f64>,
+    pub ssim: Option<f64>,
+    pub scored_at: Resolution,
 }
 
 /// A step of a triplane refine: its progress, and every `SNAPSHOT_EVERY` steps (and at the
@@ -115,7 +130,7 @@ pub(crate) fn run_field_refine(
     if views_done == 0 {
         bail!("nothing to refine yet: push a chunk first");
     }
-    let inputs = refine_inputs(dataset, base, cache, req.max_size)?;
+    let inputs = &refine_views(dataset, base, cache, req.max_size)?.inputs;
     let views = &inputs[..views_done.min(inputs.len())];
     let rgb: Vec<Vec<f32>> = views.iter().map(|v| v.rgb.as_raw().clone()).collect();
     let targets: Vec<FieldTarget> =
@@ -143,6 +158,10 @@ pub(crate) fn run_field_refine(
                 scene: None,
                 psnr: scored.as_ref().and_then(|(_, s)| mean(s, |v| v.psnr)),
                 ssim: scored.as_ref().and_then(|(_, s)| mean(s, |v| v.ssim)),
+                scored_at: prepared
+                    .tests
+                    .first()
+                    .map_or(Resolution::new(0, 0), |v| Resolution::new(v.rgb.width(), v.rgb.height())),
             };
             let field = scored.map(|(f, s)| (f, s.into_iter().map(|v| v.render).collect()));
             on_step(FieldRefineStep { progress, field });
@@ -152,8 +171,9 @@ pub(crate) fn run_field_refine(
     Ok((PlacedField { field: refined, ..field.clone() }, steps))
 }
 
-/// Runs one refine; `snapshot` gets the progress every step (with a scene and
-/// scores every `SNAPSHOT_EVERY` steps). Returns the result in the normalised frame.
+/// Runs one refine; `snapshot` gets the start's scores (step 0), then the progress every
+/// step (with a scene and scores every `SNAPSHOT_EVERY` steps). Returns the result in the
+/// normalised frame, scored on the held-out views at the refine resolution.
 pub(crate) fn run_refine(
     dataset: &Dataset,
     base: &PrepareOptions,
@@ -163,8 +183,9 @@ pub(crate) fn run_refine(
     views_done: usize,
     req: &RefineRequest,
     snapshot: &mut dyn FnMut(RefineSnapshot),
-) -> Result<RefineResult> {
-    let inputs = refine_inputs(dataset, base, cache, req.max_size)?;
+) -> Result<WorkbenchRefine> {
+    let views = refine_views(dataset, base, cache, req.max_size)?;
+    let (inputs, scored_at) = (&views.inputs, views.resolution);
     let n = if views_done == 0 { inputs.len() } else { views_done.min(inputs.len()) };
     let init = match req.start {
         RefineStart::Streamed => match current {
@@ -188,8 +209,20 @@ pub(crate) fn run_refine(
         snapshot_every: SNAPSHOT_EVERY,
         ..RefineOptions::densifying(req.steps, camera_extent(&targets))
     };
-    // Scored in the original frame too: the snapshots go to the window as they are.
-    let tests: Vec<(Camera, &PreparedView)> = prepared.tests.iter().map(|v| (v.camera, v)).collect();
+    // Scored in the original frame too (the snapshots go to the window as they are), at the
+    // refine resolution.
+    let tests: Vec<(Camera, &PreparedView)> = views.tests.iter().map(|v| (v.camera, v)).collect();
+    let start = render_and_score(&init, &tests);
+    snapshot(RefineSnapshot {
+        step: 0,
+        total: req.steps,
+        seconds: 0.0,
+        gaussians: init.len(),
+        scene: None,
+        psnr: start.psnr,
+        ssim: start.ssim,
+        scored_at,
+    });
     let mut scoring = 0.0f64;
     let result = refine_on_white(
         &init,
@@ -208,11 +241,18 @@ pub(crate) fn run_refine(
                 psnr: scores.as_ref().and_then(|s| s.psnr),
                 ssim: scores.as_ref().and_then(|s| s.ssim),
                 scene,
+                scored_at,
             })
         },
         &req.cancel,
     )?;
-    Ok(RefineResult { scene: prepared.transform.gaussians_to_normalized(&result.scene), ..result })
+    let end = render_and_score(&result.scene, &tests);
+    Ok(WorkbenchRefine {
+        result: RefineResult { scene: prepared.transform.gaussians_to_normalized(&result.scene), ..result },
+        psnr: end.psnr,
+        ssim: end.ssim,
+        scored_at,
+    })
 }
 
 #[cfg(test)]

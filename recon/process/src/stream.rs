@@ -81,8 +81,18 @@ pub struct StreamOutcome {
     pub scene: GaussianSet,
     /// Renders of the held-out views (white background, model resolution).
     pub renders: Vec<Image>,
-    /// Set when this outcome is a refine: steps done and whether it was cancelled.
-    pub refined: Option<(usize, bool)>,
+    /// Set when this outcome is a refine.
+    pub refined: Option<Refined>,
+}
+
+/// What a finished (or cancelled) Gaussian refine did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Refined {
+    pub steps: usize,
+    pub cancelled: bool,
+    /// The image size its held-out scores (`StreamOutcome::stats`) are taken at: the refine's
+    /// own, not the model's (the renders stay at the model's, beside the thumbnails).
+    pub scored_at: ttt_scene::Resolution,
 }
 
 /// What reading the triplane decoder gave.
@@ -402,19 +412,23 @@ fn serve(
                 let set = current.as_ref().map(|c| &c.0);
                 match run_refine(&dataset, &options, &prepared, &mut refine_views, set, views_done, &req, &mut on_step)
                 {
-                    Ok(r) => {
+                    Ok(w) => {
                         let base =
                             current.as_ref().map(|c| c.1).or_else(|| stream.as_ref().ok().map(|s| s.empty_stats()));
                         let Some(stats) = base else {
                             fail(run, &"the stream could not start");
                             continue;
                         };
-                        let out = outcome(
+                        let r = w.result;
+                        let refined = Refined { steps: r.steps_done, cancelled: r.cancelled, scored_at: w.scored_at };
+                        let mut out = outcome(
                             &prepared,
                             &r.scene,
                             ChunkStats { gaussians: r.scene.len(), ..stats },
-                            Some((r.steps_done, r.cancelled)),
+                            Some(refined),
                         );
+                        // The refine's own scores, as its curve's: at the refine resolution.
+                        (out.stats.psnr, out.stats.ssim) = (w.psnr, w.ssim);
                         current = Some((r.scene, out.stats));
                         send(StreamMsg::Chunk { run, outcome: Box::new(out) });
                     }
@@ -523,7 +537,7 @@ fn outcome(
     prepared: &PreparedScene,
     set: &GaussianSet,
     mut stats: ChunkStats,
-    refined: Option<(usize, bool)>,
+    refined: Option<Refined>,
 ) -> StreamOutcome {
     let targets: Vec<(Camera, &PreparedView)> =
         prepared.tests.iter().map(|v| (prepared.transform.camera_to_normalized(&v.camera), v)).collect();
