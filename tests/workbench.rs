@@ -221,6 +221,8 @@ fn refine_reports_progress_and_cancels_and_snapping_looks_through_a_view() {
     wait_idle(&mut h);
     let (_, steps) = h.state().workbench().series().refined.expect("a cancelled refine reports what it did");
     assert!((1..5000).contains(&steps), "{steps} steps");
+    let last = h.state().workbench().series().refine_curve.last().map(|p| p.step);
+    assert_eq!(last, Some(steps), "the curve ends where the cancelled refine did");
     // The next refine is not stopped by that Cancel.
     h.state_mut().workbench_mut().refine_steps = 3;
     click(&mut h, "Refine");

@@ -223,7 +223,7 @@ pub(crate) fn run_refine(
         ssim: start.ssim,
         scored_at,
     });
-    let mut scoring = 0.0f64;
+    let (mut scoring, mut last_scored, mut last_seconds) = (0.0f64, 0, 0.0);
     let result = refine_on_white(
         &init,
         &targets,
@@ -233,6 +233,10 @@ pub(crate) fn run_refine(
             let scene = p.scene;
             let scores = scene.as_ref().map(|s| render_and_score(s, &tests));
             scoring += t.elapsed().as_secs_f64();
+            if scores.is_some() {
+                last_scored = p.step;
+            }
+            last_seconds = p.seconds - scoring;
             snapshot(RefineSnapshot {
                 step: p.step,
                 total: p.total,
@@ -247,6 +251,19 @@ pub(crate) fn run_refine(
         &req.cancel,
     )?;
     let end = render_and_score(&result.scene, &tests);
+    if last_scored != result.steps_done {
+        // Cancelled between snapshots: the curve still ends where the refine did.
+        snapshot(RefineSnapshot {
+            step: result.steps_done,
+            total: req.steps,
+            seconds: last_seconds,
+            gaussians: result.scene.len(),
+            scene: None,
+            psnr: end.psnr,
+            ssim: end.ssim,
+            scored_at,
+        });
+    }
     Ok(WorkbenchRefine {
         result: RefineResult { scene: prepared.transform.gaussians_to_normalized(&result.scene), ..result },
         psnr: end.psnr,
