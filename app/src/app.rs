@@ -601,7 +601,7 @@ impl eframe::App for StudioApp {
         }
         if self.loading.is_some() || self.dialog_open || self.workbench.is_active() || self.field_view.is_rendering() {
             // Workers never touch egui, so poll their channel while they run.
-            ctx.request_repaint_after(self.workbench.next_tick().max(std::time::Duration::from_millis(15)));
+            ctx.request_repaint_after(self.workbench.poll_interval());
         }
 
         egui::Panel::top("menu").show(ui, |ui| self.menu_bar(ui));
