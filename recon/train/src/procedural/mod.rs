@@ -174,16 +174,8 @@ mod tests {
             a.gaussians.validate().unwrap();
             assert!(a.gaussians.len() > 2000, "{kind:?}: {}", a.gaussians.len());
             for cam in &a.cameras {
-                let visible = a
-                    .gaussians
-                    .means
-                    .iter()
-                    .filter(|m| {
-                        let p = cam.to_camera(Vec3::from(**m));
-                        p.z > 0.1 && (cam.intrinsics.fx * p.x / p.z + cam.intrinsics.cx).abs() < 48.0 * 2.0
-                    })
-                    .count();
-                assert!(visible * 10 > a.gaussians.len(), "{kind:?}: a camera sees too little ({visible})");
+                let share = visible_share(&a, cam);
+                assert!(share > 0.1, "{kind:?}: a camera sees {:.1}% of the scene", 100.0 * share);
             }
         }
     }
