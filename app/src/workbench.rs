@@ -370,7 +370,6 @@ impl Workbench {
         }
     }
 
-    /// How long until Play wants the next chunk (for the repaint timer).
     /// How long the window may wait before polling the worker again: a tenth of a second
     /// during a refine (it only has a step count to show between snapshots, and every
     /// repaint redraws the viewport, which on a software adapter takes CPU from the
@@ -383,6 +382,7 @@ impl Workbench {
         }
     }
 
+    /// How long until Play wants the next chunk (for the repaint timer).
     pub fn next_tick(&self) -> Duration {
         let wait = Duration::from_secs_f32(1.0 / self.chunks_per_second.max(0.01));
         self.last_chunk.map_or(Duration::ZERO, |t| wait.saturating_sub(t.elapsed())).min(Duration::from_millis(30))

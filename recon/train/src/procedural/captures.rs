@@ -211,7 +211,8 @@ fn thin(s: &mut Surfels, r: &mut Rng, at: Vec3, scale: f32, tex: Texture) -> f32
     }
 }
 
-/// A random sun `elevation` radians above the horizon, from any azimuth where `azimuth_ok`.
+/// A random sun `elevation` radians above the horizon: from any azimuth, or from the camera
+/// side (-z) of a forward-facing capture when `toward_negative_z`.
 fn sun_direction(r: &mut Rng, elevation: (f32, f32), toward_negative_z: bool) -> Vec3 {
     let e = r.range(elevation.0, elevation.1);
     let mut a = r.range(0.0, std::f32::consts::TAU);
