@@ -107,7 +107,8 @@ pub struct ProceduralScene {
     /// The views' cameras. The classic kinds' are of the size asked for; the capture-like
     /// kinds' have their own image size and intrinsics (`crate::data` resamples them).
     pub cameras: Vec<Camera>,
-    /// Background colour to render on.
+    /// The scene's own background colour (the rooms': black). `crate::data` renders every
+    /// view on white whatever it is, as the model renders its Gaussians.
     pub background: [f32; 3],
 }
 
