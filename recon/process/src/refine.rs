@@ -137,6 +137,8 @@ pub(crate) fn run_field_refine(
         views.iter().zip(&rgb).map(|(v, rgb)| FieldTarget { camera: field.camera_in_field(&v.camera), rgb }).collect();
     let opts = FieldRefineOptions { snapshot_every: SNAPSHOT_EVERY, ..FieldRefineOptions::new(req.steps) };
     let mut scoring = 0.0f64;
+    let scored_at =
+        prepared.tests.first().map_or(Resolution::new(0, 0), |v| Resolution::new(v.rgb.width(), v.rgb.height()));
     let (refined, steps) = refine_field(
         &field.field,
         &targets,
@@ -158,10 +160,7 @@ pub(crate) fn run_field_refine(
                 scene: None,
                 psnr: scored.as_ref().and_then(|(_, s)| mean(s, |v| v.psnr)),
                 ssim: scored.as_ref().and_then(|(_, s)| mean(s, |v| v.ssim)),
-                scored_at: prepared
-                    .tests
-                    .first()
-                    .map_or(Resolution::new(0, 0), |v| Resolution::new(v.rgb.width(), v.rgb.height())),
+                scored_at,
             };
             let field = scored.map(|(f, s)| (f, s.into_iter().map(|v| v.render).collect()));
             on_step(FieldRefineStep { progress, field });
@@ -223,7 +222,9 @@ pub(crate) fn run_refine(
         ssim: start.ssim,
         scored_at,
     });
-    let (mut scoring, mut last_scored, mut last_seconds) = (0.0f64, 0, 0.0);
+    // The last snapshot's step and scores: a refine that ran to its end was scored there.
+    let (mut scoring, mut last_seconds) = (0.0f64, 0.0);
+    let mut last_scored: Option<(usize, Option<f64>, Option<f64>)> = None;
     let result = refine_on_white(
         &init,
         &targets,
@@ -233,8 +234,8 @@ pub(crate) fn run_refine(
             let scene = p.scene;
             let scores = scene.as_ref().map(|s| render_and_score(s, &tests));
             scoring += t.elapsed().as_secs_f64();
-            if scores.is_some() {
-                last_scored = p.step;
+            if let Some(s) = &scores {
+                last_scored = Some((p.step, s.psnr, s.ssim));
             }
             last_seconds = p.seconds - scoring;
             snapshot(RefineSnapshot {
@@ -250,24 +251,28 @@ pub(crate) fn run_refine(
         },
         &req.cancel,
     )?;
-    let end = render_and_score(&result.scene, &tests);
-    if last_scored != result.steps_done {
-        // Cancelled between snapshots: the curve still ends where the refine did.
-        snapshot(RefineSnapshot {
-            step: result.steps_done,
-            total: req.steps,
-            seconds: last_seconds,
-            gaussians: result.scene.len(),
-            scene: None,
-            psnr: end.psnr,
-            ssim: end.ssim,
-            scored_at,
-        });
-    }
+    let (psnr, ssim) = match last_scored {
+        Some((step, psnr, ssim)) if step == result.steps_done => (psnr, ssim),
+        _ => {
+            // Cancelled between snapshots: score the end, so the curve still ends where the refine did.
+            let end = render_and_score(&result.scene, &tests);
+            snapshot(RefineSnapshot {
+                step: result.steps_done,
+                total: req.steps,
+                seconds: last_seconds,
+                gaussians: result.scene.len(),
+                scene: None,
+                psnr: end.psnr,
+                ssim: end.ssim,
+                scored_at,
+            });
+            (end.psnr, end.ssim)
+        }
+    };
     Ok(WorkbenchRefine {
         result: RefineResult { scene: prepared.transform.gaussians_to_normalized(&result.scene), ..result },
-        psnr: end.psnr,
-        ssim: end.ssim,
+        psnr,
+        ssim,
         scored_at,
     })
 }

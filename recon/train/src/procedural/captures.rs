@@ -249,13 +249,7 @@ fn turntable(r: &mut Rng, views: usize, lens: &Lens) -> (Builder, Lighting, Vec<
         9..=15 => {
             b.use_material(Material::MATTE);
             let ground = Texture::random_rich(r, (0.5, 8.0));
-            let nd = 2500;
-            for i in 0..nd {
-                let rr = 1.6 * ((i as f32 + 0.5) / nd as f32).sqrt();
-                let a = i as f32 * 2.399_963;
-                let p = Vec3::new(rr * a.cos(), 0.0, rr * a.sin());
-                b.surfels.splat(p, UP, 0.04, ground.at(p.x + 2.0, p.z + 2.0));
-            }
+            b.surfels.ground_disc(ground);
         }
         _ => {
             b.use_material(Material::MATTE);

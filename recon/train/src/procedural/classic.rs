@@ -26,13 +26,7 @@ pub(super) fn generate(mut r: Rng, kind: SceneKind, views: usize, width: u32, he
         SceneKind::Objects => {
             // Ground disc, then 2-4 primitives on it.
             let ground = Texture::random(&mut r);
-            let nd = 2500;
-            for i in 0..nd {
-                let rr = 1.6 * ((i as f32 + 0.5) / nd as f32).sqrt();
-                let a = i as f32 * 2.399_963;
-                let p = Vec3::new(rr * a.cos(), 0.0, rr * a.sin());
-                b.splat(p, up, 0.04, ground.at(p.x + 2.0, p.z + 2.0));
-            }
+            b.ground_disc(ground);
             for _ in 0..2 + r.pick(3) {
                 let tex = Texture::random(&mut r);
                 let at = Vec3::new(r.range(-0.8, 0.8), 0.0, r.range(-0.8, 0.8));

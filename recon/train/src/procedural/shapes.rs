@@ -51,6 +51,17 @@ impl Surfels {
         self.list.push(Surfel { p, n, size, albedo, material: self.material });
     }
 
+    /// The ground disc of radius 1.6 at y = 0, facing up (-y): 2500 splats on a sunflower spiral.
+    pub(super) fn ground_disc(&mut self, tex: Texture) {
+        let nd = 2500;
+        for i in 0..nd {
+            let rr = 1.6 * ((i as f32 + 0.5) / nd as f32).sqrt();
+            let a = i as f32 * 2.399_963;
+            let p = Vec3::new(rr * a.cos(), 0.0, rr * a.sin());
+            self.splat(p, Vec3::NEG_Y, 0.04, tex.at(p.x + 2.0, p.z + 2.0));
+        }
+    }
+
     /// A rectangle `origin + a*u + b*v` for u, v in [0, 1], `density` samples per unit length.
     pub(super) fn quad(&mut self, origin: Vec3, a: Vec3, b: Vec3, tex: Texture, density: f32) {
         let n = a.cross(b).normalize();
