@@ -214,7 +214,7 @@ fn score_and_append(
     if let Some((p, q)) = s.triplane_streaming {
         text.push_str(&format!("| triplane decoder, streaming, 4-view chunks | {p:.2} dB | {q:.4} |\n"));
     }
-    // The capture-like scenes (turntable, forward-facing, walkthrough), feed-forward and streamed.
+    // The capture-like scenes (turntable, forward-facing, tabletop, walkthrough), feed-forward and streamed.
     let captures = ttt_train::model_eval::procedural_test_set(&model, ProceduralSet::Captures, scenes, 0)?;
     text.push_str(&format!(
         "\nCapture-like procedural test set (`--procedural captures`): {scenes} scenes (seed {}), 8 input views and \

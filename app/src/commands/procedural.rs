@@ -15,7 +15,7 @@ pub struct ProceduralArgs {
     #[arg(long, default_value_t = 77)]
     pub seed: u64,
     /// Which scene of the seed's sequence (classic: every third is a room; captures:
-    /// turntable, forward-facing, walkthrough in turn).
+    /// turntable, forward-facing, tabletop, walkthrough in turn).
     #[arg(long, default_value_t = 0)]
     pub index: u64,
     /// Which procedural scenes.

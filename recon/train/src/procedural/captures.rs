@@ -1,9 +1,11 @@
-//! The capture-like scenes: the three kinds of capture users bring.
+//! The capture-like scenes: the four kinds of capture users bring.
 //!
 //! - `Turntable`: one to three things on a ring of cameras at one elevation, on
 //!   white (as rendered object sets are), on a ground disc, or on terrain.
 //! - `ForwardFacing`: things on a table (or terrain) before a backdrop wall,
 //!   seen from a small spiral of handheld positions all facing it.
+//! - `Tabletop`: an object on a desk in a furnished room, orbited at one height
+//!   (a full circle or an arc), often on a sheet of paper.
 //! - `Walkthrough`: a furnished room, the camera walking its length and turning.
 //!
 //! Things are spheres, boxes, cylinders, superquadrics, unions of those, and
@@ -18,13 +20,14 @@ use ttt_scene::camera::Camera;
 use super::shading::{Emitter, Lighting, Material};
 use super::shapes::{Surfels, Terrain};
 use super::texture::Texture;
+use super::things::{exponent, thin, union};
 use super::{ProceduralScene, Rng, SceneKind};
 
 /// World up (OpenCV: image y points down).
-const UP: Vec3 = Vec3::NEG_Y;
+pub(super) const UP: Vec3 = Vec3::NEG_Y;
 
 /// Surfel density of things, per unit length (the classic scenes' too).
-const THING_DENSITY: f32 = 28.0;
+pub(super) const THING_DENSITY: f32 = 28.0;
 
 /// The image size and lens shared by a scene's views.
 struct Lens {
@@ -93,6 +96,32 @@ impl Builder {
         self.use_material(m);
     }
 
+    /// The shell of a room `w` wide (x), `d` deep (z) and `h` high, centred on the origin, its
+    /// floor at y = 0 (sometimes glossy), every face facing in; `density` samples per unit.
+    fn room(&mut self, r: &mut Rng, w: f32, d: f32, h: f32, density: f32) {
+        let (floor, wall, ceiling) = (
+            Texture::random_rich(r, (0.3, 4.0)),
+            Texture::random_rich(r, (0.3, 4.0)),
+            Texture::random_rich(r, (0.3, 2.0)),
+        );
+        let o = Vec3::new(-w / 2.0, 0.0, -d / 2.0);
+        let (x, y, z) = (Vec3::X * w, UP * h, Vec3::Z * d);
+        if r.pick(3) == 0 {
+            self.use_material(Material { specular: r.range(0.1, 0.3), shininess: r.range(4.0, 12.0) });
+        } else {
+            self.use_material(Material::MATTE);
+        }
+        let s = &mut self.surfels;
+        s.quad(o, x, z, floor, density); // floor faces up (-y)
+        self.use_material(Material::MATTE);
+        let s = &mut self.surfels;
+        s.quad(o + y, z, x, ceiling, density);
+        s.quad(o, y, z, wall, density);
+        s.quad(o + x, z, y, wall, density);
+        s.quad(o + z, y, x, wall, density);
+        s.quad(o, x, y, wall, density);
+    }
+
     /// One thing standing at `at` (its base), `scale` times the usual size: returns its height.
     fn thing(&mut self, r: &mut Rng, at: Vec3, scale: f32) -> f32 {
         self.random_material(r);
@@ -124,89 +153,6 @@ impl Builder {
             }
             4 => union(s, r, at, scale, tex),
             _ => thin(s, r, at, scale, tex),
-        }
-    }
-}
-
-/// A superquadric exponent, log-uniform in [0.25, 2.2]: boxy below 1, pinched above 2.
-fn exponent(r: &mut Rng) -> f32 {
-    (0.25f32.ln() + (2.2f32.ln() - 0.25f32.ln()) * r.f()).exp()
-}
-
-/// Two or three overlapping primitives as one thing: a body with a head, or a stem with a cap.
-fn union(s: &mut Surfels, r: &mut Rng, at: Vec3, scale: f32, tex: Texture) -> f32 {
-    let d = THING_DENSITY;
-    let second = if r.pick(2) == 0 { tex } else { Texture::random_rich(r, (1.5, 14.0)) };
-    if r.pick(2) == 0 {
-        // A body (superquadric) and a head (sphere) sunk a little into it.
-        let body = scale * Vec3::new(r.range(0.15, 0.3), r.range(0.15, 0.35), r.range(0.15, 0.3));
-        let rot = Quat::from_axis_angle(UP, r.range(0.0, std::f32::consts::TAU));
-        s.superquadric(at + UP * body.y, body, (exponent(r), exponent(r)), rot, tex, d);
-        let head = scale * r.range(0.08, 0.2);
-        let top = 2.0 * body.y + head * r.range(0.5, 0.9);
-        s.sphere(at + UP * top, head, second, d);
-        if r.pick(2) == 0 {
-            // An arm through the body.
-            let side = rot * Vec3::X * (body.x + scale * 0.15);
-            s.tube(at + UP * body.y - side, at + UP * body.y + side, scale * r.range(0.02, 0.05), second, d);
-        }
-        top + head
-    } else {
-        // A stem (cylinder) and a cap (a flattened superquadric) on it.
-        let stem = scale * r.range(0.25, 0.6);
-        s.cylinder(at, scale * r.range(0.04, 0.1), stem, tex, d, UP);
-        let cap = scale * Vec3::new(r.range(0.2, 0.4), r.range(0.06, 0.14), r.range(0.2, 0.4));
-        s.superquadric(at + UP * stem, cap, (exponent(r), exponent(r)), Quat::IDENTITY, second, d);
-        stem + cap.y
-    }
-}
-
-/// Thin structures: a few poles, a wire-frame box, or a table on four legs.
-fn thin(s: &mut Surfels, r: &mut Rng, at: Vec3, scale: f32, tex: Texture) -> f32 {
-    let d = THING_DENSITY;
-    let rod = scale * r.range(0.008, 0.03);
-    match r.pick(3) {
-        0 => {
-            let mut tallest: f32 = 0.0;
-            for _ in 0..2 + r.pick(4) {
-                let foot = at + Vec3::new(r.range(-0.25, 0.25), 0.0, r.range(-0.25, 0.25)) * scale;
-                let h = scale * r.range(0.4, 1.1);
-                let lean = Vec3::new(r.range(-0.15, 0.15), 0.0, r.range(-0.15, 0.15)) * h;
-                s.tube(foot, foot + UP * h + lean, rod, tex, d);
-                tallest = tallest.max(h);
-            }
-            tallest
-        }
-        1 => {
-            let half = scale * Vec3::new(r.range(0.15, 0.35), r.range(0.15, 0.35), r.range(0.15, 0.35));
-            let c = at + UP * half.y;
-            let corner = |i: u32| {
-                c + Vec3::new(
-                    if i & 1 == 0 { -half.x } else { half.x },
-                    if i & 2 == 0 { -half.y } else { half.y },
-                    if i & 4 == 0 { -half.z } else { half.z },
-                )
-            };
-            // The 12 edges: corner pairs that differ in one bit.
-            for i in 0..8u32 {
-                for bit in [1, 2, 4] {
-                    if i & bit == 0 {
-                        s.tube(corner(i), corner(i | bit), rod, tex, d);
-                    }
-                }
-            }
-            2.0 * half.y
-        }
-        _ => {
-            let (hx, hz) = (scale * r.range(0.2, 0.45), scale * r.range(0.2, 0.45));
-            let h = scale * r.range(0.3, 0.6);
-            let top = scale * 0.03;
-            s.cuboid(at + UP * (h - top), Vec3::new(hx, top, hz), tex, d);
-            for (sx, sz) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
-                let foot = at + Vec3::new(sx * 0.85 * hx, 0.0, sz * 0.85 * hz);
-                s.tube(foot, foot + UP * (h - 2.0 * top), 1.5 * rod, tex, d);
-            }
-            h + top
         }
     }
 }
@@ -347,23 +293,7 @@ fn forward_facing(r: &mut Rng, views: usize, lens: &Lens) -> (Builder, Lighting,
 fn walkthrough(r: &mut Rng, views: usize, lens: &Lens) -> (Builder, Lighting, Vec<Camera>, [f32; 3]) {
     let mut b = Builder::default();
     let (w, d, h) = (r.range(3.0, 5.0), r.range(5.0, 8.0), r.range(2.2, 3.0));
-    let dens = 12.0;
-    let (floor, wall, ceiling) =
-        (Texture::random_rich(r, (0.3, 4.0)), Texture::random_rich(r, (0.3, 4.0)), Texture::random_rich(r, (0.3, 2.0)));
-    let o = Vec3::new(-w / 2.0, 0.0, -d / 2.0);
-    let (x, y, z) = (Vec3::X * w, UP * h, Vec3::Z * d);
-    if r.pick(3) == 0 {
-        b.use_material(Material { specular: r.range(0.1, 0.3), shininess: r.range(4.0, 12.0) });
-    } else {
-        b.use_material(Material::MATTE);
-    }
-    b.surfels.quad(o, x, z, floor, dens); // floor faces up (-y)
-    b.use_material(Material::MATTE);
-    b.surfels.quad(o + y, z, x, ceiling, dens);
-    b.surfels.quad(o, y, z, wall, dens);
-    b.surfels.quad(o + x, z, y, wall, dens);
-    b.surfels.quad(o + z, y, x, wall, dens);
-    b.surfels.quad(o, x, y, wall, dens);
+    b.room(r, w, d, h, 12.0);
     // Furniture along the walls, the middle left to walk.
     for _ in 0..3 + r.pick(5) {
         let side = if r.pick(2) == 0 { -1.0 } else { 1.0 };
@@ -399,6 +329,90 @@ fn walkthrough(r: &mut Rng, views: usize, lens: &Lens) -> (Builder, Lighting, Ve
     (b, light, cameras, [0.0; 3])
 }
 
+/// An object on a desk in a room, orbited at one height (as a phone capture of a figurine on a
+/// desk is): the desk on four legs, often a sheet of paper under the object, a few small things
+/// beside it, furniture along the walls, a lamp under the ceiling.
+fn tabletop(r: &mut Rng, views: usize, lens: &Lens) -> (Builder, Lighting, Vec<Camera>, [f32; 3]) {
+    let mut b = Builder::default();
+    let top_h = r.range(0.6, 0.8);
+    let desk = UP * top_h;
+    let (at, scale) = (desk + Vec3::new(r.range(-0.05, 0.05), 0.0, r.range(-0.05, 0.05)), r.range(1.0, 1.6));
+    let object = b.thing(r, at, scale);
+    // A desk wider than the object, on four legs.
+    let half = Vec3::new(r.range(0.5, 1.0).max(1.2 * object), 0.02, r.range(0.35, 0.6).max(0.9 * object));
+    b.random_material(r);
+    let wood = Texture::random_rich(r, (0.5, 6.0));
+    let d = THING_DENSITY;
+    b.surfels.cuboid(UP * (top_h - half.y), half, wood, d);
+    let leg_r = r.range(0.02, 0.04);
+    for (sx, sz) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
+        let foot = Vec3::new(sx * (half.x - 0.06), 0.0, sz * (half.z - 0.06));
+        b.surfels.tube(foot, foot + UP * (top_h - 2.0 * half.y), leg_r, wood, d);
+    }
+    if r.pick(2) == 0 {
+        // A sheet of paper (or card) under the object and around it, near white, just above the
+        // top so it never fights it.
+        b.use_material(Material::MATTE);
+        let pw = (object * r.range(1.3, 2.2)).min(1.9 * half.x);
+        let pd = (object * r.range(1.0, 1.6)).min(1.9 * half.z);
+        let white = Vec3::splat(r.range(0.8, 0.95));
+        let paper = Texture::Noise { a: white, b: white * 0.93, freq: 6.0, octaves: 1, seed: r.pick(1 << 30) as u32 };
+        let corner = desk + UP * 0.003 + Vec3::new(-pw / 2.0 + r.range(-0.05, 0.05), 0.0, -pd / 2.0);
+        b.surfels.quad(corner, Vec3::X * pw, Vec3::Z * pd, paper, 60.0);
+    }
+    let mut tallest = object;
+    for _ in 0..r.pick(3) {
+        let (at, scale) =
+            (desk + Vec3::new(r.range(-0.8, 0.8) * half.x, 0.0, r.range(-0.8, 0.8) * half.z), r.range(0.3, 0.6));
+        tallest = tallest.max(b.thing(r, at, scale));
+    }
+    // The orbit: far enough that the object fills half to most of the short side.
+    let radius = 0.5 * tallest.max(0.6) / lens.short_tan * r.range(1.1, 1.9);
+    let elevation = r.range(0.2, 0.7);
+    let target = desk + UP * (0.4 * tallest);
+    let ground = radius * elevation.cos();
+    let eye_h = top_h + 0.4 * tallest + radius * elevation.sin();
+    // The room holds the orbit with room to spare.
+    let (w, dd) = (2.0 * (ground + r.range(0.6, 2.0)), 2.0 * (ground + r.range(0.6, 2.0)));
+    let h = r.range(2.4, 3.2).max(eye_h + 0.5);
+    // Fewer samples per unit on a big room's faces (they are seen from further).
+    b.room(r, w, dd, h, 12.0 * (6.0 / w.max(dd)).min(1.0));
+    for _ in 0..2 + r.pick(4) {
+        // Along a wall, out of the orbit's way.
+        let (along, out) = (r.range(-0.4, 0.4), r.range(0.25, 0.45));
+        let at = match r.pick(4) {
+            0 => Vec3::new(w * out, 0.0, dd * along),
+            1 => Vec3::new(-w * out, 0.0, dd * along),
+            2 => Vec3::new(w * along, 0.0, dd * out),
+            _ => Vec3::new(w * along, 0.0, -dd * out),
+        };
+        let scale = r.range(1.5, 2.5);
+        if Vec3::new(at.x, 0.0, at.z).length() > ground + 0.4 {
+            b.thing(r, at, scale);
+        }
+    }
+    let full = r.pick(2) == 0;
+    let span = if full { std::f32::consts::TAU } else { r.range(1.2, 4.0) };
+    let start = r.range(0.0, std::f32::consts::TAU);
+    let cameras = (0..views)
+        .map(|i| {
+            // A full orbit does not repeat its first view; an arc runs end to end.
+            let t = if full { i as f32 / views as f32 } else { i as f32 / (views.max(2) - 1) as f32 };
+            let a = start + span * t;
+            let g = ground * (1.0 + r.range(-0.05, 0.05));
+            let eye = Vec3::new(g * a.cos(), 0.0, g * a.sin()) + UP * (eye_h + r.range(-0.03, 0.03));
+            let look = target + Vec3::new(r.range(-0.03, 0.03), r.range(-0.03, 0.03), r.range(-0.03, 0.03));
+            lens.camera(eye, look)
+        })
+        .collect();
+    let light = Lighting {
+        emitter: Emitter::Lamp(Vec3::new(r.range(-0.4, 0.4), 0.0, r.range(-0.4, 0.4)) + UP * (h - 0.15)),
+        colour: light_colour(r, (0.7, 1.0)),
+        ambient: Vec3::splat(r.range(0.3, 0.5)),
+    };
+    (b, light, cameras, [0.0; 3])
+}
+
 /// A capture-like scene from its random stream.
 pub(super) fn generate(mut r: Rng, kind: SceneKind, views: usize, width: u32, height: u32) -> ProceduralScene {
     let lens = match kind {
@@ -408,6 +422,7 @@ pub(super) fn generate(mut r: Rng, kind: SceneKind, views: usize, width: u32, he
     let (b, light, cameras, background) = match kind {
         SceneKind::ForwardFacing => forward_facing(&mut r, views, &lens),
         SceneKind::Walkthrough => walkthrough(&mut r, views, &lens),
+        SceneKind::Tabletop => tabletop(&mut r, views, &lens),
         _ => turntable(&mut r, views, &lens),
     };
     ProceduralScene { kind, gaussians: light.gaussians(&b.surfels.list, &b.materials), cameras, background }

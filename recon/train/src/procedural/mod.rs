@@ -6,9 +6,10 @@
 //! - the classic scenes (`classic`): primitives on a ground disc seen by an
 //!   orbiting camera, and rooms walked forward, Lambert light; the bundled
 //!   model's data and its seed-77 test set;
-//! - the capture-like scenes (`captures`): the three kinds of capture users
+//! - the capture-like scenes (`captures`): the four kinds of capture users
 //!   bring (an object on a turntable ring, a forward-facing capture of a table
-//!   and what is on it, a room walked through), with superquadrics, unions,
+//!   and what is on it, an object on a desk in a room orbited, a room walked
+//!   through), with superquadrics, unions,
 //!   thin structures and terrain (`shapes`), noise and cell textures at many
 //!   frequencies (`texture`), shadows and a specular term (`shading`),
 //!   backdrops, and random intrinsics and image sizes.
@@ -18,6 +19,7 @@ mod classic;
 mod shading;
 mod shapes;
 mod texture;
+mod things;
 
 use ttt_scene::camera::Camera;
 use ttt_scene::demo::SplitMix64;
@@ -36,6 +38,8 @@ pub enum SceneKind {
     ForwardFacing,
     /// A furnished room walked through, the camera turning as it goes.
     Walkthrough,
+    /// An object on a desk in a furnished room, orbited at one height.
+    Tabletop,
 }
 
 impl SceneKind {
@@ -47,6 +51,7 @@ impl SceneKind {
             Self::Turntable => "turntable",
             Self::ForwardFacing => "forward-facing",
             Self::Walkthrough => "walkthrough",
+            Self::Tabletop => "tabletop",
         }
     }
 
@@ -62,9 +67,10 @@ pub enum ProceduralSet {
     /// The classic scenes: two objects scenes, then a room.
     #[default]
     Classic,
-    /// The capture-like scenes: turntable, forward-facing, walkthrough in turn.
+    /// The capture-like scenes: turntable, forward-facing, tabletop, walkthrough in turn.
     Captures,
-    /// Both, half each: objects, turntable, forward-facing, objects, walkthrough, room.
+    /// Both, three classic scenes in eight: objects, turntable, tabletop, objects,
+    /// forward-facing, room, tabletop, walkthrough.
     Mixed,
 }
 
@@ -74,8 +80,9 @@ impl ProceduralSet {
         use SceneKind::*;
         match self {
             Self::Classic => [Objects, Objects, Room][(index % 3) as usize],
-            Self::Captures => [Turntable, ForwardFacing, Walkthrough][(index % 3) as usize],
-            Self::Mixed => [Objects, Turntable, ForwardFacing, Objects, Walkthrough, Room][(index % 6) as usize],
+            Self::Captures => [Turntable, ForwardFacing, Tabletop, Walkthrough][(index % 4) as usize],
+            Self::Mixed => [Objects, Turntable, Tabletop, Objects, ForwardFacing, Room, Tabletop, Walkthrough]
+                [(index % 8) as usize],
         }
     }
 
@@ -84,8 +91,8 @@ impl ProceduralSet {
         use SceneKind::*;
         match self {
             Self::Classic => &[Objects, Room],
-            Self::Captures => &[Turntable, ForwardFacing, Walkthrough],
-            Self::Mixed => &[Objects, Turntable, ForwardFacing, Walkthrough, Room],
+            Self::Captures => &[Turntable, ForwardFacing, Tabletop, Walkthrough],
+            Self::Mixed => &[Objects, Turntable, Tabletop, ForwardFacing, Room, Walkthrough],
         }
     }
 
@@ -216,7 +223,7 @@ mod tests {
 
     #[test]
     fn capture_like_scenes_are_deterministic_varied_and_seen_by_their_cameras() {
-        for kind in [SceneKind::Turntable, SceneKind::ForwardFacing, SceneKind::Walkthrough] {
+        for kind in [SceneKind::Turntable, SceneKind::ForwardFacing, SceneKind::Tabletop, SceneKind::Walkthrough] {
             let mut sizes = std::collections::BTreeSet::new();
             let mut focals = std::collections::BTreeSet::new();
             for seed in 0..6 {
@@ -255,7 +262,9 @@ mod tests {
         }
         assert_eq!(ProceduralSet::Classic.kind(2), SceneKind::Room);
         assert_eq!(ProceduralSet::Classic.kind(4), SceneKind::Objects);
-        let mixed: Vec<bool> = (0..6).map(|i| ProceduralSet::Mixed.kind(i).is_classic()).collect();
-        assert_eq!(mixed.iter().filter(|c| **c).count(), 3, "half classic");
+        let mixed: Vec<bool> = (0..8).map(|i| ProceduralSet::Mixed.kind(i).is_classic()).collect();
+        assert_eq!(mixed.iter().filter(|c| **c).count(), 3, "three classic in eight");
+        let tabletops = (0..8).filter(|i| ProceduralSet::Mixed.kind(*i) == SceneKind::Tabletop).count();
+        assert_eq!(tabletops, 2, "the tabletop, the kind nearest the real captures, twice in eight");
     }
 }
