@@ -21,10 +21,10 @@ pub enum Backend {
 pub enum ProceduralArg {
     /// Primitives on a ground disc and rooms, Lambert light (the bundled model's data).
     Classic,
-    /// Turntable objects, forward-facing tables, furnished rooms walked through; shadows,
-    /// gloss, varied shapes, textures, image sizes and lenses.
+    /// Turntable objects, forward-facing tables, objects on a desk orbited, furnished rooms
+    /// walked through; shadows, gloss, varied shapes, textures, image sizes and lenses.
     Captures,
-    /// Half each.
+    /// Three classic scenes in eight, five capture-like ones (the tabletop twice).
     Mixed,
 }
 

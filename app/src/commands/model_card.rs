@@ -130,9 +130,10 @@ pub(crate) fn write_card(dir: &Path, t: &Trainer) -> Result<()> {
          - Data: procedural scenes (`recon/train/src/procedural/`), rendered on white by the project's CPU rasterizer. \
          `classic` (every run whose recipe does not name a set): textured spheres, boxes and cylinders on a \
          ground disc with orbiting cameras, and textured rooms with forward-moving cameras; baked Lambert light. \
-         `captures`: turntable objects, forward-facing table scenes before a backdrop and furnished rooms walked through, \
+         `captures`: turntable objects, forward-facing table scenes before a backdrop, objects on a desk in a furnished \
+         room orbited at one height (often on a sheet of paper) and furnished rooms walked through, \
          with superquadrics, unions, thin structures and terrain, noise and cell textures, shadows and a specular term, \
-         and a random image size and lens per scene; `mixed`: half each. Inputs are views spread along each trajectory, targets the others.\n\
+         and a random image size and lens per scene; `mixed`: three classic scenes in eight, the tabletop twice. Inputs are views spread along each trajectory, targets the others.\n\
          - Loss: L2 on the target renders; runs whose recipe says \"point loss W\" add W times the point loss (`recon/train/src/lrm.rs`: the L1 error of the log distance of each input pixel's Gaussian to the surface it sees, from the generator's exact geometry; an auxiliary signal that is not in the paper). Optimiser: AdamW (peak lr {}, {} warm-up steps, cosine to {}x over {} steps, \
          weight decay {}, global-norm clip {}). Schedules: `mixed` alternates `full` steps and `ar` steps, which cycle through 4 and 8 input views in 4-view chunks. Runs whose recipe reads plain `mixed` (every run to step 11200) used an earlier recipe in which every `ar` step took all 8 input views, so `ar` never trained with 4.\n\
          - Novel-view head (TTT-LVSM, the paper's pretraining; `recon/model/src/novel_view.rs`): target views enter as their rays alone, apply-only, and a linear head makes each token's patch of RGB. Runs whose recipe starts with `novel-view` trained only it (L2 against the target images, no rasterizer); `gaussians + novel-view` runs sum both losses.\n\
