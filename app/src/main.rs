@@ -7,6 +7,8 @@ use ttt_studio::cli::Cli;
 use ttt_studio::commands::ranks::Reported;
 
 fn main() -> ExitCode {
+    ttt_kernels::malloc::retain_freed_memory();
+    ttt_model::threads::fix_thread_counts();
     let cli = Cli::parse();
     init_logging(cli.verbose);
     match cli.into_command().run() {

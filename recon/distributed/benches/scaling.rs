@@ -128,6 +128,7 @@ fn newton_schulz_seconds(cfg: &ModelConfig) -> f64 {
 }
 
 fn main() {
+    ttt_model::threads::fix_thread_counts();
     let runs = arg("--runs").map(|d| measured(Path::new(&d))).unwrap_or_default();
     let official = ModelConfig::new(768, 24, 64, 768, 4);
     let (views, virt, n) = (64usize, 64usize, (536 / 8) * (960 / 8));

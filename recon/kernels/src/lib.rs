@@ -8,6 +8,7 @@
 //!   vectorisable exp/erf, and the two fused element-wise chains of the LaCT layer.
 //! - [`flops`]: a count of the GEMMs' floating-point operations, for benchmarks.
 //! - [`amx`]: bf16 GEMM on the AMX tile units, with a runtime check and a portable fallback.
+//! - [`malloc`]: glibc allocator settings that keep freed tensor buffers in the process.
 //!
 //! The engine crates see only safe functions on slices; the unsafe code is here.
 
@@ -16,6 +17,7 @@ pub mod simd;
 pub mod act;
 pub mod amx;
 pub mod flops;
+pub mod malloc;
 pub mod matmul;
 pub mod rows;
 

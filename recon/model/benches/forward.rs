@@ -87,6 +87,8 @@ fn write_small(dir: &std::path::Path) {
 }
 
 fn main() {
+    ttt_kernels::malloc::retain_freed_memory();
+    ttt_model::threads::fix_thread_counts();
     if let Some(dir) = arg("--write-small") {
         return write_small(std::path::Path::new(&dir));
     }

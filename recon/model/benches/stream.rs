@@ -23,6 +23,8 @@ mod support;
 use support::{arg, camera, median};
 
 fn main() -> candle_core::Result<()> {
+    ttt_kernels::malloc::retain_freed_memory();
+    ttt_model::threads::fix_thread_counts();
     let views: usize = arg("--views").and_then(|v| v.parse().ok()).unwrap_or(32);
     let chunk: usize = arg("--chunk").and_then(|v| v.parse().ok()).unwrap_or(4).max(1);
     let runs: usize = arg("--runs").and_then(|v| v.parse().ok()).unwrap_or(3).max(1);

@@ -16,6 +16,7 @@ pub mod random_init;
 pub mod rays;
 pub mod sequence_parallel;
 pub mod stream;
+pub mod threads;
 pub mod triplane;
 pub mod tttlrm;
 pub mod weights;

@@ -80,6 +80,8 @@ fn comparison_camera(res: u32, frame: usize) -> Camera {
 }
 
 fn main() {
+    ttt_kernels::malloc::retain_freed_memory();
+    ttt_model::threads::fix_thread_counts();
     if arg("--scene").as_deref() == Some("gsplat") {
         return comparison();
     }
