@@ -219,7 +219,7 @@ fn score_and_append(
     let captures = ttt_train::model_eval::procedural_test_set(&model, ProceduralSet::Captures, scenes, 0)?;
     text.push_str(&format!(
         "\nCapture-like procedural test set (`--procedural captures`): {scenes} scenes (seed {}), 8 input views and \
-         4 held-out views each, rendered at their own size and lens and resized to {}; PSNR / SSIM:\n\n\
+         4 held-out views each, rendered at their own size and lens and resized to {}; PSNR / SSIM of the Gaussian decoder:\n\n\
          | scenes | feed-forward | streaming, regenerate | streaming, Predict&Merge |\n| --- | ---: | ---: | ---: |\n",
         ttt_train::model_eval::TEST_SEED,
         model.config.resolution(),
