@@ -1,7 +1,10 @@
 //! Small building blocks written with plain tensor ops (so autograd can pass
-//! through them later): bias-free LayerNorm, RMSNorm, linear, softplus.
+//! through them): bias-free LayerNorm, RMSNorm (one fused op each when gradients
+//! flow, `norm_op`), linear, softplus.
 
 use candle_core::{DType, Result, Tensor, D};
+
+use crate::norm_op::{RowNorm, RowNormKind};
 
 /// True when no gradient can flow through these tensors, so candle's fused
 /// (parallel, but not differentiable) kernels are safe to use.
@@ -14,6 +17,9 @@ pub fn layer_norm(x: &Tensor, w: &Tensor, eps: f64) -> Result<Tensor> {
     if inference_only(&[x, w]) {
         return candle_nn::ops::layer_norm(&x.contiguous()?, w, &w.zeros_like()?, eps as f32);
     }
+    if x.dtype() == DType::F32 && w.dtype() == DType::F32 {
+        return RowNorm { kind: RowNormKind::Layer, eps: eps as f32 }.apply(x, w);
+    }
     let mean = x.mean_keepdim(D::Minus1)?;
     let xc = x.broadcast_sub(&mean)?;
     let var = xc.sqr()?.mean_keepdim(D::Minus1)?;
@@ -24,6 +30,9 @@ pub fn layer_norm(x: &Tensor, w: &Tensor, eps: f64) -> Result<Tensor> {
 pub fn rms_norm(x: &Tensor, w: &Tensor, eps: f64) -> Result<Tensor> {
     if inference_only(&[x, w]) {
         return candle_nn::ops::rms_norm(&x.contiguous()?, w, eps as f32);
+    }
+    if x.dtype() == DType::F32 && w.dtype() == DType::F32 {
+        return RowNorm { kind: RowNormKind::Rms, eps: eps as f32 }.apply(x, w);
     }
     let ms = x.sqr()?.mean_keepdim(D::Minus1)?;
     x.broadcast_div(&(ms + eps)?.sqrt()?)?.broadcast_mul(w)

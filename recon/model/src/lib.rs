@@ -9,6 +9,7 @@ pub mod gaussian_head;
 pub mod io;
 pub mod lact;
 pub mod layers;
+pub mod norm_op;
 pub mod novel_view;
 pub mod prune;
 pub mod pt_check;
