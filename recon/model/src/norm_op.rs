@@ -2,8 +2,8 @@
 //!
 //! Written with plain tensor ops, a norm is 7 ops forward and about 20 in candle's
 //! backward, each a fresh buffer and a pass over it; the training graph holds 30-odd
-//! norms a step. This op does the forward in one pass over each row and the backward
-//! in two, from the closed forms (per row, `n` = the axis length):
+//! norms a step. This op does the forward with `ttt_kernels::rows` (one pass a row)
+//! and the backward in two passes a row, from the closed forms (per row, `n` = the axis length):
 //!
 //! - LayerNorm: `xhat = (x - mean) * r`, `y = xhat * w`, `r = 1 / sqrt(var + eps)`;
 //!   `dw = sum_rows dy * xhat`, `dx = r * (g - mean(g) - xhat * mean(g * xhat))`, `g = dy * w`.
@@ -13,7 +13,7 @@
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-/// Rows per rayon task: below a few thousand elements a task costs more than its row work.
+/// Rows per rayon task of the backward: below a few thousand elements a task costs more than its row work.
 const ROWS_PER_TASK: usize = 64;
 
 /// Which normalisation.
@@ -106,14 +106,11 @@ impl CustomOp2 for RowNorm {
         }
         let mut y = vec![0.0f32; x.len()];
         if n > 0 {
-            y.par_chunks_mut(n * ROWS_PER_TASK).zip(x.par_chunks(n * ROWS_PER_TASK)).for_each(|(ys, xs)| {
-                for (yr, xr) in ys.chunks_exact_mut(n).zip(xs.chunks_exact(n)) {
-                    let (centre, r) = self.stats(xr);
-                    for j in 0..n {
-                        yr[j] = (xr[j] - centre) * r * w[j];
-                    }
-                }
-            });
+            // The inference path's fused row kernels (SIMD, rows split over rayon).
+            match self.kind {
+                RowNormKind::Layer => ttt_kernels::rows::layer_norm(x, w, self.eps, &mut y),
+                RowNormKind::Rms => ttt_kernels::rows::rms_norm(x, w, self.eps, &mut y),
+            }
         }
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
