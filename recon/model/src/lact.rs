@@ -7,11 +7,12 @@
 
 use std::sync::Arc;
 
-use candle_core::{Result, Tensor, D};
+use candle_core::{DType, Result, Tensor, D};
 
 use super::collective::{bit_digest, Collective};
 use super::config::{Elastic, NsPrecision};
-use super::layers::{linear, rms_norm, round_bf16, sigmoid, softplus};
+use super::layers::{inference_only, linear, rms_norm, round_bf16, sigmoid, softplus};
+use super::ns_op::NewtonSchulz;
 
 /// Quintic Newton-Schulz coefficients (Muon).
 pub(crate) const NS_COEFFS: (f64, f64, f64) = (3.4445, -4.7750, 2.0315);
@@ -83,6 +84,15 @@ pub fn newton_schulz(g: &Tensor, steps: usize, precision: NsPrecision) -> Result
     } else {
         Ok(x)
     }
+}
+
+/// NS(G) inside an update: one differentiable op (`ns_op`) when gradients flow in float32,
+/// else the op-by-op iteration (bf16 rounding, or no gradient to keep).
+fn orthogonalize(g: &Tensor, steps: usize, precision: NsPrecision) -> Result<Tensor> {
+    if precision == NsPrecision::F32 && g.dtype() == DType::F32 && !inference_only(&[g]) {
+        return NewtonSchulz { steps }.apply(g);
+    }
+    newton_schulz(g, steps, precision)
 }
 
 /// NS(G) for each matrix of `[nh, r, c]` on the fused kernels (what inference runs; bf16
@@ -197,7 +207,7 @@ impl LactState {
             })?,
             None => grads,
         };
-        let ns = grads.map(|g| newton_schulz(g, steps, precision))?;
+        let ns = grads.map(|g| orthogonalize(g, steps, precision))?;
         let mut next = FastWeights {
             w0: (&self.weights.w0 + &ns.w0)?,
             w1: (&self.weights.w1 + &ns.w1)?,

@@ -11,6 +11,7 @@ pub mod lact;
 pub mod layers;
 pub mod norm_op;
 pub mod novel_view;
+pub mod ns_op;
 pub mod prune;
 pub mod pt_check;
 pub mod random_init;

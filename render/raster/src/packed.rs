@@ -31,15 +31,25 @@ pub fn pack(set: &GaussianSet, device: &Device) -> Result<Tensor> {
     Tensor::from_vec(pack_floats(set), (set.len(), packed_width(set.sh_degree)), device)
 }
 
-/// A set from packed row-major floats.
+/// A set from packed row-major floats (a trailing partial row is ignored).
 pub fn unpack_floats(data: &[f32], sh_degree: u32) -> GaussianSet {
     let width = packed_width(sh_degree);
-    let mut set = GaussianSet::empty(sh_degree);
-    for r in data.chunks_exact(width) {
-        let sh: Vec<[f32; 3]> = r[11..].chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-        set.push([r[0], r[1], r[2]], [r[3], r[4], r[5]], [r[6], r[7], r[8], r[9]], r[10], &sh);
+    let n = data.len() / width;
+    // Filled field by field into reserved vectors: the training step unpacks every
+    // render's Gaussians twice (forward and backward), tens of thousands of rows each.
+    let rows = || data.chunks_exact(width);
+    GaussianSet {
+        means: rows().map(|r| [r[0], r[1], r[2]]).collect(),
+        log_scales: rows().map(|r| [r[3], r[4], r[5]]).collect(),
+        rotations: rows().map(|r| [r[6], r[7], r[8], r[9]]).collect(),
+        opacity_logits: rows().map(|r| r[10]).collect(),
+        sh: {
+            let mut sh = Vec::with_capacity(n * (width - 11) / 3);
+            sh.extend(rows().flat_map(|r| r[11..].chunks_exact(3).map(|c| [c[0], c[1], c[2]])));
+            sh
+        },
+        sh_degree,
     }
-    set
 }
 
 /// A set from a `[N, 11 + 3K]` tensor.
