@@ -97,6 +97,38 @@ pub fn gelu_erf(x: &mut [f32]) {
     x.par_chunks_mut(CHUNK).for_each(gelu_chunk);
 }
 
+dispatch! {
+    fn silu_grad_chunk(x: &[f32], dy: &mut [f32]) {
+        for (g, &v) in dy.iter_mut().zip(x) {
+            let s = sigmoid(v);
+            *g *= s * (1.0 + v * (1.0 - s));
+        }
+    }
+}
+
+dispatch! {
+    fn gelu_grad_chunk(x: &[f32], dy: &mut [f32]) {
+        // 1 / sqrt(2 pi): the standard normal density's constant.
+        const INV_SQRT_2PI: f32 = 0.398_942_3;
+        for (g, &v) in dy.iter_mut().zip(x) {
+            let cdf = 0.5 * (1.0 + erf(v * std::f32::consts::FRAC_1_SQRT_2));
+            *g *= cdf + v * INV_SQRT_2PI * exp(-0.5 * v * v);
+        }
+    }
+}
+
+/// SiLU's backward in place: `dy *= sigmoid(x) (1 + x (1 - sigmoid(x)))`.
+pub fn silu_backward(x: &[f32], dy: &mut [f32]) {
+    assert_eq!(x.len(), dy.len(), "silu_backward: lengths");
+    dy.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(g, v)| silu_grad_chunk(v, g));
+}
+
+/// GELU's (exact erf) backward in place: `dy *= Phi(x) + x phi(x)`.
+pub fn gelu_erf_backward(x: &[f32], dy: &mut [f32]) {
+    assert_eq!(x.len(), dy.len(), "gelu_erf_backward: lengths");
+    dy.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(g, v)| gelu_grad_chunk(v, g));
+}
+
 /// `x += y`.
 pub fn add_assign(x: &mut [f32], y: &[f32]) {
     assert_eq!(x.len(), y.len(), "add_assign: lengths");
@@ -225,6 +257,25 @@ mod tests {
         silu(&mut x);
         assert!((x[0] + 0.142_277_2).abs() < 1e-6 && (x[2] - 2.310_355).abs() < 1e-5);
         assert!(softplus(-30.0) < 1e-12 && (softplus(30.0) - 30.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn activation_derivatives_match_their_closed_forms() {
+        // |x| <= 4: where erf64's series is exact in f64 (x / sqrt 2 <= 2.9).
+        let x: Vec<f32> = (0..2000).map(|i| (i as f32 * 0.017).sin() * 4.0).collect();
+        let (mut ds, mut dg) = (vec![1.5f32; x.len()], vec![1.5f32; x.len()]);
+        silu_backward(&x, &mut ds);
+        gelu_erf_backward(&x, &mut dg);
+        for ((&v, &a), &b) in x.iter().zip(&ds).zip(&dg) {
+            let v = v as f64;
+            let s = 1.0 / (1.0 + (-v).exp());
+            let silu = 1.5 * s * (1.0 + v * (1.0 - s));
+            let h = 1e-4;
+            let gelu = |u: f64| 0.5 * u * (1.0 + erf64(u / std::f64::consts::SQRT_2));
+            let gelu_d = 1.5 * (gelu(v + h) - gelu(v - h)) / (2.0 * h);
+            assert!((a as f64 - silu).abs() < 2e-6, "silu' at {v}: {a} vs {silu}");
+            assert!((b as f64 - gelu_d).abs() < 2e-5, "gelu' at {v}: {b} vs {gelu_d}");
+        }
     }
 
     #[test]

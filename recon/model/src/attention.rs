@@ -4,6 +4,7 @@
 use candle_core::{Result, Tensor};
 
 use super::layers::{linear, rms_norm};
+use super::softmax_op::SoftmaxLastDim;
 
 /// Weights of one self-attention sub-layer.
 pub struct SelfAttention {
@@ -29,11 +30,13 @@ impl SelfAttention {
         let val = qkv.get(2)?.contiguous()?;
         let scale = 1.0 / (self.head_dim as f64).sqrt();
         let scores = (q.matmul(&k.t()?)? * scale)?;
-        // The fused softmax has no backward: use it only when no gradient is tracked.
-        let attn = if scores.track_op() {
-            candle_nn::ops::softmax(&scores, candle_core::D::Minus1)?
-        } else {
+        // candle's fused softmax has no backward: with gradients, ours (`softmax_op`).
+        let attn = if !scores.track_op() {
             candle_nn::ops::softmax_last_dim(&scores)?
+        } else if scores.dtype() == candle_core::DType::F32 {
+            SoftmaxLastDim.apply(&scores)?
+        } else {
+            candle_nn::ops::softmax(&scores, candle_core::D::Minus1)?
         };
         // [v, h, N, hd] -> [v, N, h*hd]
         let out = attn.matmul(&val)?.transpose(1, 2)?.reshape((v, n, d))?;

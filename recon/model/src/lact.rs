@@ -11,7 +11,7 @@ use candle_core::{DType, Result, Tensor, D};
 
 use super::collective::{bit_digest, Collective};
 use super::config::{Elastic, NsPrecision};
-use super::layers::{inference_only, linear, rms_norm, round_bf16, sigmoid, softplus};
+use super::layers::{inference_only, linear, rms_norm, round_bf16, sigmoid, silu, softplus};
 use super::ns_op::NewtonSchulz;
 
 /// Quintic Newton-Schulz coefficients (Muon).
@@ -114,7 +114,7 @@ pub fn newton_schulz_fused(g: &Tensor, steps: usize, precision: NsPrecision) -> 
 pub fn apply(w: &FastWeights, x: &Tensor) -> Result<Tensor> {
     let g = x.matmul(&w.w0)?;
     let a = x.matmul(&w.w2)?;
-    (g.silu()? * a)?.matmul(&w.w1)
+    (silu(&g)? * a)?.matmul(&w.w1)
 }
 
 /// Gradients of sum over tokens of lr * <f(k), v>, by hand through the SwiGLU.
@@ -289,7 +289,7 @@ impl LactLayer {
         let split = |i: usize, qkv: &Tensor| -> Result<Tensor> {
             qkv.narrow(1, i * d, d)?.reshape((t, nh, self.head_dim))?.transpose(0, 1)?.contiguous()
         };
-        let qkv = linear(x, &self.to_qkv)?.silu()?;
+        let qkv = silu(&linear(x, &self.to_qkv)?)?;
         let q = l2_normalize(&split(0, &qkv)?)?;
         let k = l2_normalize(&split(1, &qkv)?)?;
         let v = split(2, &qkv)?;

@@ -1,9 +1,10 @@
 //! Small building blocks written with plain tensor ops (so autograd can pass
 //! through them): bias-free LayerNorm, RMSNorm (one fused op each when gradients
-//! flow, `norm_op`), linear, softplus.
+//! flow, `norm_op`), SiLU and GELU (likewise, `act_op`), linear, softplus.
 
 use candle_core::{DType, Result, Tensor, D};
 
+use crate::act_op::Activation;
 use crate::norm_op::{RowNorm, RowNormKind};
 
 /// True when no gradient can flow through these tensors, so candle's fused
@@ -55,6 +56,22 @@ pub fn softplus(x: &Tensor) -> Result<Tensor> {
     let pos = x.relu()?;
     let tail = (x.abs()?.neg()?.exp()? + 1.0)?.log()?;
     pos + tail
+}
+
+/// SiLU, `x * sigmoid(x)`: one fused op (`act_op`) when gradients flow in float32.
+pub fn silu(x: &Tensor) -> Result<Tensor> {
+    if x.dtype() == DType::F32 && !inference_only(&[x]) {
+        return Activation::Silu.apply(x);
+    }
+    x.silu()
+}
+
+/// GELU with the exact erf: one fused op (`act_op`) when gradients flow in float32.
+pub fn gelu_erf(x: &Tensor) -> Result<Tensor> {
+    if x.dtype() == DType::F32 && !inference_only(&[x]) {
+        return Activation::GeluErf.apply(x);
+    }
+    x.gelu_erf()
 }
 
 /// Logistic sigmoid (candle's differentiable op).

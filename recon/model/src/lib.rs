@@ -1,6 +1,7 @@
 //! The tttLRM model (official layout and numerics) on candle, CPU by default;
 //! the code takes a `Device` everywhere so a GPU backend can be added.
 
+pub mod act_op;
 pub mod attention;
 pub mod collective;
 pub mod config;
@@ -17,6 +18,7 @@ pub mod pt_check;
 pub mod random_init;
 pub mod rays;
 pub mod sequence_parallel;
+pub mod softmax_op;
 pub mod stream;
 pub mod threads;
 pub mod triplane;

@@ -7,7 +7,7 @@ use super::attention::SelfAttention;
 use super::config::{ModelConfig, Schedule};
 use super::gaussian_head::{decode_gaussians, GaussianTensors};
 use super::lact::{apply, FastWeights, LactLayer, LactState};
-use super::layers::{layer_norm, linear};
+use super::layers::{gelu_erf, layer_norm, linear};
 use super::novel_view::{ray_input, NovelViewHead};
 use super::rays::{posed_input, ViewCamera};
 use super::triplane::TriplaneHead;
@@ -128,7 +128,7 @@ impl Block {
         let x = (x + lact)?;
 
         let h = layer_norm(&x, &self.ln[2], LN_EPS)?;
-        let mlp = linear(&linear(&h, &self.mlp_fc)?.gelu_erf()?, &self.mlp_proj)?;
+        let mlp = linear(&gelu_erf(&linear(&h, &self.mlp_fc)?)?, &self.mlp_proj)?;
         record(trace, &format!("block.{index}.mlp_out"), &mlp);
         let x = (x + mlp)?;
         record(trace, &format!("block.{index}.out"), &x);
