@@ -86,13 +86,15 @@ pub fn newton_schulz(g: &Tensor, steps: usize, precision: NsPrecision) -> Result
     }
 }
 
-/// NS(G) inside an update: one differentiable op (`ns_op`) when gradients flow in float32,
-/// else the op-by-op iteration (bf16 rounding, or no gradient to keep).
-fn orthogonalize(g: &Tensor, steps: usize, precision: NsPrecision) -> Result<Tensor> {
-    if precision == NsPrecision::F32 && g.dtype() == DType::F32 && !inference_only(&[g]) {
-        return NewtonSchulz { steps }.apply(g);
+/// NS of the three gradients inside an update: one differentiable op (`ns_op`) when
+/// gradients flow in float32, else the op-by-op iteration (bf16 rounding, or no gradient to keep).
+fn orthogonalize(g: &FastWeights, steps: usize, precision: NsPrecision) -> Result<FastWeights> {
+    let all = [&g.w0, &g.w1, &g.w2];
+    if precision == NsPrecision::F32 && all.iter().all(|t| t.dtype() == DType::F32) && !inference_only(&all) {
+        let [w0, w1, w2] = NewtonSchulz { steps }.apply(all)?;
+        return Ok(FastWeights { w0, w1, w2 });
     }
-    newton_schulz(g, steps, precision)
+    g.map(|t| newton_schulz(t, steps, precision))
 }
 
 /// NS(G) for each matrix of `[nh, r, c]` on the fused kernels (what inference runs; bf16
@@ -207,7 +209,7 @@ impl LactState {
             })?,
             None => grads,
         };
-        let ns = grads.map(|g| orthogonalize(g, steps, precision))?;
+        let ns = orthogonalize(&grads, steps, precision)?;
         let mut next = FastWeights {
             w0: (&self.weights.w0 + &ns.w0)?,
             w1: (&self.weights.w1 + &ns.w1)?,

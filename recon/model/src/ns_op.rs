@@ -1,22 +1,24 @@
-//! Newton-Schulz orthogonalisation (Muon's quintic iteration) as one differentiable op.
+//! Newton-Schulz orthogonalisation (Muon's quintic iteration) of a layer's three fast-weight
+//! gradients as one differentiable op.
 //!
 //! Written with tensor ops, NS with 5 steps is about 45 ops forward and three times that
-//! in candle's backward, each a fresh buffer; the training graph holds one per fast
-//! weight per layer. This op runs the forward on the fused kernels and the backward by
-//! reverse-mode through the iteration, recomputing the iterates (they are small). For one
-//! wide matrix (`m <= n`, a tall one is transposed first):
+//! in candle's backward, each a fresh buffer; the training graph holds three per layer.
+//! This op takes the three, runs them in parallel (each is too small for a parallel
+//! GEMM), the forward on the fused kernels and the backward by reverse mode through the
+//! iteration, recomputing the iterates (they are small). For one wide matrix (`m <= n`, a
+//! tall one is transposed first):
 //!
 //! - `X_0 = G / s`, `s = |G|_F + 1e-7`; per step `A = X X^T`, `B = bA + cA A`, `X' = aX + B X`.
 //! - Reverse step, from `Y = dL/dX'`: `dB = Y X^T`, `dA = b dB + c(dB A + A dB)` (A and B are
 //!   symmetric), `dL/dX = aY + B Y + (dA + dA^T) X`.
 //! - Through the scaling: `dG = dX_0 / s - G <dX_0, G> / (s^2 |G|_F)`.
 
-use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor};
 use ttt_kernels::{copy_to, gemm, Mat, MatMut, Threads};
 
 use crate::lact::NS_COEFFS;
 
-/// NS(G) for each matrix of `[nh, r, c]` (float32), differentiable in G.
+/// NS(G) for each matrix of three `[nh, r, c]` tensors (float32), differentiable in each.
 #[derive(Clone, Copy, Debug)]
 pub struct NewtonSchulz {
     /// Iterations.
@@ -24,9 +26,20 @@ pub struct NewtonSchulz {
 }
 
 impl NewtonSchulz {
-    /// NS(g), with a backward through the iteration.
-    pub fn apply(self, g: &Tensor) -> Result<Tensor> {
-        g.contiguous()?.apply_op1(self)
+    /// NS of each of `g`, with a backward through the iteration.
+    pub fn apply(self, g: [&Tensor; 3]) -> Result<[Tensor; 3]> {
+        let [a, b, c] = g.map(|t| t.contiguous());
+        let (a, b, c) = (a?, b?, c?);
+        // The op's output is the three results flattened end to end.
+        let flat = a.apply_op3(&b, &c, self)?;
+        let mut start = 0;
+        let mut part = |t: &Tensor| -> Result<Tensor> {
+            let n = t.elem_count();
+            let out = flat.narrow(0, start, n)?.reshape(t.shape())?;
+            start += n;
+            Ok(out)
+        };
+        Ok([part(&a)?, part(&b)?, part(&c)?])
     }
 }
 
@@ -127,38 +140,90 @@ fn backward_one(g: &[f32], mut y: Vec<f32>, m: usize, n: usize, steps: usize) ->
     y.iter().zip(g).map(|(d, v)| d / s - k * v).collect()
 }
 
-impl CustomOp1 for NewtonSchulz {
+/// NS of every matrix of one `[nh, r, c]` buffer.
+fn forward_all(g: &[f32], (nh, r, c): (usize, usize, usize), steps: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(g.len());
+    for h in 0..nh {
+        let m = Mat::new(&g[h * r * c..(h + 1) * r * c], r, c);
+        out.extend(crate::fused::lact::newton_schulz(m, steps));
+    }
+    out
+}
+
+/// dL/dG of every matrix of one `[nh, r, c]` buffer, from dL/dNS(G) `dy`.
+fn backward_all(g: &[f32], dy: &[f32], (nh, r, c): (usize, usize, usize), steps: usize) -> Vec<f32> {
+    let (m, n) = (r.min(c), r.max(c));
+    let mut dg = Vec::with_capacity(g.len());
+    for h in 0..nh {
+        let span = h * r * c..(h + 1) * r * c;
+        let gw = wide(&g[span.clone()], r, c);
+        let yw = wide(&dy[span], r, c);
+        unwide(&backward_one(&gw, yw, m, n, steps), r, c, &mut dg);
+    }
+    dg
+}
+
+/// `f` on the three inputs, the first two on rayon's pool beside the third.
+fn three<T: Send>(f: impl Fn(usize) -> T + Sync) -> [T; 3] {
+    let ((a, b), c) = rayon::join(|| rayon::join(|| f(0), || f(1)), || f(2));
+    [a, b, c]
+}
+
+impl CustomOp3 for NewtonSchulz {
     fn name(&self) -> &'static str {
         "newton-schulz"
     }
 
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (nh, r, c) = dims3(l)?;
-        let g = f32_slice(s, l)?;
-        let mut out = Vec::with_capacity(g.len());
-        for h in 0..nh {
-            let m = Mat::new(&g[h * r * c..(h + 1) * r * c], r, c);
-            out.extend(crate::fused::lact::newton_schulz(m, self.steps));
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let inputs = [(s1, l1), (s2, l2), (s3, l3)];
+        let mut parts = Vec::with_capacity(3);
+        for (s, l) in inputs {
+            parts.push((f32_slice(s, l)?, dims3(l)?));
         }
-        Ok((CpuStorage::F32(out), l.shape().clone()))
+        let outs = three(|i| forward_all(parts[i].0, parts[i].1, self.steps));
+        let out: Vec<f32> = outs.concat();
+        let len = out.len();
+        Ok((CpuStorage::F32(out), Shape::from(len)))
     }
 
-    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
-        if arg.dtype() != DType::F32 {
-            candle_core::bail!("newton-schulz backward: float32 only, got {:?}", arg.dtype());
+    fn bwd(
+        &self,
+        a1: &Tensor,
+        a2: &Tensor,
+        a3: &Tensor,
+        _res: &Tensor,
+        grad_res: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let args = [a1, a2, a3];
+        if let Some(a) = args.iter().find(|a| a.dtype() != DType::F32) {
+            candle_core::bail!("newton-schulz backward: float32 only, got {:?}", a.dtype());
         }
-        let (nh, r, c) = arg.dims3()?;
-        let g = arg.flatten_all()?.to_vec1::<f32>()?;
-        let dy = grad_res.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
-        let (m, n) = (r.min(c), r.max(c));
-        let mut dg = Vec::with_capacity(g.len());
-        for h in 0..nh {
-            let span = h * r * c..(h + 1) * r * c;
-            let gw = wide(&g[span.clone()], r, c);
-            let yw = wide(&dy[span], r, c);
-            unwide(&backward_one(&gw, yw, m, n, self.steps), r, c, &mut dg);
+        let dy = grad_res.contiguous()?.to_vec1::<f32>()?;
+        let mut inputs = Vec::with_capacity(3);
+        let mut start = 0;
+        for a in args {
+            let n = a.elem_count();
+            inputs.push((a.flatten_all()?.to_vec1::<f32>()?, start..start + n, a.dims3()?));
+            start += n;
         }
-        Ok(Some(Tensor::from_vec(dg, arg.shape(), arg.device())?))
+        let grads = three(|i| {
+            let (g, span, dims) = &inputs[i];
+            backward_all(g, &dy[span.clone()], *dims, self.steps)
+        });
+        let [d1, d2, d3] = grads;
+        Ok((
+            Some(Tensor::from_vec(d1, a1.shape(), a1.device())?),
+            Some(Tensor::from_vec(d2, a2.shape(), a2.device())?),
+            Some(Tensor::from_vec(d3, a3.shape(), a3.device())?),
+        ))
     }
 }
 
@@ -176,37 +241,46 @@ mod tests {
     fn values_and_gradients_match_the_composed_iteration() {
         let dev = Device::Cpu;
         // Wide, tall, and two heads: every orientation the fast weights take.
-        for (nh, r, c) in [(1, 6, 10), (1, 10, 6), (2, 7, 7)] {
-            let g0 = Tensor::randn(0f32, 1.0, (nh, r, c), &dev).unwrap();
-            let probe = Tensor::randn(0f32, 1.0, (nh, r, c), &dev).unwrap();
-            let g = Var::from_tensor(&g0).unwrap();
-            let fused = NewtonSchulz { steps: 5 }.apply(g.as_tensor()).unwrap();
-            let plain = crate::lact::newton_schulz(g.as_tensor(), 5, NsPrecision::F32).unwrap();
-            let diff = max_abs(&(&fused - &plain).unwrap());
-            assert!(diff < 1e-5, "{nh}x{r}x{c} forward: {diff}");
-            let gf = (&fused * &probe).unwrap().sum_all().unwrap().backward().unwrap();
-            let gp = (&plain * &probe).unwrap().sum_all().unwrap().backward().unwrap();
-            let (a, b) = (gf.get(g.as_tensor()).unwrap(), gp.get(g.as_tensor()).unwrap());
+        let shapes = [(1, 6, 10), (1, 10, 6), (2, 7, 7)];
+        let g: Vec<Var> =
+            shapes.iter().map(|&s| Var::from_tensor(&Tensor::randn(0f32, 1.0, s, &dev).unwrap()).unwrap()).collect();
+        let probes: Vec<Tensor> = shapes.iter().map(|&s| Tensor::randn(0f32, 1.0, s, &dev).unwrap()).collect();
+        let fused = NewtonSchulz { steps: 5 }.apply([g[0].as_tensor(), g[1].as_tensor(), g[2].as_tensor()]).unwrap();
+        let plain: Vec<Tensor> =
+            g.iter().map(|v| crate::lact::newton_schulz(v.as_tensor(), 5, NsPrecision::F32).unwrap()).collect();
+        let loss = |ys: &[Tensor]| -> Tensor {
+            let terms: Vec<Tensor> = ys.iter().zip(&probes).map(|(y, p)| (y * p).unwrap().sum_all().unwrap()).collect();
+            Tensor::stack(&terms, 0).unwrap().sum_all().unwrap()
+        };
+        let gf = loss(&fused).backward().unwrap();
+        let gp = loss(&plain).backward().unwrap();
+        for (i, s) in shapes.iter().enumerate() {
+            let diff = max_abs(&(&fused[i] - &plain[i]).unwrap());
+            assert!(diff < 1e-5, "{s:?} forward: {diff}");
+            let (a, b) = (gf.get(g[i].as_tensor()).unwrap(), gp.get(g[i].as_tensor()).unwrap());
             let (diff, scale) = (max_abs(&(a - b).unwrap()), max_abs(b));
-            assert!(scale > 0.0 && diff < 1e-4 * scale, "{nh}x{r}x{c} gradient: {diff} (scale {scale})");
+            assert!(scale > 0.0 && diff < 1e-4 * scale, "{s:?} gradient: {diff} (scale {scale})");
         }
     }
 
     #[test]
     fn a_zero_matrix_has_a_finite_gradient() {
         let dev = Device::Cpu;
-        let g = Var::from_tensor(&Tensor::zeros((1, 4, 6), DType::F32, &dev).unwrap()).unwrap();
-        let y = NewtonSchulz { steps: 5 }.apply(g.as_tensor()).unwrap();
-        assert_eq!(max_abs(&y), 0.0);
-        let grads = y.sum_all().unwrap().backward().unwrap();
-        let dg = grads.get(g.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let z = Var::from_tensor(&Tensor::zeros((1, 4, 6), DType::F32, &dev).unwrap()).unwrap();
+        let y = NewtonSchulz { steps: 5 }.apply([z.as_tensor(), z.as_tensor(), z.as_tensor()]).unwrap();
+        assert_eq!(max_abs(&y[0]), 0.0);
+        let grads = y[0].sum_all().unwrap().backward().unwrap();
+        let dg = grads.get(z.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
         assert!(dg.iter().all(|v| v.is_finite()));
     }
 
     #[test]
     fn other_ranks_and_dtypes_are_errors() {
         let dev = Device::Cpu;
-        assert!(NewtonSchulz { steps: 5 }.apply(&Tensor::zeros((4, 6), DType::F32, &dev).unwrap()).is_err());
-        assert!(NewtonSchulz { steps: 5 }.apply(&Tensor::zeros((1, 4, 6), DType::F64, &dev).unwrap()).is_err());
+        let ok = Tensor::zeros((1, 4, 6), DType::F32, &dev).unwrap();
+        let flat = Tensor::zeros((4, 6), DType::F32, &dev).unwrap();
+        let f64s = Tensor::zeros((1, 4, 6), DType::F64, &dev).unwrap();
+        assert!(NewtonSchulz { steps: 5 }.apply([&ok, &flat, &ok]).is_err());
+        assert!(NewtonSchulz { steps: 5 }.apply([&ok, &ok, &f64s]).is_err());
     }
 }

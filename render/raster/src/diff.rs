@@ -53,8 +53,8 @@ pub struct RasterizeOp {
     pub sh_degree: u32,
     /// Where the backward adds the screen-space gradients, when densifying.
     pub screen: Option<Arc<ScreenGradients>>,
-    /// The forward's projection and compositing, for the backward.
-    record: Mutex<Option<crate::cpu::ForwardRecord>>,
+    /// The forward's Gaussians (unpacked), projection and compositing, for the backward.
+    record: Mutex<Option<(ttt_scene::GaussianSet, crate::cpu::ForwardRecord)>>,
 }
 
 impl RasterizeOp {
@@ -91,20 +91,23 @@ impl CustomOp1 for RasterizeOp {
             Some((a, b)) => &data[a..b],
             None => candle_core::bail!("rasterize expects contiguous parameters"),
         };
-        let (img, record) = crate::cpu::render_recorded(&self.scene(data), &self.camera, &self.settings);
+        let set = self.scene(data);
+        let (img, record) = crate::cpu::render_recorded(&set, &self.camera, &self.settings);
         // Kept for `bwd` (candle calls it on this op, with this input); freed there, or with the graph.
-        *self.record.lock().unwrap_or_else(|e| e.into_inner()) = Some(record);
+        *self.record.lock().unwrap_or_else(|e| e.into_inner()) = Some((set, record));
         let out: Vec<f32> = img.rgb.into_iter().flatten().collect();
         Ok((CpuStorage::F32(out), Shape::from((self.camera.height as usize, self.camera.width as usize, 3))))
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
-        let set = self.scene(&floats(arg)?);
         let d_rgb: Vec<[f32; 3]> = floats(grad_res)?.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
         let record = self.record.lock().unwrap_or_else(|e| e.into_inner()).take();
         let (grads, screen) = match record {
-            Some(r) => r.gradients_and_screen(&set, &d_rgb),
-            None => crate::cpu::backward::gradients_and_screen(&set, &self.camera, &self.settings, &d_rgb),
+            Some((set, r)) => r.gradients_and_screen(&set, &d_rgb),
+            None => {
+                let set = self.scene(&floats(arg)?);
+                crate::cpu::backward::gradients_and_screen(&set, &self.camera, &self.settings, &d_rgb)
+            }
         };
         if let Some(acc) = &self.screen {
             acc.add(&screen);

@@ -15,13 +15,16 @@ pub fn packed_width(sh_degree: u32) -> usize {
 /// Row-major packed floats of a set.
 pub fn pack_floats(set: &GaussianSet) -> Vec<f32> {
     let k = set.coeffs_per_channel();
-    let mut out = Vec::with_capacity(set.len() * packed_width(set.sh_degree));
-    for i in 0..set.len() {
-        out.extend(set.means[i]);
-        out.extend(set.log_scales[i]);
-        out.extend(set.rotations[i]);
-        out.push(set.opacity_logits[i]);
-        out.extend(set.sh[i * k..(i + 1) * k].iter().flatten());
+    let width = packed_width(set.sh_degree);
+    let mut out = vec![0f32; set.len() * width];
+    for (i, row) in out.chunks_exact_mut(width).enumerate() {
+        row[0..3].copy_from_slice(&set.means[i]);
+        row[3..6].copy_from_slice(&set.log_scales[i]);
+        row[6..10].copy_from_slice(&set.rotations[i]);
+        row[10] = set.opacity_logits[i];
+        for (dst, c) in row[11..].chunks_exact_mut(3).zip(&set.sh[i * k..(i + 1) * k]) {
+            dst.copy_from_slice(c);
+        }
     }
     out
 }
