@@ -224,7 +224,14 @@ fn from_flat(buf: &[f32], device: &candle_core::Device) -> Result<GaussianTensor
         at += 1 + rank + len;
         Tensor::from_slice(values, dims, device)
     };
-    Ok(GaussianTensors { xyz: next()?, features: next()?, scaling: next()?, rotation: next()?, opacity: next()? })
+    Ok(GaussianTensors {
+        xyz: next()?,
+        features: next()?,
+        scaling: next()?,
+        rotation: next()?,
+        opacity: next()?,
+        packed: None,
+    })
 }
 
 /// Gathers each rank's Gaussians (`None` where a rank decoded none) on rank 0, each rank's
@@ -278,6 +285,7 @@ pub fn per_view(g: &GaussianTensors, per_view: usize, views: &[usize]) -> Result
                     scaling: part(&g.scaling)?,
                     rotation: part(&g.rotation)?,
                     opacity: part(&g.opacity)?,
+                    packed: None,
                 },
             ))
         })
@@ -329,6 +337,7 @@ mod tests {
             scaling: Tensor::ones((2, 3), candle_core::DType::F32, &dev).unwrap(),
             rotation: Tensor::ones((2, 4), candle_core::DType::F32, &dev).unwrap(),
             opacity: Tensor::zeros((2, 1), candle_core::DType::F32, &dev).unwrap(),
+            packed: None,
         };
         let back = from_flat(&to_flat(&g).unwrap(), &dev).unwrap();
         assert_eq!(back.features.dims(), [2, 1, 3]);

@@ -1,10 +1,11 @@
 //! The Gaussian head's post-processing: one Gaussian per pixel of each
 //! virtual view, placed along the pixel's ray.
 
-use candle_core::{Device, Result, Tensor, D};
+use candle_core::{DType, Device, Result, Tensor, D};
 
 use super::config::ModelConfig;
-use super::layers::sigmoid;
+use super::decode_op::PackedDecode;
+use super::layers::{inference_only, sigmoid};
 use super::rays::ViewCamera;
 use ttt_scene::gaussians::GaussianSet;
 
@@ -23,6 +24,10 @@ pub struct GaussianTensors {
     pub scaling: Tensor,
     pub rotation: Tensor,
     pub opacity: Tensor,
+    /// The same five as one `[G, 11 + 3K]` tensor in the rasterizer's packed layout, where
+    /// the decoder made them that way (the training path, `decode_op`); the fields are views
+    /// of it. `None` for any set built or changed otherwise.
+    pub packed: Option<Tensor>,
 }
 
 /// Ray origins and directions `[G, 3]` in patch-major order.
@@ -58,17 +63,67 @@ pub fn decode_gaussians(
     let k = ttt_scene::sh::sh_coeff_count(cfg.sh_degree);
     let g = out.dims2()?.0 * cfg.patch * cfg.patch;
     let raw = out.reshape((g, c))?;
+    let (origins, dirs) = patch_major_rays(cams, h, w, cfg.patch, out.device())?;
+    if raw.dtype() == DType::F32 && !inference_only(&[&raw]) {
+        return decode_packed(&raw, &origins, &dirs, k, cfg);
+    }
+    decode_composed(&raw, &origins, &dirs, k, cfg)
+}
+
+/// The post-processing op by op, on raw channels `[G, C]` (inference, and the definition).
+fn decode_composed(
+    raw: &Tensor,
+    origins: &Tensor,
+    dirs: &Tensor,
+    k: usize,
+    cfg: &ModelConfig,
+) -> Result<GaussianTensors> {
+    let g = raw.dim(0)?;
     let xyz_raw = raw.narrow(1, 0, 3)?;
     let features = raw.narrow(1, 3, 3 * k)?.reshape((g, k, 3))?;
     let scale_raw = raw.narrow(1, 3 + 3 * k, 3)?;
     let rotation = raw.narrow(1, 6 + 3 * k, 4)?;
     let opacity_raw = raw.narrow(1, 10 + 3 * k, 1)?;
-    let (origins, dirs) = patch_major_rays(cams, h, w, cfg.patch, out.device())?;
     let distance = (sigmoid(&xyz_raw.mean_keepdim(D::Minus1)?)? * cfg.max_dist as f64)?;
     let xyz = (origins + dirs.broadcast_mul(&distance)?)?;
     let scaling = (scale_raw + SCALING_OFFSET)?.minimum(cfg.max_scaling as f64)?;
     let opacity = (opacity_raw + OPACITY_OFFSET)?;
-    Ok(GaussianTensors { xyz, features: features.contiguous()?, scaling, rotation: rotation.contiguous()?, opacity })
+    Ok(GaussianTensors {
+        xyz,
+        features: features.contiguous()?,
+        scaling,
+        rotation: rotation.contiguous()?,
+        opacity,
+        packed: None,
+    })
+}
+
+/// The same post-processing as one differentiable op into the packed layout (training);
+/// the five fields are views of the packed tensor.
+fn decode_packed(
+    raw: &Tensor,
+    origins: &Tensor,
+    dirs: &Tensor,
+    k: usize,
+    cfg: &ModelConfig,
+) -> Result<GaussianTensors> {
+    let g = raw.dim(0)?;
+    let op = PackedDecode {
+        coeffs: k,
+        max_dist: cfg.max_dist,
+        max_scaling: cfg.max_scaling,
+        scaling_offset: SCALING_OFFSET as f32,
+        opacity_offset: OPACITY_OFFSET as f32,
+    };
+    let packed = op.apply(raw, origins, dirs)?;
+    Ok(GaussianTensors {
+        xyz: packed.narrow(1, 0, 3)?,
+        scaling: packed.narrow(1, 3, 3)?,
+        rotation: packed.narrow(1, 6, 4)?,
+        opacity: packed.narrow(1, 10, 1)?,
+        features: packed.narrow(1, 11, 3 * k)?.reshape((g, k, 3))?,
+        packed: Some(packed),
+    })
 }
 
 impl GaussianTensors {
@@ -90,6 +145,7 @@ impl GaussianTensors {
             scaling: Tensor::cat(&[&self.scaling, &other.scaling], 0)?,
             rotation: Tensor::cat(&[&self.rotation, &other.rotation], 0)?,
             opacity: Tensor::cat(&[&self.opacity, &other.opacity], 0)?,
+            packed: None,
         })
     }
 
@@ -108,5 +164,49 @@ impl GaussianTensors {
         set.opacity_logits = self.opacity.flatten_all()?.to_vec1()?;
         set.sh = self.features.flatten_all()?.to_vec1::<f32>()?.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
         Ok(set)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Var;
+
+    fn max_abs(t: &Tensor) -> f32 {
+        t.abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+    }
+
+    /// The five fields in the packed layout, as the trainer concatenates them.
+    fn packed_of(g: &GaussianTensors) -> Tensor {
+        let n = g.xyz.dim(0).unwrap();
+        let f = g.features.reshape((n, ())).unwrap();
+        Tensor::cat(&[&g.xyz, &g.scaling, &g.rotation, &g.opacity, &f], 1).unwrap()
+    }
+
+    #[test]
+    fn the_packed_op_matches_the_composed_post_processing() {
+        let dev = Device::Cpu;
+        let cfg = ModelConfig { sh_degree: 1, ..ModelConfig::new(64, 1, 32, 64, 2) };
+        let k = ttt_scene::sh::sh_coeff_count(cfg.sh_degree);
+        let (g, c) = (2500, 11 + 3 * k);
+        // Scales around the clamp, so both sides of `min` are exercised.
+        let raw0 = (Tensor::randn(0f32, 1.0, (g, c), &dev).unwrap() * 2.0).unwrap();
+        let origins = Tensor::randn(0f32, 1.0, (g, 3), &dev).unwrap();
+        let dirs = Tensor::randn(0f32, 1.0, (g, 3), &dev).unwrap();
+        let probe = Tensor::randn(0f32, 1.0, (g, c), &dev).unwrap();
+        let raw = Var::from_tensor(&raw0).unwrap();
+        let fused = decode_packed(raw.as_tensor(), &origins, &dirs, k, &cfg).unwrap();
+        let plain = decode_composed(raw.as_tensor(), &origins, &dirs, k, &cfg).unwrap();
+        let (pf, pp) = (fused.packed.clone().unwrap(), packed_of(&plain));
+        // Relative to the largest value (xyz reaches hundreds: max_dist is 500).
+        let diff = max_abs(&(&pf - &pp).unwrap());
+        assert!(diff < 1e-6 * max_abs(&pp), "forward: {diff} of {}", max_abs(&pp));
+        // The fields are views of the packed tensor, in the same layout.
+        assert!(max_abs(&(packed_of(&fused) - &pf).unwrap()) == 0.0);
+        let gf = (&pf * &probe).unwrap().sum_all().unwrap().backward().unwrap();
+        let gp = (&pp * &probe).unwrap().sum_all().unwrap().backward().unwrap();
+        let (a, b) = (gf.get(raw.as_tensor()).unwrap(), gp.get(raw.as_tensor()).unwrap());
+        let diff = max_abs(&(a - b).unwrap());
+        assert!(diff < 1e-4 * max_abs(b), "gradient: {diff} of {}", max_abs(b));
     }
 }

@@ -5,6 +5,7 @@ pub mod act_op;
 pub mod attention;
 pub mod collective;
 pub mod config;
+pub mod decode_op;
 mod fused;
 pub mod gaussian_head;
 pub mod io;

@@ -58,6 +58,7 @@ pub fn most_opaque(set: &crate::GaussianTensors, max: usize) -> candle_core::Res
         scaling: pick(&set.scaling)?,
         rotation: pick(&set.rotation)?,
         opacity: pick(&set.opacity)?,
+        packed: None,
     })
 }
 

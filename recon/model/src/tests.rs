@@ -313,6 +313,7 @@ fn most_opaque_keeps_the_top_of_a_decoded_set_in_order() {
         scaling: Tensor::zeros((n, 3), candle_core::DType::F32, &dev).unwrap(),
         rotation: Tensor::zeros((n, 4), candle_core::DType::F32, &dev).unwrap(),
         opacity,
+        packed: None,
     };
     let top = super::prune::most_opaque(&set, 4).unwrap();
     assert_eq!(top.len(), 4);

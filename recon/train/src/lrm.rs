@@ -89,6 +89,9 @@ impl TrainableModel {
 
 /// The Gaussians as packed `[N, 11 + 3K]` parameters for the rasterizer op (tracked).
 pub fn packed_gaussians(g: &GaussianTensors) -> Result<Tensor> {
+    if let Some(p) = &g.packed {
+        return Ok(p.clone());
+    }
     let n = g.xyz.dim(0)?;
     let features = g.features.reshape((n, ()))?;
     Tensor::cat(&[&g.xyz, &g.scaling, &g.rotation, &g.opacity, &features], 1)
