@@ -2,6 +2,7 @@
 //! and the Gaussian decoder, following the official release's layout.
 
 use candle_core::{Device, Result, Tensor};
+use rayon::prelude::*;
 
 use super::attention::SelfAttention;
 use super::config::{ModelConfig, Schedule};
@@ -254,8 +255,9 @@ impl TttLrm {
     /// Posed inputs `[V, 12, H, W]` for cameras and images `[n, 3, H, W]` picked by `image_of`.
     pub fn posed(&self, images: &Tensor, cameras: &[ViewCamera], image_of: &[usize]) -> Result<Tensor> {
         let (_, _, h, w) = images.dims4()?;
+        // One view per rayon task: the rays are per-pixel scalar work (a training step makes 12 views).
         let views = cameras
-            .iter()
+            .par_iter()
             .zip(image_of)
             .map(|(cam, &i)| {
                 let rgb: Vec<f32> = images.get(i)?.flatten_all()?.to_vec1()?;
