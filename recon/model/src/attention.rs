@@ -3,8 +3,8 @@
 
 use candle_core::{Result, Tensor};
 
+use super::grad_ops::softmax::SoftmaxLastDim;
 use super::layers::{linear, rms_norm};
-use super::softmax_op::SoftmaxLastDim;
 
 /// Weights of one self-attention sub-layer.
 pub struct SelfAttention {
@@ -30,7 +30,7 @@ impl SelfAttention {
         let val = qkv.get(2)?.contiguous()?;
         let scale = 1.0 / (self.head_dim as f64).sqrt();
         let scores = (q.matmul(&k.t()?)? * scale)?;
-        // candle's fused softmax has no backward: with gradients, ours (`softmax_op`).
+        // candle's fused softmax has no backward: with gradients, ours (`grad_ops::softmax`).
         let attn = if !scores.track_op() {
             candle_nn::ops::softmax_last_dim(&scores)?
         } else if scores.dtype() == candle_core::DType::F32 {

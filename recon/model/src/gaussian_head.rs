@@ -4,7 +4,7 @@
 use candle_core::{DType, Device, Result, Tensor, D};
 
 use super::config::ModelConfig;
-use super::decode_op::PackedDecode;
+use super::grad_ops::gaussian_decode::PackedDecode;
 use super::layers::{inference_only, sigmoid};
 use super::rays::ViewCamera;
 use ttt_scene::gaussians::GaussianSet;
@@ -25,7 +25,7 @@ pub struct GaussianTensors {
     pub rotation: Tensor,
     pub opacity: Tensor,
     /// The same five as one `[G, 11 + 3K]` tensor in the rasterizer's packed layout, where
-    /// the decoder made them that way (the training path, `decode_op`); the fields are views
+    /// the decoder made them that way (the training path, `grad_ops::gaussian_decode`); the fields are views
     /// of it. `None` for any set built or changed otherwise.
     pub packed: Option<Tensor>,
 }
@@ -170,11 +170,8 @@ impl GaussianTensors {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::grad_ops::max_abs;
     use candle_core::Var;
-
-    fn max_abs(t: &Tensor) -> f32 {
-        t.abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
-    }
 
     /// The five fields in the packed layout, as the trainer concatenates them.
     fn packed_of(g: &GaussianTensors) -> Tensor {

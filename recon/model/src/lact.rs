@@ -11,8 +11,8 @@ use candle_core::{DType, Result, Tensor, D};
 
 use super::collective::{bit_digest, Collective};
 use super::config::{Elastic, NsPrecision};
+use super::grad_ops::newton_schulz::NewtonSchulz;
 use super::layers::{inference_only, linear, rms_norm, round_bf16, sigmoid, silu, softplus};
-use super::ns_op::NewtonSchulz;
 
 /// Quintic Newton-Schulz coefficients (Muon).
 pub(crate) const NS_COEFFS: (f64, f64, f64) = (3.4445, -4.7750, 2.0315);
@@ -86,7 +86,7 @@ pub fn newton_schulz(g: &Tensor, steps: usize, precision: NsPrecision) -> Result
     }
 }
 
-/// NS of the three gradients inside an update: one differentiable op (`ns_op`) when
+/// NS of the three gradients inside an update: one differentiable op (`grad_ops::newton_schulz`) when
 /// gradients flow in float32, else the op-by-op iteration (bf16 rounding, or no gradient to keep).
 fn orthogonalize(g: &FastWeights, steps: usize, precision: NsPrecision) -> Result<FastWeights> {
     let all = [&g.w0, &g.w1, &g.w2];

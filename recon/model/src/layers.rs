@@ -1,11 +1,11 @@
 //! Small building blocks written with plain tensor ops (so autograd can pass
 //! through them): bias-free LayerNorm, RMSNorm (one fused op each when gradients
-//! flow, `norm_op`), SiLU and GELU (likewise, `act_op`), linear, softplus.
+//! flow, `grad_ops::norm`), SiLU and GELU (likewise, `grad_ops::activation`), linear, softplus.
 
 use candle_core::{DType, Result, Tensor, D};
 
-use crate::act_op::Activation;
-use crate::norm_op::{RowNorm, RowNormKind};
+use crate::grad_ops::activation::Activation;
+use crate::grad_ops::norm::{RowNorm, RowNormKind};
 
 /// True when no gradient can flow through these tensors, so candle's fused
 /// (parallel, but not differentiable) kernels are safe to use.
@@ -58,7 +58,7 @@ pub fn softplus(x: &Tensor) -> Result<Tensor> {
     pos + tail
 }
 
-/// SiLU, `x * sigmoid(x)`: one fused op (`act_op`) when gradients flow in float32.
+/// SiLU, `x * sigmoid(x)`: one fused op (`grad_ops::activation`) when gradients flow in float32.
 pub fn silu(x: &Tensor) -> Result<Tensor> {
     if x.dtype() == DType::F32 && !inference_only(&[x]) {
         return Activation::Silu.apply(x);
@@ -66,7 +66,7 @@ pub fn silu(x: &Tensor) -> Result<Tensor> {
     x.silu()
 }
 
-/// GELU with the exact erf: one fused op (`act_op`) when gradients flow in float32.
+/// GELU with the exact erf: one fused op (`grad_ops::activation`) when gradients flow in float32.
 pub fn gelu_erf(x: &Tensor) -> Result<Tensor> {
     if x.dtype() == DType::F32 && !inference_only(&[x]) {
         return Activation::GeluErf.apply(x);

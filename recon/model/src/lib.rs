@@ -1,25 +1,21 @@
 //! The tttLRM model (official layout and numerics) on candle, CPU by default;
 //! the code takes a `Device` everywhere so a GPU backend can be added.
 
-pub mod act_op;
 pub mod attention;
 pub mod collective;
 pub mod config;
-pub mod decode_op;
 mod fused;
 pub mod gaussian_head;
+pub mod grad_ops;
 pub mod io;
 pub mod lact;
 pub mod layers;
-pub mod norm_op;
 pub mod novel_view;
-pub mod ns_op;
 pub mod prune;
 pub mod pt_check;
 pub mod random_init;
 pub mod rays;
 pub mod sequence_parallel;
-pub mod softmax_op;
 pub mod stream;
 pub mod threads;
 pub mod triplane;

@@ -9,6 +9,8 @@
 
 use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
 
+use super::contiguous_f32;
+
 /// Which activation.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Activation {
@@ -34,14 +36,8 @@ impl CustomOp1 for Activation {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let data = match s {
-            CpuStorage::F32(v) => v.as_slice(),
-            _ => candle_core::bail!("{}: float32 only", self.name()),
-        };
-        let Some((a, b)) = l.contiguous_offsets() else {
-            candle_core::bail!("{}: the input must be contiguous", self.name())
-        };
-        let mut y = data[a..b].to_vec();
+        let x = contiguous_f32(s, l, self.name(), "x")?;
+        let mut y = x.to_vec();
         match self {
             Activation::Silu => ttt_kernels::act::silu(&mut y),
             Activation::GeluErf => ttt_kernels::act::gelu_erf(&mut y),
@@ -65,12 +61,9 @@ impl CustomOp1 for Activation {
 
 #[cfg(test)]
 mod tests {
+    use super::super::max_abs;
     use super::*;
     use candle_core::{Device, Var};
-
-    fn max_abs(t: &Tensor) -> f32 {
-        t.abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
-    }
 
     #[test]
     fn values_and_gradients_match_candles_ops() {

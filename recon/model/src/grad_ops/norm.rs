@@ -13,6 +13,8 @@
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
+use super::contiguous_f32;
+
 /// Rows per rayon task of the backward: below a few thousand elements a task costs more than its row work.
 const ROWS_PER_TASK: usize = 64;
 
@@ -78,18 +80,6 @@ impl RowNorm {
     }
 }
 
-/// The contiguous float32 data of a storage, or an error naming what was given.
-fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
-    let data = match s {
-        CpuStorage::F32(v) => v.as_slice(),
-        _ => candle_core::bail!("row norm: {what} must be float32"),
-    };
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&data[a..b]),
-        None => candle_core::bail!("row norm: {what} must be contiguous"),
-    }
-}
-
 impl CustomOp2 for RowNorm {
     fn name(&self) -> &'static str {
         match self.kind {
@@ -99,7 +89,7 @@ impl CustomOp2 for RowNorm {
     }
 
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (x, w) = (f32_slice(s1, l1, "x")?, f32_slice(s2, l2, "w")?);
+        let (x, w) = (contiguous_f32(s1, l1, "row norm", "x")?, contiguous_f32(s2, l2, "row norm", "w")?);
         let n = w.len();
         if l1.dims().last() != Some(&n) || l2.dims().len() != 1 {
             candle_core::bail!("row norm: x {:?} and w {:?} disagree on the last axis", l1.dims(), l2.dims());

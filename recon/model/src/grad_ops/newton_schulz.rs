@@ -16,6 +16,8 @@
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor};
 use ttt_kernels::{copy_to, gemm, Mat, MatMut, Threads};
 
+use super::contiguous_f32;
+
 use crate::lact::NS_COEFFS;
 
 /// NS(G) for each matrix of three `[nh, r, c]` tensors (float32), differentiable in each.
@@ -48,18 +50,6 @@ fn dims3(l: &Layout) -> Result<(usize, usize, usize)> {
     match l.dims() {
         &[nh, r, c] => Ok((nh, r, c)),
         d => candle_core::bail!("newton-schulz: expected [heads, rows, cols], got {d:?}"),
-    }
-}
-
-/// The contiguous float32 data of a storage.
-fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
-    let data = match s {
-        CpuStorage::F32(v) => v.as_slice(),
-        _ => candle_core::bail!("newton-schulz: float32 only"),
-    };
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&data[a..b]),
-        None => candle_core::bail!("newton-schulz: the input must be contiguous"),
     }
 }
 
@@ -186,7 +176,7 @@ impl CustomOp3 for NewtonSchulz {
         let inputs = [(s1, l1), (s2, l2), (s3, l3)];
         let mut parts = Vec::with_capacity(3);
         for (s, l) in inputs {
-            parts.push((f32_slice(s, l)?, dims3(l)?));
+            parts.push((contiguous_f32(s, l, "newton-schulz", "a gradient")?, dims3(l)?));
         }
         let outs = three(|i| forward_all(parts[i].0, parts[i].1, self.steps));
         let out: Vec<f32> = outs.concat();
@@ -229,13 +219,10 @@ impl CustomOp3 for NewtonSchulz {
 
 #[cfg(test)]
 mod tests {
+    use super::super::max_abs;
     use super::*;
     use crate::config::NsPrecision;
     use candle_core::{Device, Var};
-
-    fn max_abs(t: &Tensor) -> f32 {
-        t.abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
-    }
 
     #[test]
     fn values_and_gradients_match_the_composed_iteration() {

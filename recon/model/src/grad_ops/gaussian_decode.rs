@@ -17,6 +17,11 @@
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
+use super::contiguous_f32;
+
+/// The op's name, in its errors too.
+const OP: &str = "gaussian-decode";
+
 /// Rows per rayon task.
 const ROWS_PER_TASK: usize = 1024;
 
@@ -82,21 +87,9 @@ impl PackedDecode {
     }
 }
 
-/// The contiguous float32 data of a storage.
-fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
-    let data = match s {
-        CpuStorage::F32(v) => v.as_slice(),
-        _ => candle_core::bail!("gaussian decode: {what} must be float32"),
-    };
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&data[a..b]),
-        None => candle_core::bail!("gaussian decode: {what} must be contiguous"),
-    }
-}
-
 impl CustomOp3 for PackedDecode {
     fn name(&self) -> &'static str {
-        "gaussian-decode"
+        OP
     }
 
     fn cpu_fwd(
@@ -116,7 +109,11 @@ impl CustomOp3 for PackedDecode {
         if l2.dims() != [g, 3] || l3.dims() != [g, 3] {
             candle_core::bail!("gaussian decode: rays must be [{g}, 3], got {:?} and {:?}", l2.dims(), l3.dims());
         }
-        let (raw, o, d) = (f32_slice(s1, l1, "raw")?, f32_slice(s2, l2, "origins")?, f32_slice(s3, l3, "dirs")?);
+        let (raw, o, d) = (
+            contiguous_f32(s1, l1, OP, "raw")?,
+            contiguous_f32(s2, l2, OP, "origins")?,
+            contiguous_f32(s3, l3, OP, "dirs")?,
+        );
         let mut out = vec![0f32; g * c];
         let step = ROWS_PER_TASK;
         out.par_chunks_mut(c * step).enumerate().for_each(|(t, chunk)| {

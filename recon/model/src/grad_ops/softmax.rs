@@ -8,6 +8,8 @@
 use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
+use super::contiguous_f32;
+
 /// Rows per rayon task: an attention row is a few hundred values.
 const ROWS_PER_TASK: usize = 64;
 
@@ -28,13 +30,9 @@ impl CustomOp1 for SoftmaxLastDim {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let data = match s {
-            CpuStorage::F32(v) => v.as_slice(),
-            _ => candle_core::bail!("softmax: float32 only"),
-        };
-        let Some((a, b)) = l.contiguous_offsets() else { candle_core::bail!("softmax: the input must be contiguous") };
+        let x = contiguous_f32(s, l, "softmax", "x")?;
         let width = l.dims().last().copied().unwrap_or(0);
-        let mut y = data[a..b].to_vec();
+        let mut y = x.to_vec();
         if width > 0 {
             y.par_chunks_mut(width * ROWS_PER_TASK).for_each(|rows| ttt_kernels::rows::softmax_serial(rows, width));
         }
@@ -64,12 +62,9 @@ impl CustomOp1 for SoftmaxLastDim {
 
 #[cfg(test)]
 mod tests {
+    use super::super::max_abs;
     use super::*;
     use candle_core::{Device, Var, D};
-
-    fn max_abs(t: &Tensor) -> f32 {
-        t.abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
-    }
 
     #[test]
     fn values_and_gradients_match_candles_softmax() {

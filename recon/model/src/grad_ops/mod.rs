@@ -1,0 +1,30 @@
+//! The training path's fused ops: each one candle custom op with a hand-derived backward,
+//! in place of a chain of tensor ops whose candle backward costs several fresh buffers and
+//! passes per op. Each is tested against the composed ops it replaces, values and
+//! gradients. Inference does not use them (it runs `crate::fused`).
+
+pub mod activation;
+pub mod gaussian_decode;
+pub mod newton_schulz;
+pub mod norm;
+pub mod softmax;
+
+use candle_core::{CpuStorage, Layout, Result};
+
+/// The contiguous float32 data of an op's input, or an error naming the op and the input.
+pub(crate) fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout, op: &str, what: &str) -> Result<&'a [f32]> {
+    let data = match s {
+        CpuStorage::F32(v) => v.as_slice(),
+        _ => candle_core::bail!("{op}: {what} must be float32"),
+    };
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&data[a..b]),
+        None => candle_core::bail!("{op}: {what} must be contiguous"),
+    }
+}
+
+/// The largest absolute value of a tensor (the tests' error measure).
+#[cfg(test)]
+pub(crate) fn max_abs(t: &candle_core::Tensor) -> f32 {
+    t.abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+}
