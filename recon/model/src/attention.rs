@@ -4,7 +4,7 @@
 use candle_core::{Result, Tensor};
 
 use super::grad_ops::softmax::SoftmaxLastDim;
-use super::layers::{linear, rms_norm};
+use super::layers::{linear, rms_norm, tracked_f32};
 
 /// Weights of one self-attention sub-layer.
 pub struct SelfAttention {
@@ -33,7 +33,7 @@ impl SelfAttention {
         // candle's fused softmax has no backward: with gradients, ours (`grad_ops::softmax`).
         let attn = if !scores.track_op() {
             candle_nn::ops::softmax_last_dim(&scores)?
-        } else if scores.dtype() == candle_core::DType::F32 {
+        } else if tracked_f32(&[&scores]) {
             SoftmaxLastDim.apply(&scores)?
         } else {
             candle_nn::ops::softmax(&scores, candle_core::D::Minus1)?

@@ -1,11 +1,11 @@
 //! The Gaussian head's post-processing: one Gaussian per pixel of each
 //! virtual view, placed along the pixel's ray.
 
-use candle_core::{DType, Device, Result, Tensor, D};
+use candle_core::{Device, Result, Tensor, D};
 
 use super::config::ModelConfig;
 use super::grad_ops::gaussian_decode::PackedDecode;
-use super::layers::{inference_only, sigmoid};
+use super::layers::{sigmoid, tracked_f32};
 use super::rays::ViewCamera;
 use ttt_scene::gaussians::GaussianSet;
 
@@ -64,7 +64,7 @@ pub fn decode_gaussians(
     let g = out.dims2()?.0 * cfg.patch * cfg.patch;
     let raw = out.reshape((g, c))?;
     let (origins, dirs) = patch_major_rays(cams, h, w, cfg.patch, out.device())?;
-    if raw.dtype() == DType::F32 && !inference_only(&[&raw]) {
+    if tracked_f32(&[&raw]) {
         return decode_packed(&raw, &origins, &dirs, k, cfg);
     }
     decode_composed(&raw, &origins, &dirs, k, cfg)

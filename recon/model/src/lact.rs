@@ -7,12 +7,12 @@
 
 use std::sync::Arc;
 
-use candle_core::{DType, Result, Tensor, D};
+use candle_core::{Result, Tensor, D};
 
 use super::collective::{bit_digest, Collective};
 use super::config::{Elastic, NsPrecision};
 use super::grad_ops::newton_schulz::NewtonSchulz;
-use super::layers::{inference_only, linear, rms_norm, round_bf16, sigmoid, silu, softplus};
+use super::layers::{linear, rms_norm, round_bf16, sigmoid, silu, softplus, tracked_f32};
 
 /// Quintic Newton-Schulz coefficients (Muon).
 pub(crate) const NS_COEFFS: (f64, f64, f64) = (3.4445, -4.7750, 2.0315);
@@ -90,7 +90,7 @@ pub fn newton_schulz(g: &Tensor, steps: usize, precision: NsPrecision) -> Result
 /// gradients flow in float32, else the op-by-op iteration (bf16 rounding, or no gradient to keep).
 fn orthogonalize(g: &FastWeights, steps: usize, precision: NsPrecision) -> Result<FastWeights> {
     let all = [&g.w0, &g.w1, &g.w2];
-    if precision == NsPrecision::F32 && all.iter().all(|t| t.dtype() == DType::F32) && !inference_only(&all) {
+    if precision == NsPrecision::F32 && tracked_f32(&all) {
         let [w0, w1, w2] = NewtonSchulz { steps }.apply(all)?;
         return Ok(FastWeights { w0, w1, w2 });
     }

@@ -13,12 +13,18 @@ pub(crate) fn inference_only(ts: &[&Tensor]) -> bool {
     ts.iter().all(|t| !t.track_op())
 }
 
+/// True when a gradient flows through these float32 tensors: where the training path's
+/// fused ops (`grad_ops`) replace the composed ones.
+pub(crate) fn tracked_f32(ts: &[&Tensor]) -> bool {
+    !inference_only(ts) && ts.iter().all(|t| t.dtype() == DType::F32)
+}
+
 /// LayerNorm over the last axis without bias: `(x - mean) / sqrt(var + eps) * w`.
 pub fn layer_norm(x: &Tensor, w: &Tensor, eps: f64) -> Result<Tensor> {
     if inference_only(&[x, w]) {
         return candle_nn::ops::layer_norm(&x.contiguous()?, w, &w.zeros_like()?, eps as f32);
     }
-    if x.dtype() == DType::F32 && w.dtype() == DType::F32 {
+    if tracked_f32(&[x, w]) {
         return RowNorm { kind: RowNormKind::Layer, eps: eps as f32 }.apply(x, w);
     }
     let mean = x.mean_keepdim(D::Minus1)?;
@@ -32,7 +38,7 @@ pub fn rms_norm(x: &Tensor, w: &Tensor, eps: f64) -> Result<Tensor> {
     if inference_only(&[x, w]) {
         return candle_nn::ops::rms_norm(&x.contiguous()?, w, eps as f32);
     }
-    if x.dtype() == DType::F32 && w.dtype() == DType::F32 {
+    if tracked_f32(&[x, w]) {
         return RowNorm { kind: RowNormKind::Rms, eps: eps as f32 }.apply(x, w);
     }
     let ms = x.sqr()?.mean_keepdim(D::Minus1)?;
@@ -60,7 +66,7 @@ pub fn softplus(x: &Tensor) -> Result<Tensor> {
 
 /// SiLU, `x * sigmoid(x)`: one fused op (`grad_ops::activation`) when gradients flow in float32.
 pub fn silu(x: &Tensor) -> Result<Tensor> {
-    if x.dtype() == DType::F32 && !inference_only(&[x]) {
+    if tracked_f32(&[x]) {
         return Activation::Silu.apply(x);
     }
     x.silu()
@@ -68,7 +74,7 @@ pub fn silu(x: &Tensor) -> Result<Tensor> {
 
 /// GELU with the exact erf: one fused op (`grad_ops::activation`) when gradients flow in float32.
 pub fn gelu_erf(x: &Tensor) -> Result<Tensor> {
-    if x.dtype() == DType::F32 && !inference_only(&[x]) {
+    if tracked_f32(&[x]) {
         return Activation::GeluErf.apply(x);
     }
     x.gelu_erf()

@@ -7,9 +7,9 @@
 //! `silu'(x) = s (1 + x (1 - s))`, `s = sigmoid(x)`, and `gelu'(x) = Phi(x) + x phi(x)`.
 //! exp and erf are the kernels' polynomials (4e-7 relative, 5e-7 absolute).
 
-use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
 
-use super::contiguous_f32;
+use super::{contiguous_f32, host_f32};
 
 /// Which activation.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -46,14 +46,11 @@ impl CustomOp1 for Activation {
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
-        if arg.dtype() != DType::F32 {
-            candle_core::bail!("{} backward: float32 only, got {:?}", self.name(), arg.dtype());
-        }
-        let x = arg.flatten_all()?.to_vec1::<f32>()?;
-        let mut dy = grad_res.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
+        let x = host_f32(arg, self.name())?;
+        let mut dy = host_f32(grad_res, self.name())?.slice().to_vec();
         match self {
-            Activation::Silu => ttt_kernels::act::silu_backward(&x, &mut dy),
-            Activation::GeluErf => ttt_kernels::act::gelu_erf_backward(&x, &mut dy),
+            Activation::Silu => ttt_kernels::act::silu_backward(x.slice(), &mut dy),
+            Activation::GeluErf => ttt_kernels::act::gelu_erf_backward(x.slice(), &mut dy),
         }
         Ok(Some(Tensor::from_vec(dy, arg.shape(), arg.device())?))
     }
@@ -63,7 +60,7 @@ impl CustomOp1 for Activation {
 mod tests {
     use super::super::max_abs;
     use super::*;
-    use candle_core::{Device, Var};
+    use candle_core::{DType, Device, Var};
 
     #[test]
     fn values_and_gradients_match_candles_ops() {

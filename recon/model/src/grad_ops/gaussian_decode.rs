@@ -14,10 +14,10 @@
 //!
 //! and its backward is the same map's Jacobian, row by row. The ray tensors are constants.
 
-use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-use super::contiguous_f32;
+use super::{contiguous_f32, host_f32};
 
 /// The op's name, in its errors too.
 const OP: &str = "gaussian-decode";
@@ -133,13 +133,9 @@ impl CustomOp3 for PackedDecode {
         _res: &Tensor,
         grad_res: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        if raw.dtype() != DType::F32 {
-            candle_core::bail!("gaussian decode backward: float32 only, got {:?}", raw.dtype());
-        }
         let c = self.width();
-        let x = raw.flatten_all()?.to_vec1::<f32>()?;
-        let d = dirs.flatten_all()?.to_vec1::<f32>()?;
-        let g = grad_res.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
+        let (x, d, g) = (host_f32(raw, OP)?, host_f32(dirs, OP)?, host_f32(grad_res, OP)?);
+        let (x, d, g) = (x.slice(), d.slice(), g.slice());
         let mut dx = vec![0f32; x.len()];
         let step = ROWS_PER_TASK;
         dx.par_chunks_mut(c * step).enumerate().for_each(|(t, chunk)| {

@@ -9,7 +9,9 @@ pub mod newton_schulz;
 pub mod norm;
 pub mod softmax;
 
-use candle_core::{CpuStorage, Layout, Result};
+use candle_core::{CpuStorage, DType, Layout, Result, Tensor};
+
+use crate::fused::{host, Host};
 
 /// The contiguous float32 data of an op's input, or an error naming the op and the input.
 pub(crate) fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout, op: &str, what: &str) -> Result<&'a [f32]> {
@@ -21,6 +23,15 @@ pub(crate) fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout, op: &str, what: 
         Some((a, b)) => Ok(&data[a..b]),
         None => candle_core::bail!("{op}: {what} must be contiguous"),
     }
+}
+
+/// A backward's float32 tensor on the host, borrowed when contiguous (`fused::host`), or an
+/// error naming the op.
+pub(crate) fn host_f32<'a>(t: &'a Tensor, op: &str) -> Result<Host<'a>> {
+    if t.dtype() != DType::F32 {
+        candle_core::bail!("{op} backward: float32 only, got {:?}", t.dtype());
+    }
+    host(t)
 }
 
 /// The largest absolute value of a tensor (the tests' error measure).

@@ -13,10 +13,10 @@
 //!   symmetric), `dL/dX = aY + B Y + (dA + dA^T) X`.
 //! - Through the scaling: `dG = dX_0 / s - G <dX_0, G> / (s^2 |G|_F)`.
 
-use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use ttt_kernels::{copy_to, gemm, Mat, MatMut, Threads};
 
-use super::contiguous_f32;
+use super::{contiguous_f32, host_f32};
 
 use crate::lact::NS_COEFFS;
 
@@ -193,20 +193,18 @@ impl CustomOp3 for NewtonSchulz {
         grad_res: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let args = [a1, a2, a3];
-        if let Some(a) = args.iter().find(|a| a.dtype() != DType::F32) {
-            candle_core::bail!("newton-schulz backward: float32 only, got {:?}", a.dtype());
-        }
-        let dy = grad_res.contiguous()?.to_vec1::<f32>()?;
+        let dy = host_f32(grad_res, "newton-schulz")?;
+        let dy = dy.slice();
         let mut inputs = Vec::with_capacity(3);
         let mut start = 0;
         for a in args {
             let n = a.elem_count();
-            inputs.push((a.flatten_all()?.to_vec1::<f32>()?, start..start + n, a.dims3()?));
+            inputs.push((host_f32(a, "newton-schulz")?, start..start + n, a.dims3()?));
             start += n;
         }
         let grads = three(|i| {
             let (g, span, dims) = &inputs[i];
-            backward_all(g, &dy[span.clone()], *dims, self.steps)
+            backward_all(g.slice(), &dy[span.clone()], *dims, self.steps)
         });
         let [d1, d2, d3] = grads;
         Ok((
@@ -222,7 +220,7 @@ mod tests {
     use super::super::max_abs;
     use super::*;
     use crate::config::NsPrecision;
-    use candle_core::{Device, Var};
+    use candle_core::{DType, Device, Var};
 
     #[test]
     fn values_and_gradients_match_the_composed_iteration() {

@@ -10,10 +10,10 @@
 //! - RMSNorm: `y = x * r * w`, `r = 1 / sqrt(mean(x^2) + eps)`;
 //!   `dw = sum_rows dy * x * r`, `dx = r * (g - x * r^2 * mean(g * x))`.
 
-use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-use super::contiguous_f32;
+use super::{contiguous_f32, host_f32};
 
 /// Rows per rayon task of the backward: below a few thousand elements a task costs more than its row work.
 const ROWS_PER_TASK: usize = 64;
@@ -112,12 +112,8 @@ impl CustomOp2 for RowNorm {
         _res: &Tensor,
         grad_res: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        if x.dtype() != DType::F32 {
-            candle_core::bail!("row norm backward: float32 only, got {:?}", x.dtype());
-        }
-        let xs = x.flatten_all()?.to_vec1::<f32>()?;
-        let ws = w.to_vec1::<f32>()?;
-        let dys = grad_res.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
+        let (xs, ws, dys) = (host_f32(x, "row norm")?, host_f32(w, "row norm")?, host_f32(grad_res, "row norm")?);
+        let (xs, ws, dys) = (xs.slice(), ws.slice(), dys.slice());
         let n = ws.len();
         let mut dx = vec![0.0f32; xs.len()];
         let dw = if n == 0 {
@@ -128,7 +124,7 @@ impl CustomOp2 for RowNorm {
                 .map(|(dxs, (xs, dys))| {
                     let mut dw = vec![0.0f32; n];
                     for ((dxr, xr), dyr) in dxs.chunks_exact_mut(n).zip(xs.chunks_exact(n)).zip(dys.chunks_exact(n)) {
-                        self.row_backward(xr, &ws, dyr, dxr, &mut dw);
+                        self.row_backward(xr, ws, dyr, dxr, &mut dw);
                     }
                     dw
                 })
@@ -147,7 +143,7 @@ impl CustomOp2 for RowNorm {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{Device, Var, D};
+    use candle_core::{DType, Device, Var, D};
 
     /// The same norms written with plain tensor ops (the definitions).
     fn composed(kind: RowNormKind, x: &Tensor, w: &Tensor, eps: f64) -> Tensor {

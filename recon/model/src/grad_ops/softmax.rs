@@ -5,10 +5,10 @@
 //! scores. This op runs the forward with `ttt_kernels::rows::softmax_serial` and the
 //! backward in one pass a row: `dx = y * (dy - <dy, y>)`.
 
-use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-use super::contiguous_f32;
+use super::{contiguous_f32, host_f32};
 
 /// Rows per rayon task: an attention row is a few hundred values.
 const ROWS_PER_TASK: usize = 64;
@@ -40,12 +40,10 @@ impl CustomOp1 for SoftmaxLastDim {
     }
 
     fn bwd(&self, arg: &Tensor, res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
-        if arg.dtype() != DType::F32 {
-            candle_core::bail!("softmax backward: float32 only, got {:?}", arg.dtype());
-        }
         let width = arg.dims().last().copied().unwrap_or(0);
-        let y = res.flatten_all()?.to_vec1::<f32>()?;
-        let mut dx = grad_res.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
+        let y = host_f32(res, "softmax")?;
+        let y = y.slice();
+        let mut dx = host_f32(grad_res, "softmax")?.slice().to_vec();
         if width > 0 {
             dx.par_chunks_mut(width * ROWS_PER_TASK).zip(y.par_chunks(width * ROWS_PER_TASK)).for_each(|(d, y)| {
                 for (dr, yr) in d.chunks_exact_mut(width).zip(y.chunks_exact(width)) {
@@ -64,7 +62,7 @@ impl CustomOp1 for SoftmaxLastDim {
 mod tests {
     use super::super::max_abs;
     use super::*;
-    use candle_core::{Device, Var, D};
+    use candle_core::{DType, Device, Var, D};
 
     #[test]
     fn values_and_gradients_match_candles_softmax() {
