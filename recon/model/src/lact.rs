@@ -112,16 +112,39 @@ pub fn newton_schulz_fused(g: &Tensor, steps: usize, precision: NsPrecision) -> 
     Tensor::from_vec(out, (nh, r, c), g.device())
 }
 
-/// `f(x) = (silu(x w0) * (x w2)) w1` per head; `x` is `[nh, n, hd]`.
+/// `f(x) = (silu(x w0) * (x w2)) w1` per head; `x` is `[nh, n, hd]`. One differentiable op
+/// (`grad_ops::lact`) when gradients flow in float32.
 pub fn apply(w: &FastWeights, x: &Tensor) -> Result<Tensor> {
+    if tracked_f32(&[&w.w0, &w.w1, &w.w2, x]) {
+        return crate::grad_ops::lact::apply(w, x);
+    }
+    apply_composed(w, x)
+}
+
+/// [`apply`] op by op.
+pub(crate) fn apply_composed(w: &FastWeights, x: &Tensor) -> Result<Tensor> {
     let g = x.matmul(&w.w0)?;
     let a = x.matmul(&w.w2)?;
     (silu(&g)? * a)?.matmul(&w.w1)
 }
 
 /// Gradients of sum over tokens of lr * <f(k), v>, by hand through the SwiGLU.
-/// `k`, `v`: `[nh, n, hd]`; `lr`: three `[nh, n, 1]`. Returns (G0, G1, G2).
+/// `k`, `v`: `[nh, n, hd]`; `lr`: three `[nh, n, 1]`. Returns (G0, G1, G2). One differentiable
+/// op (`grad_ops::lact`) when gradients flow in float32.
 pub fn dot_product_gradients(w: &FastWeights, k: &Tensor, v: &Tensor, lr: [&Tensor; 3]) -> Result<FastWeights> {
+    if tracked_f32(&[&w.w0, &w.w1, &w.w2, k, v, lr[0], lr[1], lr[2]]) {
+        return crate::grad_ops::lact::dot_product_gradients(w, k, v, lr);
+    }
+    dot_product_gradients_composed(w, k, v, lr)
+}
+
+/// [`dot_product_gradients`] op by op.
+pub(crate) fn dot_product_gradients_composed(
+    w: &FastWeights,
+    k: &Tensor,
+    v: &Tensor,
+    lr: [&Tensor; 3],
+) -> Result<FastWeights> {
     let g = k.matmul(&w.w0)?; // [nh, n, dh]
     let a = k.matmul(&w.w2)?;
     let e = v.matmul(&w.w1.t()?)?; // dL/dhidden
