@@ -4,6 +4,7 @@
 use candle_core::{Result, Tensor};
 
 use super::grad_ops::softmax::SoftmaxLastDim;
+use super::grad_ops::window_attention::WindowAttention;
 use super::layers::{linear, rms_norm, tracked_f32};
 
 /// Weights of one self-attention sub-layer.
@@ -21,14 +22,29 @@ const QK_NORM_EPS: f64 = f32::EPSILON as f64;
 impl SelfAttention {
     /// `x`: `[views, N, d]` (already layer-normed) -> `[views, N, d]`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let (v, n, d) = x.dims3()?;
-        let h = d / self.head_dim;
-        // [v, N, 3d] laid out (q|k|v, head, head_dim) -> [3, v, h, N, hd]
-        let qkv = linear(x, &self.to_qkv)?.reshape((v, n, 3, h, self.head_dim))?.permute((2, 0, 3, 1, 4))?;
-        let q = rms_norm(&qkv.get(0)?.contiguous()?, &self.q_norm, QK_NORM_EPS)?;
-        let k = rms_norm(&qkv.get(1)?.contiguous()?, &self.k_norm, QK_NORM_EPS)?;
+        // [v, N, 3d] laid out (q|k|v, head, head_dim)
+        let qkv = linear(x, &self.to_qkv)?;
+        let out = if tracked_f32(&[&qkv, &self.q_norm, &self.k_norm]) {
+            let heads = x.dim(2)? / self.head_dim;
+            let op = WindowAttention { heads, head_dim: self.head_dim, eps: QK_NORM_EPS as f32 };
+            op.apply(&qkv, &self.q_norm, &self.k_norm)?
+        } else {
+            Self::attend_composed(&qkv, &self.q_norm, &self.k_norm, self.head_dim)?
+        };
+        linear(&out, &self.c_proj)
+    }
+
+    /// The attention between the two projections, op by op: `qkv` `[v, N, 3d]` -> `[v, N, d]`.
+    pub(crate) fn attend_composed(qkv: &Tensor, q_norm: &Tensor, k_norm: &Tensor, head_dim: usize) -> Result<Tensor> {
+        let (v, n, c) = qkv.dims3()?;
+        let d = c / 3;
+        let h = d / head_dim;
+        // -> [3, v, h, N, hd]
+        let qkv = qkv.reshape((v, n, 3, h, head_dim))?.permute((2, 0, 3, 1, 4))?;
+        let q = rms_norm(&qkv.get(0)?.contiguous()?, q_norm, QK_NORM_EPS)?;
+        let k = rms_norm(&qkv.get(1)?.contiguous()?, k_norm, QK_NORM_EPS)?;
         let val = qkv.get(2)?.contiguous()?;
-        let scale = 1.0 / (self.head_dim as f64).sqrt();
+        let scale = 1.0 / (head_dim as f64).sqrt();
         let scores = (q.matmul(&k.t()?)? * scale)?;
         // candle's fused softmax has no backward: with gradients, ours (`grad_ops::softmax`).
         let attn = if !scores.track_op() {
@@ -39,7 +55,6 @@ impl SelfAttention {
             candle_nn::ops::softmax(&scores, candle_core::D::Minus1)?
         };
         // [v, h, N, hd] -> [v, N, h*hd]
-        let out = attn.matmul(&val)?.transpose(1, 2)?.reshape((v, n, d))?;
-        linear(&out, &self.c_proj)
+        attn.matmul(&val)?.transpose(1, 2)?.reshape((v, n, d))
     }
 }

@@ -9,6 +9,7 @@ pub mod lact;
 pub mod newton_schulz;
 pub mod norm;
 pub mod softmax;
+pub mod window_attention;
 
 use candle_core::{CpuStorage, DType, Layout, Result, Tensor};
 
