@@ -20,24 +20,30 @@ pub struct SelfAttention {
 const QK_NORM_EPS: f64 = f32::EPSILON as f64;
 
 impl SelfAttention {
-    /// `x`: `[views, N, d]` (already layer-normed) -> `[views, N, d]`.
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        // [v, N, 3d] laid out (q|k|v, head, head_dim)
+    /// `x`: `[T, d]` (already layer-normed), `views` windows of `T / views` tokens -> `[T, d]`.
+    pub fn forward(&self, x: &Tensor, views: usize) -> Result<Tensor> {
+        // [T, 3d] laid out (q|k|v, head, head_dim)
         let qkv = linear(x, &self.to_qkv)?;
         let out = if tracked_f32(&[&qkv, &self.q_norm, &self.k_norm]) {
-            let heads = x.dim(2)? / self.head_dim;
-            let op = WindowAttention { heads, head_dim: self.head_dim, eps: QK_NORM_EPS as f32 };
+            let heads = x.dim(1)? / self.head_dim;
+            let op = WindowAttention { views, heads, head_dim: self.head_dim, eps: QK_NORM_EPS as f32 };
             op.apply(&qkv, &self.q_norm, &self.k_norm)?
         } else {
-            Self::attend_composed(&qkv, &self.q_norm, &self.k_norm, self.head_dim)?
+            Self::attend_composed(&qkv, views, &self.q_norm, &self.k_norm, self.head_dim)?
         };
         linear(&out, &self.c_proj)
     }
 
-    /// The attention between the two projections, op by op: `qkv` `[v, N, 3d]` -> `[v, N, d]`.
-    pub(crate) fn attend_composed(qkv: &Tensor, q_norm: &Tensor, k_norm: &Tensor, head_dim: usize) -> Result<Tensor> {
-        let (v, n, c) = qkv.dims3()?;
-        let d = c / 3;
+    /// The attention between the two projections, op by op: `qkv` `[T, 3d]` -> `[T, d]`.
+    pub(crate) fn attend_composed(
+        qkv: &Tensor,
+        views: usize,
+        q_norm: &Tensor,
+        k_norm: &Tensor,
+        head_dim: usize,
+    ) -> Result<Tensor> {
+        let (t, c) = qkv.dims2()?;
+        let (v, n, d) = (views, t / views.max(1), c / 3);
         let h = d / head_dim;
         // -> [3, v, h, N, hd]
         let qkv = qkv.reshape((v, n, 3, h, head_dim))?.permute((2, 0, 3, 1, 4))?;
@@ -55,6 +61,6 @@ impl SelfAttention {
             candle_nn::ops::softmax(&scores, candle_core::D::Minus1)?
         };
         // [v, h, N, hd] -> [v, N, h*hd]
-        attn.matmul(&val)?.transpose(1, 2)?.reshape((v, n, d))
+        attn.matmul(&val)?.transpose(1, 2)?.reshape((t, d))
     }
 }

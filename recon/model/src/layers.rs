@@ -49,6 +49,10 @@ pub fn rms_norm(x: &Tensor, w: &Tensor, eps: f64) -> Result<Tensor> {
 /// Leading axes are folded into one GEMM (a batched matmul would copy the weight per batch).
 pub fn linear(x: &Tensor, w: &Tensor) -> Result<Tensor> {
     let dims = x.dims();
+    if dims.len() == 2 {
+        // No reshapes: each is a graph node whose backward zero-fills and adds a buffer.
+        return x.matmul(&w.t()?);
+    }
     let k = *dims.last().ok_or_else(|| candle_core::Error::Msg("linear of a scalar".into()))?;
     let rows = x.elem_count() / k.max(1);
     let y = x.reshape((rows, k))?.matmul(&w.t()?)?;
@@ -127,8 +131,8 @@ mod tests {
             k_norm: Tensor::ones(4, candle_core::DType::F32, &Device::Cpu).unwrap(),
             head_dim: 4,
         };
-        let xa = candle_core::Var::randn(0f32, 1.0, (2, 5, 8), &Device::Cpu).unwrap();
-        let ga = attn.forward(xa.as_tensor()).unwrap().sqr().unwrap().sum_all().unwrap().backward().unwrap();
+        let xa = candle_core::Var::randn(0f32, 1.0, (10, 8), &Device::Cpu).unwrap();
+        let ga = attn.forward(xa.as_tensor(), 2).unwrap().sqr().unwrap().sum_all().unwrap().backward().unwrap();
         let gq = ga.get(q_norm.as_tensor()).expect("gradient reaches q_norm through the softmax");
         assert!(gq.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() > 0.0);
         let y = layer_norm(xv.as_tensor(), &w, 1e-5).unwrap().sqr().unwrap().sum_all().unwrap();

@@ -92,9 +92,8 @@ impl Block {
         if crate::fused::block::supported(self, state, x) {
             return crate::fused::block::forward(self, x, views, state, ops, cfg, index, trace);
         }
-        let (t, d) = x.dims2()?;
         let h = layer_norm(x, &self.ln[0], LN_EPS)?;
-        let attn = self.attn.forward(&h.reshape((views, t / views, d))?)?.reshape((t, d))?;
+        let attn = self.attn.forward(&h, views)?;
         record(trace, &format!("block.{index}.attn_out"), &attn);
         let x = (x + attn)?;
 

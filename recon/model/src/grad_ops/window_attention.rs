@@ -1,5 +1,6 @@
-//! Window self-attention with q/k RMSNorm as one differentiable op, from the `[v, N, 3d]`
-//! projection (q | k | v, head-major inside each) to the heads merged `[v, N, d]`.
+//! Window self-attention with q/k RMSNorm as one differentiable op, from the `[T, 3d]`
+//! projection (q | k | v, head-major inside each; T = v windows of N tokens) to the heads
+//! merged `[T, d]`.
 //!
 //! Composed, a block's attention is about 17 tensor ops between the two projections
 //! (reshape, permute, three gathers made contiguous, two norms, the scores, their scaling
@@ -21,9 +22,12 @@ use ttt_kernels::{copy_to, gemm, rows, Mat, MatMut, Threads};
 
 use super::{contiguous_f32, host_f32};
 
-/// Window attention over `[v, N, 3d]`: `heads` heads of `head_dim`, RMSNorm eps `eps` on q and k.
+/// Window attention over `[T, 3d]` in `views` windows: `heads` heads of `head_dim`, RMSNorm
+/// eps `eps` on q and k.
 #[derive(Clone, Copy, Debug)]
 pub struct WindowAttention {
+    /// Windows (views); the tokens split evenly among them.
+    pub views: usize,
     /// Heads.
     pub heads: usize,
     /// Width of a head.
@@ -57,7 +61,7 @@ struct HeadState {
 }
 
 impl WindowAttention {
-    /// The attention output `[v, N, d]` of `qkv` `[v, N, 3d]` with the q and k norm weights
+    /// The attention output `[T, d]` of `qkv` `[T, 3d]` with the q and k norm weights
     /// `[head_dim]`, differentiable in all three (float32).
     pub fn apply(self, qkv: &Tensor, q_norm: &Tensor, k_norm: &Tensor) -> Result<Tensor> {
         qkv.contiguous()?.apply_op3(&q_norm.contiguous()?, &k_norm.contiguous()?, self)
@@ -65,9 +69,10 @@ impl WindowAttention {
 
     fn dims(&self, l: &Layout) -> Result<Dims> {
         let (h, hd) = (self.heads, self.head_dim);
+        let v = self.views;
         match l.dims() {
-            &[v, n, c] if c == 3 * h * hd && h > 0 && hd > 0 => Ok(Dims { v, n, h, hd }),
-            d => candle_core::bail!("window attention: qkv is {d:?}, expected [views, tokens, {}]", 3 * h * hd),
+            &[t, c] if c == 3 * h * hd && h > 0 && hd > 0 && v > 0 && t % v == 0 => Ok(Dims { v, n: t / v, h, hd }),
+            d => candle_core::bail!("window attention: qkv is {d:?}, expected [tokens of {v} views, {}]", 3 * h * hd),
         }
     }
 
@@ -153,7 +158,7 @@ impl CustomOp3 for WindowAttention {
                 }
             });
         }
-        Ok((CpuStorage::F32(out), Shape::from((d.v, n, dd))))
+        Ok((CpuStorage::F32(out), Shape::from((d.v * n, dd))))
     }
 
     fn bwd(
@@ -168,11 +173,8 @@ impl CustomOp3 for WindowAttention {
         let (qh, wqh, wkh, gh) =
             (host_f32(qkv, op)?, host_f32(q_norm, op)?, host_f32(k_norm, op)?, host_f32(grad, op)?);
         let (qv, wq, wk, dout) = (qh.slice(), wqh.slice(), wkh.slice(), gh.slice());
-        let (v, n, c) = qkv.dims3()?;
-        let d = Dims { v, n, h: self.heads, hd: self.head_dim };
-        if c != 3 * d.d() {
-            candle_core::bail!("{op} backward: qkv has {c} columns");
-        }
+        let d = self.dims(qkv.layout())?;
+        let n = d.n;
         let (hd, dd) = (d.hd, d.d());
         let scale = 1.0 / (hd as f32).sqrt();
         let mut dqkv = vec![0f32; qv.len()];
@@ -252,12 +254,12 @@ mod tests {
     #[test]
     fn values_and_gradients_match_the_composed_attention() {
         let (v, n, h, hd) = (3, 7, 2, 4);
-        let qkv = var(&[v, n, 3 * h * hd], 0.0);
+        let qkv = var(&[v * n, 3 * h * hd], 0.0);
         let (wq, wk) = (var(&[hd], 1.0), var(&[hd], 1.0));
-        let probe = Tensor::randn(0f32, 1.0, (v, n, h * hd), &Device::Cpu).unwrap();
-        let op = WindowAttention { heads: h, head_dim: hd, eps: f32::EPSILON };
+        let probe = Tensor::randn(0f32, 1.0, (v * n, h * hd), &Device::Cpu).unwrap();
+        let op = WindowAttention { views: v, heads: h, head_dim: hd, eps: f32::EPSILON };
         let fused = op.apply(qkv.as_tensor(), wq.as_tensor(), wk.as_tensor()).unwrap();
-        let plain = SelfAttention::attend_composed(qkv.as_tensor(), wq.as_tensor(), wk.as_tensor(), hd).unwrap();
+        let plain = SelfAttention::attend_composed(qkv.as_tensor(), v, wq.as_tensor(), wk.as_tensor(), hd).unwrap();
         let (diff, scale) = (max_abs(&(&fused - &plain).unwrap()), max_abs(&plain));
         assert!(diff < 1e-5 * scale, "forward: {diff} (scale {scale})");
         let gf = (&fused * &probe).unwrap().sum_all().unwrap().backward().unwrap();
@@ -272,11 +274,13 @@ mod tests {
     #[test]
     fn mismatched_shapes_are_errors() {
         let dev = Device::Cpu;
-        let op = WindowAttention { heads: 2, head_dim: 4, eps: f32::EPSILON };
+        let op = WindowAttention { views: 2, heads: 2, head_dim: 4, eps: f32::EPSILON };
         let w = Tensor::ones(4, DType::F32, &dev).unwrap();
-        let qkv = Tensor::zeros((2, 5, 23), DType::F32, &dev).unwrap();
+        let qkv = Tensor::zeros((10, 23), DType::F32, &dev).unwrap();
         assert!(op.apply(&qkv, &w, &w).is_err());
-        let qkv = Tensor::zeros((2, 5, 24), DType::F32, &dev).unwrap();
+        // 11 tokens do not split into 2 views.
+        assert!(op.apply(&Tensor::zeros((11, 24), DType::F32, &dev).unwrap(), &w, &w).is_err());
+        let qkv = Tensor::zeros((10, 24), DType::F32, &dev).unwrap();
         let w3 = Tensor::ones(3, DType::F32, &dev).unwrap();
         assert!(op.apply(&qkv, &w3, &w).is_err());
         assert!(op.apply(&qkv, &w, &w).is_ok());
