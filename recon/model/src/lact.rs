@@ -11,6 +11,8 @@ use candle_core::{Result, Tensor, D};
 
 use super::collective::{bit_digest, Collective};
 use super::config::{Elastic, NsPrecision};
+use super::grad_ops::lact::PackedTokens;
+use super::grad_ops::lact_inputs::LactProjection;
 use super::grad_ops::newton_schulz::NewtonSchulz;
 use super::layers::{linear, rms_norm, round_bf16, sigmoid, silu, softplus, tracked_f32};
 
@@ -224,6 +226,28 @@ impl LactState {
         } else {
             dot_product_gradients(&self.weights, k, v, lr)?
         };
+        self.step(grads, steps, precision)
+    }
+
+    /// [`LactState::update`] on tokens `start..start + len` of a packed projection (the training path).
+    pub fn update_packed(
+        &mut self,
+        tokens: &PackedTokens,
+        start: usize,
+        len: usize,
+        steps: usize,
+        precision: NsPrecision,
+    ) -> Result<()> {
+        let grads = if len == 0 {
+            self.weights.map(|w| w.zeros_like())?
+        } else {
+            crate::grad_ops::lact::dot_product_gradients_packed(&self.weights, tokens, start, len)?
+        };
+        self.step(grads, steps, precision)
+    }
+
+    /// The update from this rank's gradients: summed over the ranks, orthogonalised, added.
+    fn step(&mut self, grads: FastWeights, steps: usize, precision: NsPrecision) -> Result<()> {
         let grads = match &self.collective {
             Some(c) => grads.map(|g| {
                 let mut buf = g.flatten_all()?.to_vec1::<f32>()?;
@@ -296,9 +320,19 @@ pub struct LactInputs {
     pub lr_fc_out: Tensor,
 }
 
+/// Added to q's and k's norms before dividing.
+const L2_EPS: f64 = 1e-5;
+
+/// The training path's LaCT inputs: the packed projection and learning rates, and the raw
+/// `lr_fc` output (traced).
+pub struct PackedInputs {
+    pub tokens: PackedTokens,
+    pub lr_fc_out: Tensor,
+}
+
 /// q / (||q|| + 1e-5) over the last axis.
 fn l2_normalize(x: &Tensor) -> Result<Tensor> {
-    x.broadcast_div(&(x.sqr()?.sum_keepdim(D::Minus1)?.sqrt()? + 1e-5)?)
+    x.broadcast_div(&(x.sqr()?.sum_keepdim(D::Minus1)?.sqrt()? + L2_EPS)?)
 }
 
 impl LactLayer {
@@ -318,12 +352,33 @@ impl LactLayer {
         let q = l2_normalize(&split(0, &qkv)?)?;
         let k = l2_normalize(&split(1, &qkv)?)?;
         let v = split(2, &qkv)?;
-        let lr_fc_out = linear(x, &self.lr_fc)?.broadcast_add(&self.lr_fc_bias)?;
-        let inv_softplus_base = (self.base_lr as f64).exp_m1().ln();
-        let lr_all = softplus(&(&lr_fc_out + inv_softplus_base)?)?.reshape((t, nh, 3))?.permute((1, 0, 2))?;
+        let (lr_all, lr_fc_out) = self.rates(x)?;
         let lr = [0, 1, 2].map(|j| lr_all.narrow(2, j, 1).and_then(|t| t.contiguous()));
         let [l0, l1, l2] = lr;
         Ok(LactInputs { q, k, v, lr: [l0?, l1?, l2?], lr_fc_out })
+    }
+
+    /// The inputs as one packed projection, for the fused training ops: `Some` when gradients
+    /// flow in float32 (`grad_ops::lact_inputs`), else `None` (use [`LactLayer::inputs`]).
+    pub fn packed_inputs(&self, x: &Tensor) -> Result<Option<PackedInputs>> {
+        if !tracked_f32(&[x, &self.to_qkv, &self.lr_fc, &self.lr_fc_bias]) {
+            return Ok(None);
+        }
+        let (_, d) = x.dims2()?;
+        let projection = LactProjection { heads: d / self.head_dim, head_dim: self.head_dim, eps: L2_EPS as f32 };
+        let qkv = projection.apply(&linear(x, &self.to_qkv)?)?;
+        let (lr_all, lr_fc_out) = self.rates(x)?;
+        Ok(Some(PackedInputs { tokens: PackedTokens { qkv, lr: lr_all.contiguous()? }, lr_fc_out }))
+    }
+
+    /// The per-token learning rates `[nh, T, 3]` (lr0, lr1, lr2 per head) and the raw `lr_fc` output.
+    fn rates(&self, x: &Tensor) -> Result<(Tensor, Tensor)> {
+        let (t, d) = x.dims2()?;
+        let nh = d / self.head_dim;
+        let lr_fc_out = linear(x, &self.lr_fc)?.broadcast_add(&self.lr_fc_bias)?;
+        let inv_softplus_base = (self.base_lr as f64).exp_m1().ln();
+        let lr_all = softplus(&(&lr_fc_out + inv_softplus_base)?)?.reshape((t, nh, 3))?.permute((1, 0, 2))?;
+        Ok((lr_all, lr_fc_out))
     }
 
     /// Output projection of the fast-weight outputs `[nh, T, hd]` -> `[T, d]`.

@@ -98,9 +98,51 @@ impl Block {
         let x = (x + attn)?;
 
         let h = layer_norm(&x, &self.ln[1], LN_EPS)?;
-        let inp = self.lact.inputs(&h)?;
-        record(trace, &format!("block.{index}.lact_lr_fc_out"), &inp.lr_fc_out);
+        let outs = self.fast_weight_ops(&h, state, ops, cfg, index, trace)?;
+        if index == 0 {
+            record(trace, "block.0.lact_w0_final", &state.weights.w0);
+            record(trace, "block.0.lact_w1_final", &state.weights.w1);
+            record(trace, "block.0.lact_w2_final", &state.weights.w2);
+        }
+        let lact = self.lact.output(&Tensor::cat(&outs, 1)?)?;
+        record(trace, &format!("block.{index}.lact_out"), &lact);
+        let x = (x + lact)?;
+
+        let h = layer_norm(&x, &self.ln[2], LN_EPS)?;
+        let mlp = linear(&gelu_erf(&linear(&h, &self.mlp_fc)?)?, &self.mlp_proj)?;
+        record(trace, &format!("block.{index}.mlp_out"), &mlp);
+        let x = (x + mlp)?;
+        record(trace, &format!("block.{index}.out"), &x);
+        Ok(x)
+    }
+
+    /// The LaCT sub-layer's updates and applies of `ops` on `h` (layer-normed): the outputs of
+    /// the applies, in order. With gradients, on the packed projection (`grad_ops::lact`).
+    fn fast_weight_ops(
+        &self,
+        h: &Tensor,
+        state: &mut LactState,
+        ops: &[TttOp],
+        cfg: &ModelConfig,
+        index: usize,
+        trace: &mut Trace<'_>,
+    ) -> Result<Vec<Tensor>> {
         let mut outs = Vec::new();
+        if let Some(p) = self.lact.packed_inputs(h)? {
+            record(trace, &format!("block.{index}.lact_lr_fc_out"), &p.lr_fc_out);
+            for op in ops {
+                let len = op.end - op.start;
+                if op.update {
+                    state.update_packed(&p.tokens, op.start, len, cfg.muon_steps, cfg.ns_precision)?;
+                }
+                if op.apply {
+                    outs.push(crate::grad_ops::lact::apply_packed(&state.weights, &p.tokens, op.start, len)?);
+                }
+            }
+            return Ok(outs);
+        }
+        let inp = self.lact.inputs(h)?;
+        record(trace, &format!("block.{index}.lact_lr_fc_out"), &inp.lr_fc_out);
         for op in ops {
             let len = op.end - op.start;
             if op.update {
@@ -118,21 +160,7 @@ impl Block {
                 outs.push(apply(&state.weights, &inp.q.narrow(1, op.start, len)?)?);
             }
         }
-        if index == 0 {
-            record(trace, "block.0.lact_w0_final", &state.weights.w0);
-            record(trace, "block.0.lact_w1_final", &state.weights.w1);
-            record(trace, "block.0.lact_w2_final", &state.weights.w2);
-        }
-        let lact = self.lact.output(&Tensor::cat(&outs, 1)?)?;
-        record(trace, &format!("block.{index}.lact_out"), &lact);
-        let x = (x + lact)?;
-
-        let h = layer_norm(&x, &self.ln[2], LN_EPS)?;
-        let mlp = linear(&gelu_erf(&linear(&h, &self.mlp_fc)?)?, &self.mlp_proj)?;
-        record(trace, &format!("block.{index}.mlp_out"), &mlp);
-        let x = (x + mlp)?;
-        record(trace, &format!("block.{index}.out"), &x);
-        Ok(x)
+        Ok(outs)
     }
 
     /// The updates of `ops` with no tokens of this rank's (`x` is `[0, d]`).

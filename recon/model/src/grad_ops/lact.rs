@@ -18,6 +18,12 @@
 //!   `da = x0 e p' + x1 p`, `dg = (x2 e + x1 a) p' + x0 e a p''`; then
 //!   `dk = u0 dG0^T + u2 dG2^T + dg W0^T + da W2^T`, `dv = u1 dG1 + de W1`,
 //!   `dW0 = k^T dg`, `dW2 = k^T da`, `dW1 = de^T v`.
+//!
+//! The ops read their tokens from a `[nh, T, width]` buffer, a row range and column offsets
+//! ([`Tokens`]): either k and v side by side, or a layer's whole packed projection
+//! ([`LactProjection`]: q | k | v per head, activated and normalised in one op), so that no
+//! narrow of it enters the graph (candle's backward of a narrow pads it back to full size with
+//! fresh zeros). Their gradient in that buffer is full-size, zero outside what they read.
 
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
@@ -58,20 +64,62 @@ impl Dims {
         self.hd * self.dh
     }
 
-    /// Tokens of a per-token input `[nh, n, cols]`, checked against the weights.
-    fn tokens(&self, l: &Layout, cols: usize, op: &str, what: &str) -> Result<usize> {
-        match l.dims() {
-            &[nh, n, c] if nh == self.nh && c == cols => Ok(n),
-            d => candle_core::bail!("{op}: {what} is {d:?}, expected [{}, tokens, {cols}]", self.nh),
-        }
-    }
-
     fn check_weights(&self, w: &[f32], op: &str) -> Result<()> {
         if w.len() != 3 * self.nh * self.per_head() {
             candle_core::bail!("{op}: {} fast-weight values for {self:?}", w.len());
         }
         Ok(())
     }
+}
+
+/// Where an op's tokens lie in its `[nh, T, width]` input: rows `start..start + len` of
+/// every head (the learning rates `[nh, T, 3]` share the rows).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Tokens {
+    start: usize,
+    len: usize,
+    width: usize,
+}
+
+impl Tokens {
+    /// All `n` rows of a buffer `width` wide.
+    fn all(n: usize, width: usize) -> Self {
+        Self { start: 0, len: n, width }
+    }
+
+    /// Head `h`'s rows `r0..r1` (relative to `start`) of `buf` (`T` rows a head).
+    fn slice<'a>(&self, buf: &'a [f32], t: usize, h: usize, r0: usize, r1: usize) -> &'a [f32] {
+        let at = |r: usize| (h * t + self.start + r) * self.width;
+        &buf[at(r0)..at(r1)]
+    }
+
+    /// [`Tokens::slice`] as a `[r1 - r0, width]` matrix.
+    fn rows<'a>(&self, buf: &'a [f32], t: usize, h: usize, r0: usize, r1: usize) -> Mat<'a> {
+        Mat::new(self.slice(buf, t, h, r0, r1), r1 - r0, self.width)
+    }
+
+    /// The rows of the buffer `[nh, T, width]` checked against `layout`, or an error.
+    fn check(&self, l: &Layout, d: Dims, op: &str, what: &str) -> Result<usize> {
+        match l.dims() {
+            &[nh, t, w] if nh == d.nh && w == self.width && self.start + self.len <= t => Ok(t),
+            dims => candle_core::bail!(
+                "{op}: {what} is {dims:?}, expected [{}, at least {} tokens, {}]",
+                d.nh,
+                self.start + self.len,
+                self.width
+            ),
+        }
+    }
+}
+
+/// A layer's packed LaCT projection `[nh, T, 3hd]` (per head q | k | v, q and k
+/// L2-normalised) and its learning rates `[nh, T, 3]`: what the packed ops read.
+#[derive(Clone, Debug)]
+pub struct PackedTokens {
+    /// `[nh, T, 3hd]`.
+    pub qkv: Tensor,
+    /// `[nh, T, 3]`, contiguous.
+    pub lr: Tensor,
 }
 
 /// The three weights end to end, `[w0 | w1 | w2]`: the ops' first input.
@@ -157,6 +205,26 @@ fn sum_into(acc: &mut [f32], part: &[f32]) {
     }
 }
 
+/// Writes a block's `[rows, width]` values into columns `col..col + width` of head `h`'s rows
+/// `r0..r1` of a full-size `[nh, T, tokens.width]` gradient.
+#[allow(clippy::too_many_arguments)]
+fn scatter(
+    out: &mut [f32],
+    tk: Tokens,
+    t: usize,
+    h: usize,
+    r0: usize,
+    r1: usize,
+    col: usize,
+    block: &[f32],
+    width: usize,
+) {
+    for (r, src) in (r0..r1).zip(block.chunks_exact(width)) {
+        let at = (h * t + tk.start + r) * tk.width + col;
+        out[at..at + width].copy_from_slice(src);
+    }
+}
+
 /// silu(g), silu'(g) and silu''(g).
 #[inline(always)]
 fn silu_derivatives(g: f32) -> (f32, f32, f32) {
@@ -164,16 +232,30 @@ fn silu_derivatives(g: f32) -> (f32, f32, f32) {
     (g * s, s * (1.0 + g * (1.0 - s)), s * (1.0 - s) * (2.0 + g * (1.0 - 2.0 * s)))
 }
 
-/// `f(x) = (silu(x W0) * (x W2)) W1` per head of `x` `[nh, n, hd]`, differentiable.
+/// `f(x) = (silu(x W0) * (x W2)) W1` per head of the tokens' columns `col..col + hd`.
 #[derive(Clone, Copy, Debug)]
 struct LactApply {
     dims: Dims,
+    tokens: Tokens,
+    col: usize,
 }
 
 /// The fast network applied to `x` `[nh, n, hd]` (float32), differentiable in the weights and x.
 pub fn apply(w: &FastWeights, x: &Tensor) -> Result<Tensor> {
     let dims = Dims::of(w)?;
-    flat(w)?.apply_op2(&x.contiguous()?, LactApply { dims })
+    let (_, n, hd) = x.dims3()?;
+    if hd != dims.hd {
+        candle_core::bail!("lact apply: x is {:?} for heads of {}", x.dims(), dims.hd);
+    }
+    flat(w)?.apply_op2(&x.contiguous()?, LactApply { dims, tokens: Tokens::all(n, hd), col: 0 })
+}
+
+/// The fast network applied to the q of tokens `start..start + len` of a packed projection:
+/// `[nh, len, hd]`.
+pub fn apply_packed(w: &FastWeights, p: &PackedTokens, start: usize, len: usize) -> Result<Tensor> {
+    let dims = Dims::of(w)?;
+    let tokens = Tokens { start, len, width: 3 * dims.hd };
+    flat(w)?.apply_op2(&p.qkv, LactApply { dims, tokens, col: 0 })
 }
 
 /// The update's gradients (G0, G1, G2) of `sum lr * <f(k), v>` (see `lact::dot_product_gradients`),
@@ -182,7 +264,21 @@ pub fn dot_product_gradients(w: &FastWeights, k: &Tensor, v: &Tensor, lr: [&Tens
     let dims = Dims::of(w)?;
     let kv = Tensor::cat(&[k, v], 2)?;
     let lr = Tensor::cat(&lr, 2)?;
-    unflat(&flat(w)?.apply_op3(&kv, &lr, LactGradients { dims })?, dims)
+    let op = LactGradients { dims, tokens: Tokens::all(kv.dim(1)?, 2 * dims.hd), k_col: 0, v_col: dims.hd };
+    unflat(&flat(w)?.apply_op3(&kv, &lr, op)?, dims)
+}
+
+/// [`dot_product_gradients`] of tokens `start..start + len` of a packed projection.
+pub fn dot_product_gradients_packed(
+    w: &FastWeights,
+    p: &PackedTokens,
+    start: usize,
+    len: usize,
+) -> Result<FastWeights> {
+    let dims = Dims::of(w)?;
+    let tokens = Tokens { start, len, width: 3 * dims.hd };
+    let op = LactGradients { dims, tokens, k_col: dims.hd, v_col: 2 * dims.hd };
+    unflat(&flat(w)?.apply_op3(&p.qkv, &p.lr, op)?, dims)
 }
 
 impl CustomOp2 for LactApply {
@@ -195,36 +291,39 @@ impl CustomOp2 for LactApply {
         let w = contiguous_f32(s1, l1, self.name(), "the fast weights")?;
         d.check_weights(w, self.name())?;
         let x = contiguous_f32(s2, l2, self.name(), "x")?;
-        let n = d.tokens(l2, d.hd, self.name(), "x")?;
+        let (tk, col) = (self.tokens, self.col);
+        let t = tk.check(l2, d, self.name(), "x")?;
         let heads: Vec<HeadWeights> = (0..d.nh).map(|h| HeadWeights::of(w, d, h)).collect();
-        let parts: Vec<Vec<f32>> = blocks(d.nh, n)
+        let parts: Vec<Vec<f32>> = blocks(d.nh, tk.len)
             .par_iter()
             .map(|&(h, r0, r1)| {
                 let c = r1 - r0;
-                let xb = Mat::new(&x[(h * n + r0) * d.hd..(h * n + r1) * d.hd], c, d.hd);
+                let xb = tk.rows(x, t, h, r0, r1).block(0, c, col, d.hd);
                 let mut ga = product(c, 2 * d.dh, xb, heads[h].w02(d));
                 swiglu(&mut ga, d.dh);
                 let hidden = Mat::new(&ga, c, 2 * d.dh).block(0, c, 0, d.dh);
                 product(c, d.hd, hidden, heads[h].w1(d))
             })
             .collect();
-        Ok((CpuStorage::F32(parts.concat()), l2.shape().clone()))
+        Ok((CpuStorage::F32(parts.concat()), Shape::from((d.nh, tk.len, d.hd))))
     }
 
     fn bwd(&self, w: &Tensor, x: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let d = self.dims;
         let (wh, xh, dyh) = (host_f32(w, self.name())?, host_f32(x, self.name())?, host_f32(grad, self.name())?);
         let (wv, xv, dyv) = (wh.slice(), xh.slice(), dyh.slice());
-        let n = x.dim(1)?;
+        let (tk, col) = (self.tokens, self.col);
+        let t = tk.check(x.layout(), d, self.name(), "x")?;
         let heads: Vec<HeadWeights> = (0..d.nh).map(|h| HeadWeights::of(wv, d, h)).collect();
-        let all = blocks(d.nh, n);
+        let all = blocks(d.nh, tk.len);
+        let out_rows = Tokens::all(tk.len, d.hd);
         // Per block: dx rows, and partial [dW0 | dW2], dW1.
         let parts: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = all
             .par_iter()
             .map(|&(h, r0, r1)| {
                 let (c, hw, dh) = (r1 - r0, &heads[h], d.dh);
-                let rows = (h * n + r0) * d.hd..(h * n + r1) * d.hd;
-                let (xb, dyb) = (Mat::new(&xv[rows.clone()], c, d.hd), Mat::new(&dyv[rows], c, d.hd));
+                let xb = tk.rows(xv, t, h, r0, r1).block(0, c, col, d.hd);
+                let dyb = out_rows.rows(dyv, tk.len, h, r0, r1);
                 let ga = product(c, 2 * dh, xb, hw.w02(d));
                 let dhidden = product(c, dh, dyb, hw.w1(d).t());
                 let mut hidden = vec![0f32; c * dh];
@@ -255,16 +354,23 @@ impl CustomOp2 for LactApply {
             }
             write_head(&mut dw, d, h, &dw02, &dw1);
         }
-        let dx: Vec<f32> = parts.into_iter().flat_map(|(dx, _, _)| dx).collect();
+        let mut dx = vec![0f32; x.elem_count()];
+        for (&(h, r0, r1), (block, _, _)) in all.iter().zip(&parts) {
+            scatter(&mut dx, tk, t, h, r0, r1, col, block, d.hd);
+        }
         Ok((Some(Tensor::from_vec(dw, w.shape(), w.device())?), Some(Tensor::from_vec(dx, x.shape(), x.device())?)))
     }
 }
 
-/// The update's gradients of the fast weights, from k and v side by side (`[nh, n, 2hd]`)
-/// and the three learning rates side by side (`[nh, n, 3]`); out in the flat weight layout.
+/// The update's gradients of the fast weights, from the tokens' k and v (columns `k_col`,
+/// `v_col`) and the three learning rates side by side (`[nh, T, 3]`); out in the flat weight
+/// layout.
 #[derive(Clone, Copy, Debug)]
 struct LactGradients {
     dims: Dims,
+    tokens: Tokens,
+    k_col: usize,
+    v_col: usize,
 }
 
 impl CustomOp3 for LactGradients {
@@ -286,20 +392,22 @@ impl CustomOp3 for LactGradients {
         d.check_weights(w, op)?;
         let kv = contiguous_f32(s2, l2, op, "k and v")?;
         let lr = contiguous_f32(s3, l3, op, "the learning rates")?;
-        let n = d.tokens(l2, 2 * d.hd, op, "k and v")?;
-        if d.tokens(l3, 3, op, "the learning rates")? != n {
-            candle_core::bail!("{op}: {n} tokens of k and v but {:?} learning rates", l3.dims());
+        let tk = self.tokens;
+        let t = tk.check(l2, d, op, "k and v")?;
+        let lr_rows = Tokens { width: 3, ..tk };
+        if lr_rows.check(l3, d, op, "the learning rates")? != t {
+            candle_core::bail!("{op}: {t} tokens of k and v but {:?} learning rates", l3.dims());
         }
         let heads: Vec<HeadWeights> = (0..d.nh).map(|h| HeadWeights::of(w, d, h)).collect();
-        let all = blocks(d.nh, n);
+        let all = blocks(d.nh, tk.len);
         let parts: Vec<(Vec<f32>, Vec<f32>)> = all
             .par_iter()
             .map(|&(h, r0, r1)| {
                 let (c, hw, dh) = (r1 - r0, &heads[h], d.dh);
-                let kvb = Mat::new(&kv[(h * n + r0) * 2 * d.hd..(h * n + r1) * 2 * d.hd], c, 2 * d.hd);
-                let (kb, vb) = (kvb.block(0, c, 0, d.hd), kvb.block(0, c, d.hd, d.hd));
+                let rows = tk.rows(kv, t, h, r0, r1);
+                let (kb, vb) = (rows.block(0, c, self.k_col, d.hd), rows.block(0, c, self.v_col, d.hd));
                 let rates: Vec<[f32; 3]> =
-                    lr[(h * n + r0) * 3..(h * n + r1) * 3].chunks_exact(3).map(|l| [l[0], l[1], l[2]]).collect();
+                    lr_rows.slice(lr, t, h, r0, r1).chunks_exact(3).map(|l| [l[0], l[1], l[2]]).collect();
                 let mut ga = product(c, 2 * dh, kb, hw.w02(d));
                 let mut e = product(c, dh, vb, hw.w1(d).t());
                 // ga <- [u0 | u2], e <- u1.
@@ -333,20 +441,22 @@ impl CustomOp3 for LactGradients {
         let (d, op) = (self.dims, self.name());
         let (wh, kvh, lrh, dgh) = (host_f32(w, op)?, host_f32(kv, op)?, host_f32(lr, op)?, host_f32(grad, op)?);
         let (wv, kvv, lrv, dgv) = (wh.slice(), kvh.slice(), lrh.slice(), dgh.slice());
-        let n = kv.dim(1)?;
+        let tk = self.tokens;
+        let t = tk.check(kv.layout(), d, op, "k and v")?;
+        let lr_rows = Tokens { width: 3, ..tk };
         let heads: Vec<HeadWeights> = (0..d.nh).map(|h| HeadWeights::of(wv, d, h)).collect();
         // The incoming gradients per head in the same arrangement: [dG0 | dG2] and dG1.
         let dheads: Vec<HeadWeights> = (0..d.nh).map(|h| HeadWeights::of(dgv, d, h)).collect();
-        let all = blocks(d.nh, n);
-        // Per block: [dk | dv] rows, dlr rows, partial [dW0 | dW2] and dW1.
-        type Part = (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>);
+        let all = blocks(d.nh, tk.len);
+        // Per block: dk, dv and dlr rows, partial [dW0 | dW2] and dW1.
+        type Part = (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>);
         let parts: Vec<Part> = all
             .par_iter()
             .map(|&(h, r0, r1)| {
                 let (c, hw, dgw, dh, hd) = (r1 - r0, &heads[h], &dheads[h], d.dh, d.hd);
-                let kvb = Mat::new(&kvv[(h * n + r0) * 2 * hd..(h * n + r1) * 2 * hd], c, 2 * hd);
-                let (kb, vb) = (kvb.block(0, c, 0, hd), kvb.block(0, c, hd, hd));
-                let rates = &lrv[(h * n + r0) * 3..(h * n + r1) * 3];
+                let rows = tk.rows(kvv, t, h, r0, r1);
+                let (kb, vb) = (rows.block(0, c, self.k_col, hd), rows.block(0, c, self.v_col, hd));
+                let rates = lr_rows.slice(lrv, t, h, r0, r1);
                 let ga = product(c, 2 * dh, kb, hw.w02(d));
                 let e = product(c, dh, vb, hw.w1(d).t());
                 let du02 = product(c, 2 * dh, kb, dgw.w02(d));
@@ -379,35 +489,30 @@ impl CustomOp3 for LactGradients {
                     dlr[3 * r..3 * r + 3].copy_from_slice(&[s0, s1, s2]);
                 }
                 let (dgam, dem) = (Mat::new(&dga, c, 2 * dh), Mat::new(&de, c, dh));
-                let mut dkv = vec![0f32; c * 2 * hd];
-                mm(
-                    MatMut::new(&mut dkv, c, 2 * hd).block(0, c, 0, hd),
-                    Mat::new(&u02, c, 2 * dh),
-                    dgw.w02(d).t(),
-                    false,
-                );
-                mm(MatMut::new(&mut dkv, c, 2 * hd).block(0, c, 0, hd), dgam, hw.w02(d).t(), true);
-                mm(MatMut::new(&mut dkv, c, 2 * hd).block(0, c, hd, hd), Mat::new(&u1, c, dh), dgw.w1(d), false);
-                mm(MatMut::new(&mut dkv, c, 2 * hd).block(0, c, hd, hd), dem, hw.w1(d), true);
+                let mut dk = product(c, hd, Mat::new(&u02, c, 2 * dh), dgw.w02(d).t());
+                mm(MatMut::new(&mut dk, c, hd), dgam, hw.w02(d).t(), true);
+                let mut dv = product(c, hd, Mat::new(&u1, c, dh), dgw.w1(d));
+                mm(MatMut::new(&mut dv, c, hd), dem, hw.w1(d), true);
                 let dw1 = product(dh, hd, dem.t(), vb);
                 let dw02 = product(hd, 2 * dh, kb.t(), dgam);
-                (dkv, dlr, dw02, dw1)
+                (dk, dv, dlr, dw02, dw1)
             })
             .collect();
         let mut dw = vec![0f32; wv.len()];
         for h in 0..d.nh {
             let (mut dw02, mut dw1) = (vec![0f32; 2 * d.per_head()], vec![0f32; d.per_head()]);
-            for (_, _, p02, p1) in all.iter().zip(&parts).filter(|(b, _)| b.0 == h).map(|(_, p)| p) {
+            for (_, _, _, p02, p1) in all.iter().zip(&parts).filter(|(b, _)| b.0 == h).map(|(_, p)| p) {
                 sum_into(&mut dw02, p02);
                 sum_into(&mut dw1, p1);
             }
             write_head(&mut dw, d, h, &dw02, &dw1);
         }
-        let mut dkv = Vec::with_capacity(kv.elem_count());
-        let mut dlr = Vec::with_capacity(lr.elem_count());
-        for (k, r, _, _) in parts {
-            dkv.extend(k);
-            dlr.extend(r);
+        let mut dkv = vec![0f32; kv.elem_count()];
+        let mut dlr = vec![0f32; lr.elem_count()];
+        for (&(h, r0, r1), (dk, dv, dl, _, _)) in all.iter().zip(&parts) {
+            scatter(&mut dkv, tk, t, h, r0, r1, self.k_col, dk, d.hd);
+            scatter(&mut dkv, tk, t, h, r0, r1, self.v_col, dv, d.hd);
+            scatter(&mut dlr, lr_rows, t, h, r0, r1, 0, dl, 3);
         }
         Ok((
             Some(Tensor::from_vec(dw, w.shape(), w.device())?),
@@ -489,6 +594,47 @@ mod tests {
         for (name, t) in named.into_iter().chain([("lr0", &lr[0]), ("lr1", &lr[1]), ("lr2", &lr[2])]) {
             assert_close(name, gf.get(t.as_tensor()).unwrap(), gp.get(t.as_tensor()).unwrap());
         }
+    }
+
+    #[test]
+    fn packed_ops_read_their_token_range_and_columns() {
+        let w = weights();
+        let t = N + 20;
+        let (start, len) = (11, N);
+        // The packed projection: q | k | v per head, and the rates side by side.
+        let qkv = var((NH, t, 3 * HD), 1.0, 0.0);
+        let lr = var((NH, t, 3), 0.1, 0.3);
+        let p = PackedTokens { qkv: qkv.as_tensor().clone(), lr: lr.as_tensor().clone() };
+        let part = |i: usize| qkv.as_tensor().narrow(1, start, len).unwrap().narrow(2, i * HD, HD).unwrap();
+        let rate = |j: usize| lr.as_tensor().narrow(1, start, len).unwrap().narrow(2, j, 1).unwrap();
+        let (rates, probe) =
+            ([rate(0), rate(1), rate(2)], Tensor::randn(0f32, 1.0, (NH, len, HD), &Device::Cpu).unwrap());
+        let probes: Vec<Tensor> = [(NH, HD, DH), (NH, DH, HD), (NH, HD, DH)]
+            .iter()
+            .map(|&s| Tensor::randn(0f32, 1.0, s, &Device::Cpu).unwrap())
+            .collect();
+        let y = apply_packed(&fast(&w), &p, start, len).unwrap();
+        let y_plain = crate::lact::apply_composed(&fast(&w), &part(0).contiguous().unwrap()).unwrap();
+        assert_close("f(q)", &y, &y_plain);
+        let g = dot_product_gradients_packed(&fast(&w), &p, start, len).unwrap();
+        let (k, v) = (part(1).contiguous().unwrap(), part(2).contiguous().unwrap());
+        let g_plain =
+            crate::lact::dot_product_gradients_composed(&fast(&w), &k, &v, [&rates[0], &rates[1], &rates[2]]).unwrap();
+        for (name, a, b) in [("G0", &g.w0, &g_plain.w0), ("G1", &g.w1, &g_plain.w1), ("G2", &g.w2, &g_plain.w2)] {
+            assert_close(name, a, b);
+        }
+        let loss = |y: &Tensor, g: &FastWeights| {
+            (probe_loss(&[y], std::slice::from_ref(&probe)) + probe_loss(&[&g.w0, &g.w1, &g.w2], &probes)).unwrap()
+        };
+        let gf = loss(&y, &g).backward().unwrap();
+        let gp = loss(&y_plain, &g_plain).backward().unwrap();
+        for (name, t) in [("w0", &w[0]), ("w1", &w[1]), ("w2", &w[2]), ("qkv", &qkv), ("lr", &lr)] {
+            assert_close(name, gf.get(t.as_tensor()).unwrap(), gp.get(t.as_tensor()).unwrap());
+        }
+        // Nothing outside the range or the columns read.
+        let dq = gf.get(qkv.as_tensor()).unwrap();
+        assert_eq!(max_abs(&dq.narrow(1, 0, start).unwrap()), 0.0);
+        assert_eq!(max_abs(&dq.narrow(1, start + len, t - start - len).unwrap()), 0.0);
     }
 
     #[test]
