@@ -198,6 +198,8 @@ fn init_weights(
 impl TrainArgs {
     /// Trains for `--steps` steps, saving every `--save-every`.
     pub fn run(self) -> Result<()> {
+        // Before any candle op: see docs/benchmarks.md, "Training step: LaCT and attention as ops".
+        ttt_model::threads::serial_candle_elementwise();
         let c = &self;
         let trainable = (!c.train_only.is_empty()).then(|| c.train_only.clone());
         let mut trainer = if c.resume {

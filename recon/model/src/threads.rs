@@ -19,6 +19,17 @@ pub fn fix_thread_counts() {
     let _ = rayon::ThreadPoolBuilder::new().num_threads(logical).build_global();
 }
 
+/// Keeps candle's element-wise ops on the calling thread: sets `CANDLE_NUM_THREADS=1` when
+/// it is unset, which sizes candle's barrier pool only (its GEMMs keep `RAYON_NUM_THREADS`
+/// threads). For training, where the graph's remaining candle element-wise ops are small and
+/// the pool's worker would spin between them on a core the step's own parallel ops need.
+/// Call it before the process's first candle op (the pool is built once, on first use).
+pub fn serial_candle_elementwise() {
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
