@@ -11,8 +11,8 @@ use candle_core::{Result, Tensor, D};
 
 use super::collective::{bit_digest, Collective};
 use super::config::{Elastic, NsPrecision};
+use super::grad_ops::lact::projection::LactProjection;
 use super::grad_ops::lact::PackedTokens;
-use super::grad_ops::lact_inputs::LactProjection;
 use super::grad_ops::newton_schulz::NewtonSchulz;
 use super::layers::{linear, rms_norm, round_bf16, sigmoid, silu, softplus, tracked_f32};
 
@@ -359,7 +359,7 @@ impl LactLayer {
     }
 
     /// The inputs as one packed projection, for the fused training ops: `Some` when gradients
-    /// flow in float32 (`grad_ops::lact_inputs`), else `None` (use [`LactLayer::inputs`]).
+    /// flow in float32 (`grad_ops::lact::projection`), else `None` (use [`LactLayer::inputs`]).
     pub fn packed_inputs(&self, x: &Tensor) -> Result<Option<PackedInputs>> {
         if !tracked_f32(&[x, &self.to_qkv, &self.lr_fc, &self.lr_fc_bias]) {
             return Ok(None);

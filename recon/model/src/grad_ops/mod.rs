@@ -6,7 +6,6 @@
 pub mod activation;
 pub mod gaussian_decode;
 pub mod lact;
-pub mod lact_inputs;
 pub mod newton_schulz;
 pub mod norm;
 pub mod softmax;

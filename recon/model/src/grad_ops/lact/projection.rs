@@ -13,7 +13,7 @@ use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 use ttt_kernels::act::sigmoid;
 
-use super::{contiguous_f32, host_f32};
+use crate::grad_ops::{contiguous_f32, host_f32};
 
 /// The packing of a `[T, 3d]` projection into `[heads, T, 3 head_dim]`.
 #[derive(Clone, Copy, Debug)]
@@ -123,8 +123,8 @@ impl CustomOp1 for LactProjection {
 
 #[cfg(test)]
 mod tests {
-    use super::super::max_abs;
     use super::*;
+    use crate::grad_ops::max_abs;
     use candle_core::{DType, Device, Var};
 
     /// The composed packing: SiLU, split by part and head, L2-normalised q and k.
