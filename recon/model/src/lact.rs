@@ -326,7 +326,9 @@ const L2_EPS: f64 = 1e-5;
 /// The training path's LaCT inputs: the packed projection and learning rates, and the raw
 /// `lr_fc` output (traced).
 pub struct PackedInputs {
+    /// The packed q | k | v per head and the learning rates.
     pub tokens: PackedTokens,
+    /// Raw `lr_fc` output `[T, 3nh]` (before the base-lr shift and softplus).
     pub lr_fc_out: Tensor,
 }
 
