@@ -9,7 +9,7 @@
 
 use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
 
-use super::{contiguous_f32, host_f32};
+use super::{contiguous_f32, gradient_like, host_f32};
 
 /// Which activation.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -52,7 +52,7 @@ impl CustomOp1 for Activation {
             Activation::Silu => ttt_kernels::act::silu_backward(x.slice(), &mut dy),
             Activation::GeluErf => ttt_kernels::act::gelu_erf_backward(x.slice(), &mut dy),
         }
-        Ok(Some(Tensor::from_vec(dy, arg.shape(), arg.device())?))
+        gradient_like(dy, arg)
     }
 }
 

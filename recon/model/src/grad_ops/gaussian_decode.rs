@@ -17,7 +17,7 @@
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-use super::{contiguous_f32, host_f32};
+use super::{contiguous_f32, gradient_like, host_f32};
 
 /// The op's name, in its errors too.
 const OP: &str = "gaussian-decode";
@@ -145,6 +145,6 @@ impl CustomOp3 for PackedDecode {
             }
         });
         // The rays are constants of the cameras: no gradient to them.
-        Ok((Some(Tensor::from_vec(dx, raw.shape(), raw.device())?), None, None))
+        Ok((gradient_like(dx, raw)?, None, None))
     }
 }

@@ -36,6 +36,11 @@ pub(crate) fn host_f32<'a>(t: &'a Tensor, op: &str) -> Result<Host<'a>> {
     host(t)
 }
 
+/// A backward's gradient for the input `like`: `values` in its shape, on its device.
+pub(crate) fn gradient_like(values: Vec<f32>, like: &Tensor) -> Result<Option<Tensor>> {
+    Ok(Some(Tensor::from_vec(values, like.shape(), like.device())?))
+}
+
 /// The largest absolute value of a tensor (the tests' error measure).
 #[cfg(test)]
 pub(crate) fn max_abs(t: &candle_core::Tensor) -> f32 {

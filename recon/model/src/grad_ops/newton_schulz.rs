@@ -16,7 +16,7 @@
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use ttt_kernels::{copy_to, gemm, Mat, MatMut, Threads};
 
-use super::{contiguous_f32, host_f32};
+use super::{contiguous_f32, gradient_like, host_f32};
 
 use crate::lact::NS_COEFFS;
 
@@ -207,11 +207,7 @@ impl CustomOp3 for NewtonSchulz {
             backward_all(g.slice(), &dy[span.clone()], *dims, self.steps)
         });
         let [d1, d2, d3] = grads;
-        Ok((
-            Some(Tensor::from_vec(d1, a1.shape(), a1.device())?),
-            Some(Tensor::from_vec(d2, a2.shape(), a2.device())?),
-            Some(Tensor::from_vec(d3, a3.shape(), a3.device())?),
-        ))
+        Ok((gradient_like(d1, a1)?, gradient_like(d2, a2)?, gradient_like(d3, a3)?))
     }
 }
 

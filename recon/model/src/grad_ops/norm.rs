@@ -13,7 +13,7 @@
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-use super::{contiguous_f32, host_f32};
+use super::{contiguous_f32, gradient_like, host_f32};
 
 /// Rows per rayon task of the backward: below a few thousand elements a task costs more than its row work.
 const ROWS_PER_TASK: usize = 64;
@@ -136,7 +136,7 @@ impl CustomOp2 for RowNorm {
                     },
                 )
         };
-        Ok((Some(Tensor::from_vec(dx, x.shape(), x.device())?), Some(Tensor::from_vec(dw, w.shape(), w.device())?)))
+        Ok((gradient_like(dx, x)?, gradient_like(dw, w)?))
     }
 }
 

@@ -8,7 +8,7 @@
 use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-use super::{contiguous_f32, host_f32};
+use super::{contiguous_f32, gradient_like, host_f32};
 
 /// Rows per rayon task: an attention row is a few hundred values.
 const ROWS_PER_TASK: usize = 64;
@@ -54,7 +54,7 @@ impl CustomOp1 for SoftmaxLastDim {
                 }
             });
         }
-        Ok(Some(Tensor::from_vec(dx, arg.shape(), arg.device())?))
+        gradient_like(dx, arg)
     }
 }
 

@@ -20,7 +20,7 @@ use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 use ttt_kernels::{copy_to, gemm, rows, Mat, MatMut, Threads};
 
-use super::{contiguous_f32, host_f32};
+use super::{contiguous_f32, gradient_like, host_f32};
 
 /// Window attention over `[T, 3d]` in `views` windows: `heads` heads of `head_dim`, RMSNorm
 /// eps `eps` on q and k.
@@ -231,11 +231,7 @@ impl CustomOp3 for WindowAttention {
                 dwk[j] += pk[j];
             }
         }
-        Ok((
-            Some(Tensor::from_vec(dqkv, qkv.shape(), qkv.device())?),
-            Some(Tensor::from_vec(dwq, q_norm.shape(), q_norm.device())?),
-            Some(Tensor::from_vec(dwk, k_norm.shape(), k_norm.device())?),
-        ))
+        Ok((gradient_like(dqkv, qkv)?, gradient_like(dwq, q_norm)?, gradient_like(dwk, k_norm)?))
     }
 }
 

@@ -6,7 +6,7 @@ use ttt_kernels::act::{sigmoid, swiglu};
 use ttt_kernels::Mat;
 
 use super::{blocks, product, scatter, sum_into, write_head, Dims, HeadWeights, Tokens};
-use crate::grad_ops::{contiguous_f32, host_f32};
+use crate::grad_ops::{contiguous_f32, gradient_like, host_f32};
 
 /// `f(x) = (silu(x W0) * (x W2)) W1` per head of the tokens' columns `col..col + hd`.
 #[derive(Clone, Copy, Debug)]
@@ -93,6 +93,6 @@ impl CustomOp2 for LactApply {
         for (&(h, r0, r1), (block, _, _)) in all.iter().zip(&parts) {
             scatter(&mut dx, tk, t, h, r0, r1, col, block, d.hd);
         }
-        Ok((Some(Tensor::from_vec(dw, w.shape(), w.device())?), Some(Tensor::from_vec(dx, x.shape(), x.device())?)))
+        Ok((gradient_like(dw, w)?, gradient_like(dx, x)?))
     }
 }

@@ -6,7 +6,7 @@ use ttt_kernels::act::{lact_gradient_chain, sigmoid};
 use ttt_kernels::{Mat, MatMut};
 
 use super::{blocks, mm, product, scatter, sum_into, write_head, Dims, HeadWeights, Tokens};
-use crate::grad_ops::{contiguous_f32, host_f32};
+use crate::grad_ops::{contiguous_f32, gradient_like, host_f32};
 
 /// silu(g), silu'(g) and silu''(g).
 #[inline(always)]
@@ -167,10 +167,6 @@ impl CustomOp3 for LactGradients {
             scatter(&mut dkv, tk, t, h, r0, r1, self.v_col, dv, d.hd);
             scatter(&mut dlr, lr_rows, t, h, r0, r1, 0, dl, 3);
         }
-        Ok((
-            Some(Tensor::from_vec(dw, w.shape(), w.device())?),
-            Some(Tensor::from_vec(dkv, kv.shape(), kv.device())?),
-            Some(Tensor::from_vec(dlr, lr.shape(), lr.device())?),
-        ))
+        Ok((gradient_like(dw, w)?, gradient_like(dkv, kv)?, gradient_like(dlr, lr)?))
     }
 }

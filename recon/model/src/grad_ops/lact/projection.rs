@@ -13,7 +13,7 @@ use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 use ttt_kernels::act::sigmoid;
 
-use crate::grad_ops::{contiguous_f32, host_f32};
+use crate::grad_ops::{contiguous_f32, gradient_like, host_f32};
 
 /// The packing of a `[T, 3d]` projection into `[heads, T, 3 head_dim]`.
 #[derive(Clone, Copy, Debug)]
@@ -117,7 +117,7 @@ impl CustomOp1 for LactProjection {
                 }
             });
         }
-        Ok(Some(Tensor::from_vec(dx, x.shape(), x.device())?))
+        gradient_like(dx, x)
     }
 }
 
