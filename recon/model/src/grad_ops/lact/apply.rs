@@ -2,10 +2,10 @@
 
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
-use ttt_kernels::act::{sigmoid, swiglu};
+use ttt_kernels::act::swiglu;
 use ttt_kernels::Mat;
 
-use super::{blocks, product, scatter, sum_into, write_head, Dims, HeadWeights, Tokens};
+use super::{blocks, product, scatter, silu_derivatives, sum_into, write_head, Dims, HeadWeights, Tokens};
 use crate::grad_ops::{contiguous_f32, gradient_like, host_f32};
 
 /// `f(x) = (silu(x W0) * (x W2)) W1` per head of the tokens' columns `col..col + hd`.
@@ -66,10 +66,9 @@ impl CustomOp2 for LactApply {
                 for r in 0..c {
                     for j in 0..dh {
                         let (g, a, dhv) = (ga[r * 2 * dh + j], ga[r * 2 * dh + dh + j], dhidden[r * dh + j]);
-                        let s = sigmoid(g);
-                        let p = g * s;
+                        let (p, p1, _) = silu_derivatives(g);
                         hidden[r * dh + j] = p * a;
-                        dga[r * 2 * dh + j] = dhv * a * s * (1.0 + g * (1.0 - s));
+                        dga[r * 2 * dh + j] = dhv * a * p1;
                         dga[r * 2 * dh + dh + j] = dhv * p;
                     }
                 }

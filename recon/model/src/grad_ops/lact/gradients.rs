@@ -2,18 +2,11 @@
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
-use ttt_kernels::act::{lact_gradient_chain, sigmoid};
+use ttt_kernels::act::lact_gradient_chain;
 use ttt_kernels::{Mat, MatMut};
 
-use super::{blocks, mm, product, scatter, sum_into, write_head, Dims, HeadWeights, Tokens};
+use super::{blocks, mm, product, scatter, silu_derivatives, sum_into, write_head, Dims, HeadWeights, Tokens};
 use crate::grad_ops::{contiguous_f32, gradient_like, host_f32};
-
-/// silu(g), silu'(g) and silu''(g).
-#[inline(always)]
-fn silu_derivatives(g: f32) -> (f32, f32, f32) {
-    let s = sigmoid(g);
-    (g * s, s * (1.0 + g * (1.0 - s)), s * (1.0 - s) * (2.0 + g * (1.0 - 2.0 * s)))
-}
 
 /// The update's gradients of the fast weights, from the tokens' k and v (columns `k_col`,
 /// `v_col`) and the three learning rates side by side (`[nh, T, 3]`); out in the flat weight

@@ -230,6 +230,13 @@ fn scatter(
     }
 }
 
+/// silu(g), silu'(g) and silu''(g).
+#[inline(always)]
+fn silu_derivatives(g: f32) -> (f32, f32, f32) {
+    let s = ttt_kernels::act::sigmoid(g);
+    (g * s, s * (1.0 + g * (1.0 - s)), s * (1.0 - s) * (2.0 + g * (1.0 - 2.0 * s)))
+}
+
 /// The fast network applied to `x` `[nh, n, hd]` (float32), differentiable in the weights and x.
 pub fn apply(w: &FastWeights, x: &Tensor) -> Result<Tensor> {
     let dims = Dims::of(w)?;

@@ -89,14 +89,15 @@ impl CustomOp1 for LactProjection {
         if t > 0 {
             dx.par_chunks_mut(width).enumerate().for_each(|(tok, drow)| {
                 let row = &xv[tok * width..(tok + 1) * width];
-                let mut y = vec![0f32; hd];
+                let (mut y, mut sig) = (vec![0f32; hd], vec![0f32; hd]);
                 for h in 0..self.heads {
                     let g_at = (h * t + tok) * 3 * hd;
                     for part in 0..3 {
                         let xs = self.segment(row, h, part);
                         let g = &gv[g_at + part * hd..g_at + (part + 1) * hd];
-                        for (o, &v) in y.iter_mut().zip(xs) {
-                            *o = v * sigmoid(v);
+                        for ((o, sv), &v) in y.iter_mut().zip(sig.iter_mut()).zip(xs) {
+                            *sv = sigmoid(v);
+                            *o = v * *sv;
                         }
                         // dL/dy, from dL/d(y / c) for q and k.
                         let (scale, k) = if part < 2 {
@@ -109,7 +110,7 @@ impl CustomOp1 for LactProjection {
                         };
                         let at = part * self.d() + h * hd;
                         for j in 0..hd {
-                            let s = sigmoid(xs[j]);
+                            let s = sig[j];
                             let dy = g[j] * scale - y[j] * k;
                             drow[at + j] = dy * s * (1.0 + xs[j] * (1.0 - s));
                         }
