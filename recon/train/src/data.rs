@@ -58,12 +58,22 @@ pub fn procedural_views_with_geometry(
     // On white whatever the scene's background: the model renders its Gaussians on white.
     let settings = RenderSettings::WHITE;
     let target = (resolution.width, resolution.height);
+    // Every view in one call: the scene's camera-independent projection work is shared
+    // and the views render in parallel.
+    let images = ttt_raster::cpu::render_views(&scene.gaussians, &scene.cameras, &settings);
+    let crop_cameras: Vec<Camera> = scene
+        .cameras
+        .iter()
+        .filter(|native| (native.width, native.height) != target)
+        .map(|native| CropPlan::cover((native.width, native.height), target).camera(native))
+        .collect();
+    let mut at_crops = ttt_raster::cpu::render_views(&scene.gaussians, &crop_cameras, &settings).into_iter();
     scene
         .cameras
         .iter()
+        .zip(images)
         .enumerate()
-        .map(|(i, native)| {
-            let img = ttt_raster::cpu::render(&scene.gaussians, native, &settings);
+        .map(|(i, (native, img))| {
             let rgb = Rgb32FImage::from_raw(native.width, native.height, img.rgb.into_iter().flatten().collect())
                 .expect("image size");
             let (camera, rgb, geometry) = if (native.width, native.height) == target {
@@ -71,7 +81,8 @@ pub fn procedural_views_with_geometry(
             } else {
                 let plan = CropPlan::cover((native.width, native.height), target);
                 let camera = plan.camera(native);
-                let at = ttt_raster::cpu::render(&scene.gaussians, &camera, &settings);
+                // The cropped cameras were rendered in view order, so this is view i's.
+                let at = at_crops.next().expect("one render per cropped view");
                 (camera, plan.image(&rgb), ViewGeometry { depth: at.depth, alpha: at.alpha })
             };
             (PreparedView { frame: i, image_path: format!("procedural-{index}-{i}").into(), camera, rgb }, geometry)

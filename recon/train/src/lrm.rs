@@ -222,11 +222,8 @@ pub fn sample_loss(
     let mut renders = Vec::new();
     if let Some(gaussians) = &out.gaussians {
         let packed = packed_gaussians(gaussians)?;
-        renders = sample
-            .targets
-            .iter()
-            .map(|(cam, _)| renderer.render(&packed, cam, model.config.sh_degree))
-            .collect::<Result<Vec<_>>>()?;
+        let cameras: Vec<Camera> = sample.targets.iter().map(|(cam, _)| *cam).collect();
+        renders = renderer.render_views(&packed, &cameras, model.config.sh_degree)?;
         let mut l = mean_over_targets(&renders)?;
         if let (Some(targets), true) = (&sample.points, weights.points > 0.0) {
             l = (l + (point_loss(&gaussians.xyz, targets)? * weights.points as f64)?)?;

@@ -1,7 +1,8 @@
 //! The CPU rasterizer as a candle operation with a backward pass, so renders
 //! compose with autograd: `render_packed(params, camera, settings, degree)`
 //! takes the `[N, 11 + 3K]` packed Gaussians of `crate::packed`
-//! and returns the `[H, W, 3]` image over the background.
+//! and returns the `[H, W, 3]` image over the background; `render_packed_views`
+//! renders them from several cameras of one size as one `[V, H, W, 3]` op.
 
 use std::sync::{Arc, Mutex};
 
@@ -78,19 +79,7 @@ impl CustomOp1 for RasterizeOp {
     }
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        let width = packed_width(self.sh_degree);
-        let dims = layout.shape().dims();
-        if dims.len() != 2 || dims[1] != width {
-            candle_core::bail!("rasterize expects [N, {width}] packed Gaussians, got {dims:?}");
-        }
-        let data = match storage {
-            CpuStorage::F32(v) => v,
-            _ => candle_core::bail!("rasterize expects float32 parameters"),
-        };
-        let data = match layout.contiguous_offsets() {
-            Some((a, b)) => &data[a..b],
-            None => candle_core::bail!("rasterize expects contiguous parameters"),
-        };
+        let data = packed_floats(storage, layout, self.sh_degree)?;
         let set = self.scene(data);
         let (img, record) = crate::cpu::render_recorded(&set, &self.camera, &self.settings);
         // Kept for `bwd` (candle calls it on this op, with this input); freed there, or with the graph.
@@ -116,10 +105,105 @@ impl CustomOp1 for RasterizeOp {
     }
 }
 
+/// The rasterizer of several cameras of one size as one candle op: the set is unpacked
+/// once, the projection's camera-independent work is shared, the views render in
+/// parallel, and the backward sums their gradients into one `[N, 11 + 3K]` tensor.
+pub struct RasterizeViewsOp {
+    pub cameras: Vec<Camera>,
+    pub settings: RenderSettings,
+    pub sh_degree: u32,
+    /// The forward's Gaussians (unpacked) and every view's record, for the backward.
+    record: Mutex<Option<(ttt_scene::GaussianSet, Vec<crate::cpu::ForwardRecord>)>>,
+}
+
+impl RasterizeViewsOp {
+    /// The op for `cameras`, which must share one image size.
+    pub fn new(cameras: Vec<Camera>, settings: RenderSettings, sh_degree: u32) -> Self {
+        Self { cameras, settings, sh_degree, record: Mutex::new(None) }
+    }
+
+    fn size(&self) -> Result<(usize, usize)> {
+        let Some(first) = self.cameras.first() else { candle_core::bail!("rasterize-views needs a camera") };
+        let (w, h) = (first.width, first.height);
+        if let Some(c) = self.cameras.iter().find(|c| (c.width, c.height) != (w, h)) {
+            candle_core::bail!("rasterize-views cameras must share one size: {w}x{h} and {}x{}", c.width, c.height);
+        }
+        Ok((h as usize, w as usize))
+    }
+
+    fn scene(&self, data: &[f32]) -> ttt_scene::GaussianSet {
+        unpack_floats(data, self.sh_degree)
+    }
+}
+
+impl CustomOp1 for RasterizeViewsOp {
+    fn name(&self) -> &'static str {
+        "gaussian-rasterize-views"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (h, w) = self.size()?;
+        let set = self.scene(packed_floats(storage, layout, self.sh_degree)?);
+        let rendered = crate::cpu::render_recorded_views(&set, &self.cameras, &self.settings);
+        let mut out = Vec::with_capacity(self.cameras.len() * h * w * 3);
+        let mut records = Vec::with_capacity(rendered.len());
+        for (img, record) in rendered {
+            out.extend(img.rgb.into_iter().flatten());
+            records.push(record);
+        }
+        // Kept for `bwd` (candle calls it on this op, with this input); freed there, or with the graph.
+        *self.record.lock().unwrap_or_else(|e| e.into_inner()) = Some((set, records));
+        Ok((CpuStorage::F32(out), Shape::from((self.cameras.len(), h, w, 3))))
+    }
+
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        let (h, w) = self.size()?;
+        let d_rgb: Vec<[f32; 3]> = floats(grad_res)?.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+        let per_view: Vec<&[[f32; 3]]> = d_rgb.chunks_exact(h * w).collect();
+        let record = self.record.lock().unwrap_or_else(|e| e.into_inner()).take();
+        let (set, records) = match record {
+            Some(r) => r,
+            None => {
+                // The forward's record was taken (a second backward): render again.
+                let set = self.scene(&floats(arg)?);
+                let records = crate::cpu::render_recorded_views(&set, &self.cameras, &self.settings)
+                    .into_iter()
+                    .map(|(_, r)| r)
+                    .collect();
+                (set, records)
+            }
+        };
+        let grads = crate::cpu::gradients_views(&set, &records, &per_view);
+        Ok(Some(Tensor::from_vec(pack_floats(&grads), arg.dims(), arg.device())?))
+    }
+}
+
+/// The contiguous float32 `[N, 11 + 3K]` rows of an op's input.
+fn packed_floats<'a>(storage: &'a CpuStorage, layout: &Layout, sh_degree: u32) -> Result<&'a [f32]> {
+    let width = packed_width(sh_degree);
+    let dims = layout.shape().dims();
+    if dims.len() != 2 || dims[1] != width {
+        candle_core::bail!("rasterize expects [N, {width}] packed Gaussians, got {dims:?}");
+    }
+    let data = match storage {
+        CpuStorage::F32(v) => v,
+        _ => candle_core::bail!("rasterize expects float32 parameters"),
+    };
+    match layout.contiguous_offsets() {
+        Some((a, b)) => Ok(&data[a..b]),
+        None => candle_core::bail!("rasterize expects contiguous parameters"),
+    }
+}
+
 /// A rasterizer that renders packed parameters (`train::packed` layout) to a
 /// `[H, W, 3]` image and propagates gradients back to them.
 pub trait DifferentiableRenderer: Sync {
     fn render(&self, packed: &Tensor, camera: &Camera, sh_degree: u32) -> Result<Tensor>;
+
+    /// `render` from every camera of `cameras`, one `[H, W, 3]` image each.
+    fn render_views(&self, packed: &Tensor, cameras: &[Camera], sh_degree: u32) -> Result<Vec<Tensor>> {
+        cameras.iter().map(|c| self.render(packed, c, sh_degree)).collect()
+    }
 
     /// `render` with SH evaluated to at most `degree_cap`; the backward adds
     /// each Gaussian's screen-space mean gradient to `screen` when given.
@@ -138,6 +222,16 @@ pub fn render_packed(params: &Tensor, camera: &Camera, settings: &RenderSettings
     params.contiguous()?.apply_op1(RasterizeOp::new(*camera, *settings, sh_degree, None))
 }
 
+/// Renders packed Gaussians `[N, 11 + 3K]` from cameras of one size to `[V, H, W, 3]`, differentiably.
+pub fn render_packed_views(
+    params: &Tensor,
+    cameras: &[Camera],
+    settings: &RenderSettings,
+    sh_degree: u32,
+) -> Result<Tensor> {
+    params.contiguous()?.apply_op1(RasterizeViewsOp::new(cameras.to_vec(), *settings, sh_degree))
+}
+
 /// The CPU rasterizer for `ttt_train::refine`.
 pub struct CpuDiffRenderer {
     pub settings: RenderSettings,
@@ -146,6 +240,16 @@ pub struct CpuDiffRenderer {
 impl DifferentiableRenderer for CpuDiffRenderer {
     fn render(&self, packed: &Tensor, camera: &Camera, sh_degree: u32) -> Result<Tensor> {
         render_packed(packed, camera, &self.settings, sh_degree)
+    }
+
+    /// One op for all the views when they share a size, one per view otherwise.
+    fn render_views(&self, packed: &Tensor, cameras: &[Camera], sh_degree: u32) -> Result<Vec<Tensor>> {
+        let one_size = cameras.windows(2).all(|p| (p[0].width, p[0].height) == (p[1].width, p[1].height));
+        if cameras.len() < 2 || !one_size {
+            return cameras.iter().map(|c| self.render(packed, c, sh_degree)).collect();
+        }
+        let images = render_packed_views(packed, cameras, &self.settings, sh_degree)?;
+        (0..cameras.len()).map(|v| images.get(v)).collect()
     }
 
     fn render_tracked(
@@ -188,5 +292,48 @@ mod tests {
             let max = g.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
             assert!(max > 0.0, "group {i} has an all-zero gradient");
         }
+    }
+
+    #[test]
+    fn the_views_op_is_the_per_view_ops_forward_and_backward() {
+        let set = ttt_scene::demo::demo_scene(300);
+        let at =
+            |x: f32| Camera::look_at(40, 30, 0.9, glam::Vec3::new(x, -0.5, -3.5), glam::Vec3::ZERO, glam::Vec3::NEG_Y);
+        let cameras = [at(0.0), at(1.2), at(-0.9)];
+        let settings = RenderSettings::WHITE;
+        let var = Var::from_tensor(&crate::packed::pack(&set, &Device::Cpu).unwrap()).unwrap();
+        let renderer = CpuDiffRenderer { settings };
+        let together = renderer.render_views(var.as_tensor(), &cameras, set.sh_degree).unwrap();
+        let apart: Vec<Tensor> =
+            cameras.iter().map(|c| render_packed(var.as_tensor(), c, &settings, set.sh_degree).unwrap()).collect();
+        let weights: Vec<Tensor> = (0..3)
+            .map(|k| Tensor::rand(0f32, 1.0, (30, 40, 3), &Device::Cpu).unwrap() * (k + 1) as f64)
+            .map(|t| t.unwrap())
+            .collect();
+        let loss = |images: &[Tensor]| -> Tensor {
+            let terms: Vec<Tensor> =
+                images.iter().zip(&weights).map(|(i, w)| (i * w).unwrap().sum_all().unwrap()).collect();
+            Tensor::stack(&terms, 0).unwrap().sum_all().unwrap()
+        };
+        for (a, b) in together.iter().zip(&apart) {
+            assert_eq!(
+                a.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+                b.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+            );
+        }
+        let g_together =
+            loss(&together).backward().unwrap().get(&var).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let g_apart =
+            loss(&apart).backward().unwrap().get(&var).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let scale = g_apart.iter().fold(0f32, |m, v| m.max(v.abs()));
+        assert!(scale > 0.0);
+        for (j, (a, b)) in g_together.iter().zip(&g_apart).enumerate() {
+            assert!((a - b).abs() <= 1e-5 * scale, "parameter {j}: {a} against {b}");
+        }
+        // Cameras of different sizes fall back to one op each.
+        let small = Camera::look_at(20, 16, 0.9, glam::Vec3::new(0.0, -0.5, -3.5), glam::Vec3::ZERO, glam::Vec3::NEG_Y);
+        let mixed = renderer.render_views(var.as_tensor(), &[cameras[0], small], set.sh_degree).unwrap();
+        assert_eq!(mixed[1].dims(), &[16, 20, 3]);
+        assert!(render_packed_views(var.as_tensor(), &[cameras[0], small], &settings, set.sh_degree).is_err());
     }
 }

@@ -4,21 +4,23 @@
 //! Two stages, the reverse of the forward:
 //! 1. compositing (per pixel, back to front): gradients of each splat's 2D
 //!    mean, conic, opacity and colour;
-//! 2. projection (per Gaussian): through the conic inverse, the EWA Jacobian
-//!    (with the frustum clamp), the covariance `R S S^T R^T`, the quaternion
-//!    normalisation, the sigmoid, and the SH evaluation including its view
-//!    direction. These are the exact derivatives of the forward code; where
-//!    the forward clamps (alpha at 0.999, colour at 0, the Jacobian's frustum
-//!    limits) the gradient through the clamped value is zero.
+//! 2. projection (per Gaussian, `super::project_backward`): through the conic
+//!    inverse, the EWA Jacobian (with the frustum clamp), the covariance
+//!    `R S S^T R^T`, the quaternion normalisation, the sigmoid, and the SH
+//!    evaluation including its view direction. These are the exact derivatives
+//!    of the forward code; where the forward clamps (alpha at 0.999, colour at 0,
+//!    the Jacobian's frustum limits) the gradient through the clamped value is zero.
+//!
+//! One set rendered from several cameras (`render_recorded_views`) shares the
+//! forward's camera-independent work and the backward's per-Gaussian tail.
 
-use glam::{Mat3, Vec3};
 use rayon::prelude::*;
-use ttt_scene::sh::{sh_basis, sh_basis_grad, sh_coeff_count};
 use ttt_scene::{Camera, GaussianSet};
 
-use super::project::{camera_jacobian, covariance_parts, ProjectedSplat};
+use super::project::{project_world, world_gaussians, ProjectedSplat, WorldGaussian};
+use super::project_backward::{project_backward, project_backward_views, ViewGradients};
 use super::raster::{rasterize_kept, Composited, TileBins, TileWalk};
-use crate::consts::{ALPHA_MAX, EPS_2D, TILE};
+use crate::consts::{ALPHA_MAX, TILE};
 use crate::{Image, RenderSettings};
 
 /// Gradient of the loss with respect to one projected splat.
@@ -58,23 +60,63 @@ pub fn render_recorded(set: &GaussianSet, camera: &Camera, settings: &RenderSett
     let _span =
         tracing::debug_span!("render_recorded", gaussians = set.len(), w = camera.width, h = camera.height).entered();
     let splats = super::project_gaussians(set, camera, settings.sh_degree_cap);
+    record(splats, camera, settings)
+}
+
+/// `render_recorded` from every camera of `cameras` (the views in parallel), sharing the
+/// projection's camera-independent work; each view's image and record are those
+/// `render_recorded` gives it alone, bit for bit.
+pub fn render_recorded_views(
+    set: &GaussianSet,
+    cameras: &[Camera],
+    settings: &RenderSettings,
+) -> Vec<(Image, ForwardRecord)> {
+    let _span = tracing::debug_span!("render_recorded_views", gaussians = set.len(), views = cameras.len()).entered();
+    let world: Vec<WorldGaussian> = world_gaussians(set);
+    cameras
+        .par_iter()
+        .map(|camera| record(project_world(set, &world, camera, settings.sh_degree_cap), camera, settings))
+        .collect()
+}
+
+fn record(splats: Vec<Option<ProjectedSplat>>, camera: &Camera, settings: &RenderSettings) -> (Image, ForwardRecord) {
     let (image, composited) = rasterize_kept(&splats, camera.width, camera.height, settings.background);
     (image, ForwardRecord { camera: *camera, settings: *settings, splats, composited })
+}
+
+/// dL/d(parameters) of one set rendered from several cameras (`render_recorded_views`),
+/// summed over the views; `d_rgbs[v]` is view v's per-pixel dL/d(rgb), row-major.
+pub fn gradients_views(set: &GaussianSet, records: &[ForwardRecord], d_rgbs: &[&[[f32; 3]]]) -> GaussianSet {
+    assert_eq!(records.len(), d_rgbs.len(), "one pixel gradient image per view");
+    let _span = tracing::debug_span!("render_backward_views", gaussians = set.len(), views = records.len()).entered();
+    let cap = records.first().map_or(u32::MAX, |r| r.settings.sh_degree_cap);
+    assert!(records.iter().all(|r| r.settings.sh_degree_cap == cap), "the views share their settings");
+    let grads: Vec<Vec<SplatGrad>> = records.par_iter().zip(d_rgbs).map(|(r, d)| r.splat_gradients(set, d)).collect();
+    let views: Vec<ViewGradients> = records
+        .iter()
+        .zip(&grads)
+        .map(|(r, g)| ViewGradients { camera: &r.camera, splats: &r.splats, grads: g })
+        .collect();
+    project_backward_views(set, cap, &views)
 }
 
 impl ForwardRecord {
     /// [`gradients_and_screen`] for the forward this record kept; `set` must be the set it rendered.
     pub fn gradients_and_screen(&self, set: &GaussianSet, d_rgb: &[[f32; 3]]) -> (GaussianSet, Vec<Option<f32>>) {
+        let splat_grads = self.splat_gradients(set, d_rgb);
+        let screen = screen_gradients(&self.splats, &splat_grads, &self.camera);
+        (project_backward(set, &self.camera, self.settings.sh_degree_cap, &self.splats, &splat_grads), screen)
+    }
+
+    /// Stage 1 for the forward this record kept: each splat's gradients.
+    fn splat_gradients(&self, set: &GaussianSet, d_rgb: &[[f32; 3]]) -> Vec<SplatGrad> {
         assert_eq!(set.len(), self.splats.len(), "the set the forward rendered");
         let _span = tracing::debug_span!("render_backward", gaussians = set.len()).entered();
-        let (camera, settings) = (&self.camera, &self.settings);
-        let (w, h, bg) = (camera.width, camera.height, settings.background);
-        let splat_grads = match &self.composited {
+        let (w, h, bg) = (self.camera.width, self.camera.height, self.settings.background);
+        match &self.composited {
             Some(c) => composite_backward(&self.splats, &c.bins, Some(&c.tiles), w, h, bg, d_rgb),
             None => rasterize_backward(&self.splats, w, h, bg, d_rgb),
-        };
-        let screen = screen_gradients(&self.splats, &splat_grads, camera);
-        (project_backward(set, camera, settings.sh_degree_cap, &self.splats, &splat_grads), screen)
+        }
     }
 }
 
@@ -235,182 +277,6 @@ fn tile_backward(
         gs.mean[1] += d_sigma * (s.conic[2] * dy + s.conic[1] * dx);
     }
     g
-}
-
-fn outer(a: Vec3, b: Vec3) -> Mat3 {
-    Mat3::from_cols(a * b.x, a * b.y, a * b.z)
-}
-
-/// Stage 2: per-Gaussian parameter gradients from per-splat gradients.
-pub fn project_backward(
-    set: &GaussianSet,
-    camera: &Camera,
-    sh_degree_cap: u32,
-    splats: &[Option<ProjectedSplat>],
-    g: &[SplatGrad],
-) -> GaussianSet {
-    const CHUNK: usize = 512;
-    let (n, k) = (set.len(), set.coeffs_per_channel());
-    let degree = set.sh_degree.min(sh_degree_cap);
-    let w = camera.rotation();
-    let center = camera.center();
-    let mut out = GaussianSet {
-        means: vec![[0.0; 3]; n],
-        log_scales: vec![[0.0; 3]; n],
-        rotations: vec![[0.0; 4]; n],
-        opacity_logits: vec![0.0; n],
-        sh: vec![[0.0; 3]; n * k],
-        sh_degree: set.sh_degree,
-    };
-    // Written in place, a chunk of Gaussians per task; unseen Gaussians and those
-    // no pixel reached keep their zeros.
-    out.means
-        .par_chunks_mut(CHUNK)
-        .zip(out.log_scales.par_chunks_mut(CHUNK))
-        .zip(out.rotations.par_chunks_mut(CHUNK))
-        .zip(out.opacity_logits.par_chunks_mut(CHUNK))
-        .zip(out.sh.par_chunks_mut(CHUNK * k.max(1)))
-        .enumerate()
-        .for_each(|(c, ((((means, scales), quats), logits), sh))| {
-            for j in 0..means.len() {
-                let i = c * CHUNK + j;
-                let (Some(splat), grad) = (&splats[i], &g[i]) else { continue };
-                if *grad == SplatGrad::default() {
-                    continue;
-                }
-                let d = gaussian_backward(set, i, camera, w, center, degree, splat, grad, &mut sh[j * k..(j + 1) * k]);
-                (means[j], scales[j], quats[j], logits[j]) = d;
-            }
-        });
-    out
-}
-
-/// One Gaussian's gradients (mean, log-scale, raw quaternion, opacity logit); its SH
-/// gradient goes to `d_sh`.
-fn gaussian_backward(
-    set: &GaussianSet,
-    i: usize,
-    camera: &Camera,
-    w: Mat3,
-    center: Vec3,
-    degree: u32,
-    splat: &ProjectedSplat,
-    g: &SplatGrad,
-    d_sh: &mut [[f32; 3]],
-) -> ([f32; 3], [f32; 3], [f32; 4], f32) {
-    let kf = camera.intrinsics;
-    let mean = Vec3::from(set.means[i]);
-    let p = camera.to_camera(mean);
-    let (rot, scale, cov3) = covariance_parts(set.rotation(i), set.scale(i));
-    let cov_cam = w * cov3 * w.transpose();
-    let jac = camera_jacobian(p, camera);
-    let (j0, j1) = (jac.rows[0], jac.rows[1]);
-    let (s0, s1) = (cov_cam * j0, cov_cam * j1);
-    let a = j0.dot(s0) + EPS_2D;
-    let b = j0.dot(s1);
-    let c = j1.dot(s1) + EPS_2D;
-    let det = a * c - b * b;
-    let det2 = det * det;
-
-    // Conic (A, B, C) = (c, -b, a) / det  ->  2D covariance (a, b, c).
-    let [g_a, g_b, g_c] = g.conic;
-    let d_a = g_a * (-c * c / det2) + g_b * (b * c / det2) + g_c * (-b * b / det2);
-    let d_b = g_a * (2.0 * b * c / det2) + g_b * (-1.0 / det - 2.0 * b * b / det2) + g_c * (2.0 * a * b / det2);
-    let d_c = g_a * (-b * b / det2) + g_b * (a * b / det2) + g_c * (-a * a / det2);
-
-    // cov2 = J Sigma_c J^T.
-    let g_cov_cam = outer(j0, j0) * d_a + outer(j0, j1) * d_b + outer(j1, j1) * d_c;
-    let d_j0 = s0 * (2.0 * d_a) + s1 * d_b;
-    let d_j1 = s0 * d_b + s1 * (2.0 * d_c);
-
-    // J(p) and the 2D mean -> camera-space point.
-    let z = p.z;
-    let (fx, fy) = (kf.fx, kf.fy);
-    let (tx, ty) = (jac.t[0], jac.t[1]);
-    let mut dp = Vec3::ZERO;
-    dp.z += d_j0.x * (-fx / (z * z)) + d_j0.z * (2.0 * fx * tx / (z * z * z));
-    dp.z += d_j1.y * (-fy / (z * z)) + d_j1.z * (2.0 * fy * ty / (z * z * z));
-    let d_tx = d_j0.z * (-fx / (z * z));
-    let d_ty = d_j1.z * (-fy / (z * z));
-    if jac.clamped[0] {
-        dp.z += d_tx * tx / z;
-    } else {
-        dp.x += d_tx;
-    }
-    if jac.clamped[1] {
-        dp.z += d_ty * ty / z;
-    } else {
-        dp.y += d_ty;
-    }
-    dp.x += g.mean[0] * fx / z;
-    dp.z += g.mean[0] * (-fx * p.x / (z * z));
-    dp.y += g.mean[1] * fy / z;
-    dp.z += g.mean[1] * (-fy * p.y / (z * z));
-    let mut d_mean = w.transpose() * dp;
-
-    // Sigma_c = W Sigma W^T; Sigma = M M^T with M = R S.
-    let g_sigma = w.transpose() * g_cov_cam * w;
-    let m = rot * Mat3::from_diagonal(scale);
-    let d_m = (g_sigma + g_sigma.transpose()) * m;
-    let mut d_log_scale = [0.0f32; 3];
-    let mut d_r = [[0.0f32; 3]; 3];
-    for col in 0..3 {
-        let (rc, dmc) = (rot.col(col), d_m.col(col));
-        d_log_scale[col] = rc.dot(dmc) * scale[col];
-        for row in 0..3 {
-            d_r[row][col] = dmc[row] * scale[col];
-        }
-    }
-    let d_quat = quaternion_backward(set.rotations[i], &d_r);
-
-    // Opacity through the sigmoid.
-    let o = set.opacity(i);
-    let d_logit = g.opacity * o * (1.0 - o);
-
-    // Colour: SH + 0.5 clamped at 0, in the direction from the camera centre.
-    let v = mean - center;
-    let len = v.length();
-    if len > 0.0 {
-        let dir = v / len;
-        // The forward's clamp: its colour is max(SH + 0.5, 0), positive exactly where unclamped.
-        let d_col: [f32; 3] = [0, 1, 2].map(|ch| if splat.color[ch] > 0.0 { g.color[ch] } else { 0.0 });
-        let basis = sh_basis(degree, dir.to_array());
-        let basis_grad = sh_basis_grad(degree, dir.to_array());
-        let coeffs = set.sh_of(i);
-        let mut d_dir = Vec3::ZERO;
-        for kk in 0..sh_coeff_count(degree).min(coeffs.len()) {
-            let mut weight = 0.0;
-            for ch in 0..3 {
-                d_sh[kk][ch] = basis[kk] * d_col[ch];
-                weight += coeffs[kk][ch] * d_col[ch];
-            }
-            d_dir += Vec3::from(basis_grad[kk]) * weight;
-        }
-        d_mean += (d_dir - dir * dir.dot(d_dir)) / len;
-    }
-    (d_mean.to_array(), d_log_scale, d_quat, d_logit)
-}
-
-/// dL/dq for the raw (w, x, y, z) quaternion from dL/dR, R = R(q / |q|).
-fn quaternion_backward(raw: [f32; 4], d_r: &[[f32; 3]; 3]) -> [f32; 4] {
-    let n = raw.iter().map(|v| v * v).sum::<f32>().sqrt();
-    if !(n > 0.0 && n.is_finite()) {
-        return [0.0; 4];
-    }
-    let [w, x, y, z] = raw.map(|v| v / n);
-    // dR/dw, dR/dx, dR/dy, dR/dz of quat_to_matrix (row-major).
-    let dw = [[0.0, -2.0 * z, 2.0 * y], [2.0 * z, 0.0, -2.0 * x], [-2.0 * y, 2.0 * x, 0.0]];
-    let dx = [[0.0, 2.0 * y, 2.0 * z], [2.0 * y, -4.0 * x, -2.0 * w], [2.0 * z, 2.0 * w, -4.0 * x]];
-    let dy = [[-4.0 * y, 2.0 * x, 2.0 * w], [2.0 * x, 0.0, 2.0 * z], [-2.0 * w, 2.0 * z, -4.0 * y]];
-    let dz = [[-4.0 * z, -2.0 * w, 2.0 * x], [2.0 * w, -4.0 * z, 2.0 * y], [2.0 * x, 2.0 * y, 0.0]];
-    let dot = |m: [[f32; 3]; 3]| {
-        (0..3).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| m[r][c] * d_r[r][c]).sum::<f32>()
-    };
-    let gq = [dot(dw), dot(dx), dot(dy), dot(dz)];
-    let q = [w, x, y, z];
-    let proj: f32 = q.iter().zip(&gq).map(|(a, b)| a * b).sum();
-    // Through the normalisation q / |q|.
-    [0, 1, 2, 3].map(|k| (gq[k] - q[k] * proj) / n)
 }
 
 #[cfg(test)]

@@ -176,3 +176,37 @@ fn the_kept_forward_gives_the_gradients_of_a_fresh_walk_bit_for_bit() {
     record.composited = None;
     assert_eq!(record.gradients_and_screen(&set, &w), fresh);
 }
+
+#[test]
+fn several_views_render_as_alone_and_sum_their_gradients() {
+    let (set, cam) = scene(5, 60);
+    let settings = RenderSettings { background: [0.2, 0.5, 0.7], sh_degree_cap: 3 };
+    let side = Camera::look_at(40, 32, 0.9, glam::Vec3::new(-1.5, -0.4, -3.6), glam::Vec3::ZERO, glam::Vec3::NEG_Y);
+    let top = Camera::look_at(40, 32, 0.8, glam::Vec3::new(0.2, -3.0, -2.5), glam::Vec3::ZERO, glam::Vec3::NEG_Y);
+    let cameras = [cam, side, top];
+    let mut r = SplitMix64::new(13);
+    let ws: Vec<Vec<[f32; 3]>> =
+        (0..3).map(|_| (0..40 * 32).map(|_| [0, 1, 2].map(|_| uniform(&mut r, -1.0, 1.0))).collect()).collect();
+    let rendered = render_recorded_views(&set, &cameras, &settings);
+    let images = crate::cpu::render_views(&set, &cameras, &settings);
+    for (((img, _), plain), c) in rendered.iter().zip(&images).zip(&cameras) {
+        assert_eq!(img, &crate::cpu::render(&set, c, &settings));
+        assert_eq!(plain, img);
+    }
+    let records: Vec<ForwardRecord> = rendered.into_iter().map(|(_, r)| r).collect();
+    let d_rgbs: Vec<&[[f32; 3]]> = ws.iter().map(|w| w.as_slice()).collect();
+    let summed = gradients_views(&set, &records, &d_rgbs);
+    // The per-view gradients, summed: the same up to the order of the sums.
+    let alone: Vec<GaussianSet> = cameras.iter().zip(&ws).map(|(c, w)| gradients(&set, c, &settings, w)).collect();
+    let flat = |g: &GaussianSet| -> Vec<f32> { crate::packed::pack_floats(g) };
+    let want: Vec<f32> = (0..flat(&alone[0]).len()).map(|j| alone.iter().map(|g| flat(g)[j]).sum()).collect();
+    let got = flat(&summed);
+    let scale = want.iter().fold(0f32, |m, v| m.max(v.abs()));
+    assert!(scale > 0.0);
+    for (j, (g, w)) in got.iter().zip(&want).enumerate() {
+        assert!((g - w).abs() <= 1e-5 * scale, "parameter {j}: {g} against {w} (scale {scale})");
+    }
+    // One view through the multi-view path is the single-view backward, bit for bit.
+    let one = render_recorded_views(&set, &cameras[..1], &settings).into_iter().map(|(_, r)| r).collect::<Vec<_>>();
+    assert_eq!(gradients_views(&set, &one, &d_rgbs[..1]), alone[0]);
+}

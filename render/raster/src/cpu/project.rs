@@ -27,6 +27,36 @@ pub struct ProjectedSplat {
     /// Half-size in pixels of the box outside which alpha < 1/255 (so every
     /// pixel there is skipped): a cheap test before the exponential.
     pub extent: [f32; 2],
+    /// The image pixels whose centres lie in the extent box (widened by a hundredth of a
+    /// pixel so rounding never drops one), half-open `[x0, x1) x [y0, y1)`, within the image.
+    pub pixels: [i32; 4],
+    /// Past this sigma, alpha < 1/255: ln(255 opacity) plus a margin far above rounding.
+    pub sigma_cut: f32,
+}
+
+/// What projecting a Gaussian needs that no camera changes: computed once when one set
+/// is rendered from several cameras (`project_world`), on the fly for a single camera.
+#[derive(Clone, Copy, Debug)]
+pub struct WorldGaussian {
+    /// World-space 3D covariance `R S S^T R^T`.
+    pub covariance: Mat3,
+    /// Activated opacity.
+    pub opacity: f32,
+    /// ln(255 opacity): alpha < 1/255 where the Mahalanobis term sigma exceeds it.
+    pub level: f32,
+}
+
+impl WorldGaussian {
+    /// Gaussian `i` of `set`.
+    pub fn of(set: &GaussianSet, i: usize) -> Self {
+        let opacity = set.opacity(i);
+        Self { covariance: covariance_parts(set.rotation(i), set.scale(i)).2, opacity, level: (255.0 * opacity).ln() }
+    }
+}
+
+/// Every Gaussian's camera-independent part, for `project_world`.
+pub fn world_gaussians(set: &GaussianSet) -> Vec<WorldGaussian> {
+    (0..set.len()).into_par_iter().map(|i| WorldGaussian::of(set, i)).collect()
 }
 
 /// Projects every Gaussian; `None` for those culled (behind, degenerate, off-screen).
@@ -34,7 +64,24 @@ pub fn project_gaussians(set: &GaussianSet, camera: &Camera, sh_degree_cap: u32)
     let rot = camera.rotation();
     let center = camera.center();
     let degree = set.sh_degree.min(sh_degree_cap);
-    (0..set.len()).into_par_iter().map(|i| project_one(set, i, camera, rot, center, degree)).collect()
+    (0..set.len())
+        .into_par_iter()
+        .map(|i| project_one(set, i, &WorldGaussian::of(set, i), camera, rot, center, degree))
+        .collect()
+}
+
+/// `project_gaussians` from the set's `world_gaussians` (the same splats, bit for bit).
+pub fn project_world(
+    set: &GaussianSet,
+    world: &[WorldGaussian],
+    camera: &Camera,
+    sh_degree_cap: u32,
+) -> Vec<Option<ProjectedSplat>> {
+    assert_eq!(world.len(), set.len(), "one world Gaussian per Gaussian");
+    let rot = camera.rotation();
+    let center = camera.center();
+    let degree = set.sh_degree.min(sh_degree_cap);
+    world.par_iter().enumerate().map(|(i, g)| project_one(set, i, g, camera, rot, center, degree)).collect()
 }
 
 /// Rotation matrix, scales and the 3D covariance `R S S^T R^T` from a unit
@@ -93,6 +140,7 @@ fn covariance_2d(cov_cam: Mat3, p: Vec3, camera: &Camera) -> [f32; 3] {
 fn project_one(
     set: &GaussianSet,
     i: usize,
+    world: &WorldGaussian,
     camera: &Camera,
     rot: Mat3,
     center: Vec3,
@@ -103,7 +151,7 @@ fn project_one(
     if !(p.z > NEAR_PLANE && p.z < FAR_PLANE) {
         return None;
     }
-    let cov_cam = rot * covariance_parts(set.rotation(i), set.scale(i)).2 * rot.transpose();
+    let cov_cam = rot * world.covariance * rot.transpose();
     let [a, b, c] = covariance_2d(cov_cam, p, camera);
     let (a, c) = (a + EPS_2D, c + EPS_2D);
     let det = a * c - b * b;
@@ -125,15 +173,40 @@ fn project_one(
     if m2[0] + radius[0] <= 0.0 || m2[0] - radius[0] >= w || m2[1] + radius[1] <= 0.0 || m2[1] - radius[1] >= h {
         return None;
     }
-    let opacity = set.opacity(i);
-    let level = (255.0 * opacity).ln();
+    let (opacity, level) = (world.opacity, world.level);
     if !(level > 0.0) {
         return None; // alpha < 1/255 everywhere: never drawn
     }
     // The alpha >= 1/255 box: inside the 3.33-sigma one (equal at opacity 1), a further
     // cut that skips only pixels the compositing test would skip, so the image is unchanged.
     let extent = [(2.0 * level * a).sqrt(), (2.0 * level * c).sqrt()];
+    let pixels = pixel_box(m2, extent, camera.width, camera.height);
     let dir = (mean - center).normalize_or_zero();
     let sh = eval_sh(set.sh_of(i), degree, dir.to_array());
-    Some(ProjectedSplat { mean: m2, conic, radius, depth: p.z, opacity, color: sh.map(|v| (v + 0.5).max(0.0)), extent })
+    Some(ProjectedSplat {
+        mean: m2,
+        conic,
+        radius,
+        depth: p.z,
+        opacity,
+        color: sh.map(|v| (v + 0.5).max(0.0)),
+        extent,
+        pixels,
+        sigma_cut: level + 1e-4,
+    })
+}
+
+/// The pixels `[x0, x1) x [y0, y1)` of a `width` x `height` image whose centres lie within
+/// `extent` of `mean`, widened by a hundredth of a pixel so rounding never drops one the
+/// compositing's per-pixel test would keep (it tests each pixel again).
+fn pixel_box(mean: [f32; 2], extent: [f32; 2], width: u32, height: u32) -> [i32; 4] {
+    const MARGIN: f32 = 0.01;
+    let lo = |c: f32, e: f32, n: u32| (c - e - 0.5 - MARGIN).ceil().clamp(0.0, n as f32) as i32;
+    let hi = |c: f32, e: f32, n: u32| ((c + e - 0.5 + MARGIN).floor() + 1.0).clamp(0.0, n as f32) as i32;
+    [
+        lo(mean[0], extent[0], width),
+        hi(mean[0], extent[0], width),
+        lo(mean[1], extent[1], height),
+        hi(mean[1], extent[1], height),
+    ]
 }

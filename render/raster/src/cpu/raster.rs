@@ -254,18 +254,15 @@ pub(crate) fn walk_tile(
         if remaining == 0 {
             break;
         }
-        // Local pixels whose centres lie within the extent box, widened by a hundredth of a
-        // pixel so rounding never drops one the per-pixel test below would keep.
-        const MARGIN: f32 = 0.01;
-        let lo = |c: f32, e: f32, o: f32| ((c - e - 0.5 - o - MARGIN).ceil().max(0.0) as usize).min(t);
-        let hi =
-            |c: f32, e: f32, o: f32, n: usize| (((c + e - 0.5 - o + MARGIN).floor() + 1.0).max(0.0) as usize).min(n);
-        let (x0, x1) = (lo(s.mean[0], s.extent[0], fx0), hi(s.mean[0], s.extent[0], fx0, w_in));
-        let (y0, y1) = (lo(s.mean[1], s.extent[1], fy0), hi(s.mean[1], s.extent[1], fy0, h_in));
+        // The splat's pixel box (`ProjectedSplat::pixels`) in the tile's local pixels.
+        let [bx0, bx1, by0, by1] = s.pixels;
+        let local = |v: i32, o: u32, n: usize| (v - o as i32).clamp(0, n as i32) as usize;
+        let (x0, x1) = (local(bx0, ox, t), local(bx1, ox, w_in));
+        let (y0, y1) = (local(by0, oy, t), local(by1, oy, h_in));
         // alpha < 1/255 exactly where sigma > ln(255 opacity): past that level (with a margin
         // far above float rounding) the pixel is skipped without its exponential; at or
         // below it the exact test decides, so the image is unchanged.
-        let sigma_cut = (255.0 * s.opacity).ln() + 1e-4;
+        let sigma_cut = s.sigma_cut;
         for ly in y0..y1 {
             let py = fy0 + ly as f32 + 0.5;
             let dy = s.mean[1] - py;
