@@ -51,6 +51,9 @@ pub fn linear(x: &Tensor, w: &Tensor) -> Result<Tensor> {
     let dims = x.dims();
     if dims.len() == 2 {
         // No reshapes: each is a graph node whose backward zero-fills and adds a buffer.
+        if tracked_f32(&[x, w]) {
+            return crate::grad_ops::linear::Linear::apply(x, w);
+        }
         return x.matmul(&w.t()?);
     }
     let k = *dims.last().ok_or_else(|| candle_core::Error::Msg("linear of a scalar".into()))?;

@@ -6,6 +6,7 @@
 pub mod activation;
 pub mod gaussian_decode;
 pub mod lact;
+pub mod linear;
 pub mod newton_schulz;
 pub mod norm;
 pub mod softmax;
