@@ -106,8 +106,8 @@ impl CustomOp1 for RasterizeOp {
 }
 
 /// The rasterizer of several cameras of one size as one candle op: the set is unpacked
-/// once, the projection's camera-independent work is shared, the views render in
-/// parallel, and the backward sums their gradients into one `[N, 11 + 3K]` tensor.
+/// once, the projection's camera-independent work is shared, and the backward sums the
+/// views' gradients into one `[N, 11 + 3K]` tensor.
 pub struct RasterizeViewsOp {
     pub cameras: Vec<Camera>,
     pub settings: RenderSettings,
