@@ -185,10 +185,7 @@ fn learnt_exposures_recover_the_photos_gains_and_keep_the_scene() {
         let gain = e[..3].iter().sum::<f32>() / 3.0;
         let bias = e[3..].iter().sum::<f32>() / 3.0;
         eprintln!("view {i}: learnt gain {gain:+.3} (photographed at {g}), bias {bias:+.3}");
-        // The split between a view's gain and the scene's colour is loosely pinned: a change
-        // of the renders at rounding level (the walk's exponentials, 2026-12-24) moved view 3
-        // from -0.005 to +0.051. A gain that went the wrong way would be off by 0.2.
-        assert!((gain - (g - 1.0)).abs() < 0.07, "view {i}: gain {gain:+.3} for a photo at {g}x");
+        assert!((gain - (g - 1.0)).abs() < 0.05, "view {i}: gain {gain:+.3} for a photo at {g}x");
         assert!(bias.abs() < 0.03, "view {i}: bias {bias:+.3}");
     }
     let (p_grey, p_with, p_without) = (

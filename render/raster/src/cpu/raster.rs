@@ -221,10 +221,6 @@ fn composite_tile<const KEEP: bool>(
     (TileOut { color, transmittance, depth }, contribs)
 }
 
-/// Row widths (pixels of a splat's box in one tile row) from which the walk takes each
-/// pixel's exponential as a running product instead of computing it.
-const RECURRENCE_MIN_WIDTH: usize = 4;
-
 /// Walks one tile's depth-sorted splats front to back, calling
 /// `visit(pixel, splat, alpha, transmittance before)` for every contribution
 /// gsplat's classic loop makes, and returns each pixel's final transmittance.
@@ -267,34 +263,14 @@ pub(crate) fn walk_tile(
         // far above float rounding) the pixel is skipped without its exponential; at or
         // below it the exact test decides, so the image is unchanged.
         let sigma_cut = s.sigma_cut;
-        // Along a row exp(-sigma) is a product: sigma's first difference between
-        // neighbours grows by conic[0] a pixel, so each pixel's exponential is the last one
-        // times r, and r is multiplied by exp(-conic[0]). Rows this wide or wider take two
-        // exponentials each instead of one a pixel; the products stay within 4e-6 of the
-        // direct exponential across a tile row (16 steps of about 2 ulp).
-        let (a, b, c) = (s.conic[0], s.conic[1], s.conic[2]);
-        let step = (-a).exp();
         for ly in y0..y1 {
             let py = fy0 + ly as f32 + 0.5;
             let dy = s.mean[1] - py;
             if dy.abs() > s.extent[1] {
                 continue;
             }
-            let dx0 = s.mean[0] - (fx0 + x0 as f32 + 0.5);
-            let incremental = x1 >= x0 + RECURRENCE_MIN_WIDTH;
-            let (mut e, mut r) = if incremental {
-                (
-                    (-(0.5 * (a * dx0 * dx0 + c * dy * dy) + b * dx0 * dy)).exp(),
-                    (0.5 * a * (2.0 * dx0 - 1.0) + b * dy).exp(),
-                )
-            } else {
-                (0.0, 0.0)
-            };
             for lx in x0..x1 {
                 let l = ly * t + lx;
-                let here = e;
-                e *= r;
-                r *= step;
                 if done[l] {
                     continue;
                 }
@@ -302,13 +278,12 @@ pub(crate) fn walk_tile(
                 if dx.abs() > s.extent[0] {
                     continue;
                 }
-                let sigma = 0.5 * (a * dx * dx + c * dy * dy) + b * dx * dy;
+                let sigma = 0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy) + s.conic[1] * dx * dy;
                 if sigma > sigma_cut {
                     continue;
                 }
-                let g = if incremental { here } else { (-sigma).exp() };
-                let alpha = ALPHA_MAX.min(s.opacity * g);
-                if sigma < 0.0 || !(alpha >= ALPHA_MIN) {
+                let alpha = ALPHA_MAX.min(s.opacity * (-sigma).exp());
+                if sigma < 0.0 || alpha < ALPHA_MIN {
                     continue;
                 }
                 let tr = transmittance[l];

@@ -115,14 +115,10 @@ fn per_pixel_reference(splats: &[Option<ProjectedSplat>], width: u32, height: u3
 }
 
 #[test]
-fn the_tile_walk_is_gsplats_per_pixel_loop() {
+fn the_tile_walk_is_gsplats_per_pixel_loop_bit_for_bit() {
     // Thin, fat, rotated, faint and opaque splats: every cut the walk makes (the alpha box,
-    // the level before the exponential) must skip only pixels the plain loop skips. The
-    // walk's exponentials along a row are running products (within 4e-6 of exp), so the
-    // images agree to 1e-5, except where that moves a pixel's transmittance across the
-    // early stop (1e-4: under 1e-4 of a colour left out) or an alpha across 1/255 (one
-    // faint contribution): a few pixels of the image. A cut that dropped a band of a
-    // splat's pixels would move every pixel of the band.
+    // the level before the exponential) must skip only pixels the plain
+    // loop skips.
     let mut r = ttt_scene::demo::SplitMix64::new(21);
     let mut u = |lo: f32, hi: f32| lo + (hi - lo) * ((r.next_u64() >> 40) as f32 / (1u64 << 24) as f32);
     let mut set = GaussianSet::empty(1);
@@ -138,12 +134,7 @@ fn the_tile_walk_is_gsplats_per_pixel_loop() {
     let img = rasterize(&splats, cam.width, cam.height, BG.background);
     assert!(img.alpha.iter().filter(|a| **a > 0.9).count() > 200, "the scene must cover pixels");
     let want = per_pixel_reference(&splats, cam.width, cam.height, BG.background);
-    let far = |a: [f32; 3], b: [f32; 3], tol: f32| (0..3).any(|c| (a[c] - b[c]).abs() > tol);
-    let stops = (0..want.len()).filter(|&p| far(img.rgb[p], want[p], 1e-5)).count();
-    assert!(stops * 200 < want.len(), "{stops} pixels differ by more than 1e-5");
-    let flips = (0..want.len()).filter(|&p| far(img.rgb[p], want[p], 2e-4)).count();
-    assert!(flips * 1000 < want.len(), "{flips} pixels differ by more than 2e-4");
-    let differ: Vec<usize> = (0..want.len()).filter(|&p| far(img.rgb[p], want[p], 1e-2)).collect();
+    let differ: Vec<usize> = (0..want.len()).filter(|&p| img.rgb[p] != want[p]).collect();
     assert!(
         differ.is_empty(),
         "{} pixels differ, first {:?}: {:?} vs {:?}",
