@@ -101,17 +101,21 @@ fn gaussian_backward(
     degree: u32,
     d_sh: &mut [[f32; 3]],
 ) -> Option<([f32; 3], [f32; 3], [f32; 4], f32)> {
-    let seen = |f: &&ViewFrame| f.view.splats[i].is_some() && f.view.grads[i] != SplatGrad::default();
-    frames.iter().find(seen)?;
-    let (rot, scale, cov3) = covariance_parts(set.rotation(i), set.scale(i));
+    // R, S and the covariance once, at the first view whose pixels reached the Gaussian.
+    let mut parts: Option<(Mat3, Vec3, Mat3)> = None;
     let (mut d_mean, mut g_sigma, mut g_opacity) = (Vec3::ZERO, Mat3::ZERO, 0.0f32);
-    for f in frames.iter().filter(seen) {
+    for f in frames {
         let (Some(splat), g) = (&f.view.splats[i], &f.view.grads[i]) else { continue };
+        if *g == SplatGrad::default() {
+            continue;
+        }
+        let (_, _, cov3) = *parts.get_or_insert_with(|| covariance_parts(set.rotation(i), set.scale(i)));
         let share = view_backward(set, i, f, cov3, degree, splat, g, d_sh);
         d_mean += share.mean;
         g_sigma += share.covariance;
         g_opacity += g.opacity;
     }
+    let (rot, scale, _) = parts?;
 
     // Sigma = M M^T with M = R S.
     let m = rot * Mat3::from_diagonal(scale);
