@@ -109,8 +109,11 @@ impl CustomOp1 for RasterizeOp {
 /// once, the projection's camera-independent work is shared, and the backward sums the
 /// views' gradients into one `[N, 11 + 3K]` tensor.
 pub struct RasterizeViewsOp {
+    /// The views, all of one image size.
     pub cameras: Vec<Camera>,
+    /// Background and SH cap, shared by the views.
     pub settings: RenderSettings,
+    /// SH degree of the packed layout.
     pub sh_degree: u32,
     /// The forward's Gaussians (unpacked) and every view's record, for the backward.
     record: Mutex<Option<(ttt_scene::GaussianSet, Vec<crate::cpu::ForwardRecord>)>>,
@@ -125,6 +128,9 @@ impl RasterizeViewsOp {
     fn size(&self) -> Result<(usize, usize)> {
         let Some(first) = self.cameras.first() else { candle_core::bail!("rasterize-views needs a camera") };
         let (w, h) = (first.width, first.height);
+        if w == 0 || h == 0 {
+            candle_core::bail!("rasterize-views needs a camera with pixels, got {w}x{h}");
+        }
         if let Some(c) = self.cameras.iter().find(|c| (c.width, c.height) != (w, h)) {
             candle_core::bail!("rasterize-views cameras must share one size: {w}x{h} and {}x{}", c.width, c.height);
         }
@@ -245,7 +251,8 @@ impl DifferentiableRenderer for CpuDiffRenderer {
     /// One op for all the views when they share a size, one per view otherwise.
     fn render_views(&self, packed: &Tensor, cameras: &[Camera], sh_degree: u32) -> Result<Vec<Tensor>> {
         let one_size = cameras.windows(2).all(|p| (p[0].width, p[0].height) == (p[1].width, p[1].height));
-        if cameras.len() < 2 || !one_size {
+        let empty = cameras.first().is_some_and(|c| c.width == 0 || c.height == 0);
+        if cameras.len() < 2 || !one_size || empty {
             return cameras.iter().map(|c| self.render(packed, c, sh_degree)).collect();
         }
         let images = render_packed_views(packed, cameras, &self.settings, sh_degree)?;
@@ -335,5 +342,9 @@ mod tests {
         let mixed = renderer.render_views(var.as_tensor(), &[cameras[0], small], set.sh_degree).unwrap();
         assert_eq!(mixed[1].dims(), &[16, 20, 3]);
         assert!(render_packed_views(var.as_tensor(), &[cameras[0], small], &settings, set.sh_degree).is_err());
+        // An image without pixels is an error for the views op; render_views goes per view.
+        let none = Camera { width: 0, height: 0, ..cameras[0] };
+        assert!(render_packed_views(var.as_tensor(), &[none, none], &settings, set.sh_degree).is_err());
+        assert!(renderer.render_views(var.as_tensor(), &[none, none], set.sh_degree).is_ok());
     }
 }

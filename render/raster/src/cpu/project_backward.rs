@@ -17,8 +17,11 @@ use crate::consts::EPS_2D;
 /// One camera's forward splats and their gradients (indexed like the set).
 #[derive(Clone, Copy)]
 pub struct ViewGradients<'a> {
+    /// The camera of the view.
     pub camera: &'a Camera,
+    /// Its forward's projected splats (`None` where culled).
     pub splats: &'a [Option<ProjectedSplat>],
+    /// dL/d(splat) from its compositing backward.
     pub grads: &'a [SplatGrad],
 }
 
