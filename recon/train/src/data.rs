@@ -61,29 +61,35 @@ pub fn procedural_views_with_geometry(
     // Every view in one call: the scene's camera-independent projection work is shared
     // and the views render in parallel.
     let images = ttt_raster::cpu::render_views(&scene.gaussians, &scene.cameras, &settings);
-    let crop_cameras: Vec<Camera> = scene
+    // Views of another size are resized and cropped to the target: their plan and camera.
+    let crops: Vec<Option<(CropPlan, Camera)>> = scene
         .cameras
         .iter()
-        .filter(|native| (native.width, native.height) != target)
-        .map(|native| CropPlan::cover((native.width, native.height), target).camera(native))
+        .map(|native| {
+            let plan = ((native.width, native.height) != target)
+                .then(|| CropPlan::cover((native.width, native.height), target))?;
+            let camera = plan.camera(native);
+            Some((plan, camera))
+        })
         .collect();
+    let crop_cameras: Vec<Camera> = crops.iter().flatten().map(|&(_, c)| c).collect();
     let mut at_crops = ttt_raster::cpu::render_views(&scene.gaussians, &crop_cameras, &settings).into_iter();
     scene
         .cameras
         .iter()
         .zip(images)
+        .zip(crops)
         .enumerate()
-        .map(|(i, (native, img))| {
+        .map(|(i, ((native, img), crop))| {
             let rgb = Rgb32FImage::from_raw(native.width, native.height, img.rgb.into_iter().flatten().collect())
                 .expect("image size");
-            let (camera, rgb, geometry) = if (native.width, native.height) == target {
-                (*native, rgb, ViewGeometry { depth: img.depth, alpha: img.alpha })
-            } else {
-                let plan = CropPlan::cover((native.width, native.height), target);
-                let camera = plan.camera(native);
-                // The cropped cameras were rendered in view order, so this is view i's.
-                let at = at_crops.next().expect("one render per cropped view");
-                (camera, plan.image(&rgb), ViewGeometry { depth: at.depth, alpha: at.alpha })
+            let (camera, rgb, geometry) = match crop {
+                None => (*native, rgb, ViewGeometry { depth: img.depth, alpha: img.alpha }),
+                Some((plan, camera)) => {
+                    // The cropped cameras were rendered in view order, so this is view i's.
+                    let at = at_crops.next().expect("one render per cropped view");
+                    (camera, plan.image(&rgb), ViewGeometry { depth: at.depth, alpha: at.alpha })
+                }
             };
             (PreparedView { frame: i, image_path: format!("procedural-{index}-{i}").into(), camera, rgb }, geometry)
         })

@@ -136,10 +136,6 @@ impl RasterizeViewsOp {
         }
         Ok((h as usize, w as usize))
     }
-
-    fn scene(&self, data: &[f32]) -> ttt_scene::GaussianSet {
-        unpack_floats(data, self.sh_degree)
-    }
 }
 
 impl CustomOp1 for RasterizeViewsOp {
@@ -149,7 +145,7 @@ impl CustomOp1 for RasterizeViewsOp {
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
         let (h, w) = self.size()?;
-        let set = self.scene(packed_floats(storage, layout, self.sh_degree)?);
+        let set = unpack_floats(packed_floats(storage, layout, self.sh_degree)?, self.sh_degree);
         let rendered = crate::cpu::render_recorded_views(&set, &self.cameras, &self.settings);
         let mut out = Vec::with_capacity(self.cameras.len() * h * w * 3);
         let mut records = Vec::with_capacity(rendered.len());
@@ -171,7 +167,7 @@ impl CustomOp1 for RasterizeViewsOp {
             Some(r) => r,
             None => {
                 // The forward's record was taken (a second backward): render again.
-                let set = self.scene(&floats(arg)?);
+                let set = unpack_floats(&floats(arg)?, self.sh_degree);
                 let records = crate::cpu::render_recorded_views(&set, &self.cameras, &self.settings)
                     .into_iter()
                     .map(|(_, r)| r)

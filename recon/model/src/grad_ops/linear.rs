@@ -10,12 +10,9 @@
 
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
-use ttt_kernels::{gemm, Mat, MatMut, Threads};
+use ttt_kernels::{Mat, MatMut};
 
-use super::{contiguous_f32, gradient_like, host_f32};
-
-/// Token rows per task.
-const BLOCK_ROWS: usize = 192;
+use super::{contiguous_f32, gradient_like, host_f32, mm, product, sum_into, BLOCK_ROWS};
 
 /// The dense layer `x [T, in] @ w[out, in]^T -> [T, out]`.
 #[derive(Clone, Copy, Debug, Default)]
@@ -32,7 +29,7 @@ impl Linear {
 fn row_blocks(dst: &mut [f32], a: &[f32], b: Mat<'_>, k: usize, n: usize) {
     dst.par_chunks_mut(BLOCK_ROWS * n).zip(a.par_chunks(BLOCK_ROWS * k)).for_each(|(d, a)| {
         let rows = a.len() / k;
-        gemm(MatMut::new(d, rows, n), Mat::new(a, rows, k), b, None, 1.0, Threads::One);
+        mm(MatMut::new(d, rows, n), Mat::new(a, rows, k), b, false);
     });
 }
 
@@ -72,17 +69,15 @@ impl CustomOp2 for Linear {
             .zip(xs.par_chunks(BLOCK_ROWS * k.max(1)))
             .map(|(dy, x)| {
                 let rows = x.len() / k.max(1);
-                let mut part = vec![0f32; n * k];
-                if n > 0 && k > 0 {
-                    let (dy, x) = (Mat::new(dy, rows, n).t(), Mat::new(x, rows, k));
-                    gemm(MatMut::new(&mut part, n, k), dy, x, None, 1.0, Threads::One);
+                if n == 0 || k == 0 {
+                    return vec![0f32; n * k];
                 }
-                part
+                product(n, k, Mat::new(dy, rows, n).t(), Mat::new(x, rows, k))
             })
             .collect();
         let mut dw = vec![0f32; n * k];
         for part in &parts {
-            dw.iter_mut().zip(part).for_each(|(a, b)| *a += b);
+            sum_into(&mut dw, part);
         }
         Ok((gradient_like(dx, x)?, gradient_like(dw, w)?))
     }
@@ -91,10 +86,11 @@ impl CustomOp2 for Linear {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::grad_ops::max_abs;
     use candle_core::{DType, Device, Var};
 
     fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
-        (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+        max_abs(&(a - b).unwrap())
     }
 
     #[test]
@@ -112,7 +108,7 @@ mod tests {
         let gp = (&plain * &probe).unwrap().sum_all().unwrap().backward().unwrap();
         for (name, v) in [("x", &x), ("w", &w)] {
             let (a, b) = (gf.get(v.as_tensor()).unwrap(), gp.get(v.as_tensor()).unwrap());
-            let scale = b.abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+            let scale = max_abs(b);
             assert!(scale > 0.0);
             assert!(max_diff(a, b) < 1e-5 * scale, "d{name}: {} (scale {scale})", max_diff(a, b));
         }

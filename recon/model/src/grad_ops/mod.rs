@@ -13,8 +13,32 @@ pub mod softmax;
 pub mod window_attention;
 
 use candle_core::{CpuStorage, DType, Layout, Result, Tensor};
+use ttt_kernels::{gemm, Mat, MatMut, Threads};
 
 use crate::fused::{host, Host};
+
+/// Token rows per parallel block of the ops' GEMMs. Fixed, so that partial sums over blocks
+/// add up in the same order on any number of cores (the results do not depend on the machine).
+pub(crate) const BLOCK_ROWS: usize = 192;
+
+/// `dst = l @ r`, or `dst += l @ r` with `add`, on the calling thread.
+pub(crate) fn mm(dst: MatMut<'_>, l: Mat<'_>, r: Mat<'_>, add: bool) {
+    gemm(dst, l, r, add.then_some(1.0), 1.0, Threads::One);
+}
+
+/// A fresh `rows x cols` product `l @ r`, on the calling thread.
+pub(crate) fn product(rows: usize, cols: usize, l: Mat<'_>, r: Mat<'_>) -> Vec<f32> {
+    let mut out = vec![0f32; rows * cols];
+    mm(MatMut::new(&mut out, rows, cols), l, r, false);
+    out
+}
+
+/// Element-wise sums of per-block partial results, in block order.
+pub(crate) fn sum_into(acc: &mut [f32], part: &[f32]) {
+    for (a, b) in acc.iter_mut().zip(part) {
+        *a += b;
+    }
+}
 
 /// The contiguous float32 data of an op's input, or an error naming the op and the input.
 pub(crate) fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout, op: &str, what: &str) -> Result<&'a [f32]> {

@@ -66,7 +66,7 @@ pub fn project_gaussians(set: &GaussianSet, camera: &Camera, sh_degree_cap: u32)
     let degree = set.sh_degree.min(sh_degree_cap);
     (0..set.len())
         .into_par_iter()
-        .map(|i| project_one(set, i, &WorldGaussian::of(set, i), camera, rot, center, degree))
+        .map(|i| project_one(set, i, || WorldGaussian::of(set, i), camera, rot, center, degree))
         .collect()
 }
 
@@ -81,7 +81,7 @@ pub fn project_world(
     let rot = camera.rotation();
     let center = camera.center();
     let degree = set.sh_degree.min(sh_degree_cap);
-    world.par_iter().enumerate().map(|(i, g)| project_one(set, i, g, camera, rot, center, degree)).collect()
+    world.par_iter().enumerate().map(|(i, g)| project_one(set, i, || *g, camera, rot, center, degree)).collect()
 }
 
 /// Rotation matrix, scales and the 3D covariance `R S S^T R^T` from a unit
@@ -137,10 +137,12 @@ fn covariance_2d(cov_cam: Mat3, p: Vec3, camera: &Camera) -> [f32; 3] {
     [j0.dot(s0), j0.dot(s1), j1.dot(s1)]
 }
 
+/// Projects Gaussian `i`; `world` gives its camera-independent part, asked for only once
+/// the Gaussian is in front of the camera (a single view computes it there).
 fn project_one(
     set: &GaussianSet,
     i: usize,
-    world: &WorldGaussian,
+    world: impl FnOnce() -> WorldGaussian,
     camera: &Camera,
     rot: Mat3,
     center: Vec3,
@@ -151,6 +153,7 @@ fn project_one(
     if !(p.z > NEAR_PLANE && p.z < FAR_PLANE) {
         return None;
     }
+    let world = world();
     let cov_cam = rot * world.covariance * rot.transpose();
     let [a, b, c] = covariance_2d(cov_cam, p, camera);
     let (a, c) = (a + EPS_2D, c + EPS_2D);

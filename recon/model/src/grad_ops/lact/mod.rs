@@ -32,15 +32,12 @@ pub mod projection;
 mod tests;
 
 use candle_core::{Layout, Result, Tensor};
-use ttt_kernels::{gemm, Mat, MatMut, Threads};
+use ttt_kernels::Mat;
 
 use self::apply::LactApply;
 use self::gradients::LactGradients;
+use crate::grad_ops::{mm, product, sum_into, BLOCK_ROWS};
 use crate::lact::FastWeights;
-
-/// Token rows per parallel block. Fixed, so that the partial sums over blocks add up in the
-/// same order on any number of cores (the results do not depend on the machine).
-const BLOCK_ROWS: usize = 192;
 
 /// Sizes of the fast network: heads, head width, hidden width.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -189,25 +186,6 @@ fn write_head(out: &mut [f32], d: Dims, h: usize, x02: &[f32], x1: &[f32]) {
 /// Every (head, first row, end row) block of `n` tokens, heads first.
 fn blocks(nh: usize, n: usize) -> Vec<(usize, usize, usize)> {
     (0..nh).flat_map(|h| (0..n).step_by(BLOCK_ROWS).map(move |r0| (h, r0, (r0 + BLOCK_ROWS).min(n)))).collect()
-}
-
-/// `dst = l @ r`, or `dst += l @ r` with `add`, on the calling thread.
-fn mm(dst: MatMut<'_>, l: Mat<'_>, r: Mat<'_>, add: bool) {
-    gemm(dst, l, r, add.then_some(1.0), 1.0, Threads::One);
-}
-
-/// A fresh `rows x cols` product `l @ r`.
-fn product(rows: usize, cols: usize, l: Mat<'_>, r: Mat<'_>) -> Vec<f32> {
-    let mut out = vec![0f32; rows * cols];
-    mm(MatMut::new(&mut out, rows, cols), l, r, false);
-    out
-}
-
-/// Element-wise sums of per-block partial results, in block order.
-fn sum_into(acc: &mut [f32], part: &[f32]) {
-    for (a, b) in acc.iter_mut().zip(part) {
-        *a += b;
-    }
 }
 
 /// Writes a block's `[rows, width]` values into columns `col..col + width` of head `h`'s rows
