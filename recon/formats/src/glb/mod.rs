@@ -32,8 +32,6 @@ pub use read::parse_glb;
 pub(crate) use write::container;
 pub use write::{encode_glb, write_glb};
 
-use gltf_json as json;
-
 use glam::DQuat;
 use ttt_scene::similarity::Similarity;
 

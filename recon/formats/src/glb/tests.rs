@@ -1,3 +1,4 @@
+use gltf_json as json;
 use serde_json::Value;
 use ttt_scene::gaussians::{normalize_quat, sigmoid, GaussianSet};
 
