@@ -102,13 +102,6 @@ pub fn encode_mesh_glb(mesh: &TriangleMesh) -> Result<Vec<u8>, String> {
         None,
         None,
     ));
-    root.push(json::Buffer {
-        byte_length: json::validation::USize64::from(bin.len()),
-        extensions: None,
-        extras: Default::default(),
-        name: None,
-        uri: None,
-    });
     let primitive = json::mesh::Primitive {
         attributes: Default::default(),
         extensions: None,
@@ -118,21 +111,9 @@ pub fn encode_mesh_glb(mesh: &TriangleMesh) -> Result<Vec<u8>, String> {
         mode: Valid(json::mesh::Mode::Triangles),
         targets: None,
     };
-    let m = root.push(json::Mesh {
-        extensions: None,
-        extras: Default::default(),
-        name: Some("triplane surface".into()),
-        primitives: vec![primitive],
-        weights: None,
-    });
-    let node = root.push(json::Node { mesh: Some(m), ..Default::default() });
-    let scene = root.push(json::Scene { extensions: None, extras: Default::default(), name: None, nodes: vec![node] });
-    root.scene = Some(scene);
-    let mut doc = serde_json::to_value(&root).map_err(|e| e.to_string())?;
-    // gltf-json keys attributes by a semantic enum; the names are written directly.
-    let map: serde_json::Map<String, Value> =
-        attrs.iter().zip(&ids).map(|((name, _), id)| (name.to_string(), Value::from(id.value()))).collect();
-    doc["meshes"][0]["primitives"][0]["attributes"] = Value::Object(map);
+    let names = attrs.iter().zip(&ids).map(|((name, _), id)| (name.to_string(), id.value() as u32)).collect();
+    let doc =
+        crate::glb::single_mesh_document(root, bin.len(), primitive, "triplane surface", names).map_err(|e| e.0)?;
     crate::glb::container(&doc, bin).map_err(|e| e.0)
 }
 

@@ -29,7 +29,7 @@ mod read;
 mod write;
 
 pub use read::parse_glb;
-pub(crate) use write::container;
+pub(crate) use write::{container, single_mesh_document};
 pub use write::{encode_glb, write_glb};
 
 use glam::DQuat;

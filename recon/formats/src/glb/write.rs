@@ -93,13 +93,6 @@ pub fn encode_glb(set: &GaussianSet) -> Result<Vec<u8>, GlbProblem> {
             sparse: None,
         });
     }
-    root.push(json::Buffer {
-        byte_length: json::validation::USize64::from(bin.len()),
-        extensions: None,
-        extras: Default::default(),
-        name: None,
-        uri: None,
-    });
     let mut ext = serde_json::Map::new();
     ext.insert(
         EXTENSION.into(),
@@ -114,22 +107,42 @@ pub fn encode_glb(set: &GaussianSet) -> Result<Vec<u8>, GlbProblem> {
         mode: Valid(json::mesh::Mode::Points),
         targets: None,
     };
+    let names = attrs.iter().enumerate().map(|(i, (name, _, _))| (name.clone(), i as u32)).collect();
+    let doc = single_mesh_document(root, bin.len(), primitive, "gaussians", names)?;
+    container(&doc, bin)
+}
+
+/// The document of one buffer (`bin_len` bytes) and one mesh of one primitive on the scene's
+/// only node, with the primitive's attributes as `(name, accessor)`: gltf-json keys attributes
+/// by a semantic enum, so our extension's names are written into the JSON directly.
+pub(crate) fn single_mesh_document(
+    mut root: json::Root,
+    bin_len: usize,
+    primitive: json::mesh::Primitive,
+    name: &str,
+    attributes: Vec<(String, u32)>,
+) -> Result<Value, GlbProblem> {
+    root.push(json::Buffer {
+        byte_length: json::validation::USize64::from(bin_len),
+        extensions: None,
+        extras: Default::default(),
+        name: None,
+        uri: None,
+    });
     let mesh = root.push(json::Mesh {
         extensions: None,
         extras: Default::default(),
-        name: Some("gaussians".into()),
+        name: Some(name.into()),
         primitives: vec![primitive],
         weights: None,
     });
     let node = root.push(json::Node { mesh: Some(mesh), ..Default::default() });
     let scene = root.push(json::Scene { extensions: None, extras: Default::default(), name: None, nodes: vec![node] });
     root.scene = Some(scene);
-
     let mut doc = serde_json::to_value(&root).map_err(|e| problem(e.to_string()))?;
-    let map: serde_json::Map<String, Value> =
-        attrs.iter().enumerate().map(|(i, (name, _, _))| (name.clone(), Value::from(i))).collect();
+    let map: serde_json::Map<String, Value> = attributes.into_iter().map(|(n, i)| (n, Value::from(i))).collect();
     doc["meshes"][0]["primitives"][0]["attributes"] = Value::Object(map);
-    container(&doc, bin)
+    Ok(doc)
 }
 
 /// The binary container of a JSON document and its buffer.
