@@ -376,6 +376,10 @@ fn train_resume_and_model_card_from_the_command_line() {
         "4",
         "--target-views",
         "2",
+        "--procedural",
+        "captures",
+        "--point-loss",
+        "0.01",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     for f in ["model.safetensors", "config.json", "optimizer.safetensors", "train_state.json", "MODEL_CARD.md"] {
@@ -383,14 +387,26 @@ fn train_resume_and_model_card_from_the_command_line() {
     }
     // A second run without --resume refuses to overwrite; with it, continues and adds a row.
     assert_clean_failure(&studio(&["train", "--out", s(&ckpt), "--steps", "1"]), &["--resume"]);
-    let o =
-        studio(&["train", "--out", s(&ckpt), "--resume", "--steps", "1", "--input-views", "4", "--target-views", "2"]);
+    // The resume keeps the run's data recipe (scenes, views, point loss) without being told it.
+    let o = studio(&["train", "--out", s(&ckpt), "--resume", "--steps", "1"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let card = std::fs::read_to_string(ckpt.join("MODEL_CARD.md")).unwrap();
     assert!(card.contains("| 0 | 2 |") && card.contains("| 2 | 3 |"), "{card}");
+    assert_eq!(card.matches("4 in, 2 targets, procedural captures, point loss 0.01").count(), 2, "{card}");
     let state: serde_json::Value =
         serde_json::from_slice(&std::fs::read(ckpt.join("train_state.json")).unwrap()).unwrap();
     assert_eq!(state["step"], 3);
+    assert_eq!(state["data"]["procedural"], "captures");
+    assert_eq!(state["data"]["input_views"], 4);
+    // An option given on a resume replaces that part of the recipe only.
+    let o = studio(&["train", "--out", s(&ckpt), "--resume", "--steps", "1", "--procedural", "classic"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let state: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(ckpt.join("train_state.json")).unwrap()).unwrap();
+    assert_eq!(state["step"], 4);
+    assert_eq!(state["data"]["procedural"], "classic");
+    assert!((state["data"]["point_loss"].as_f64().unwrap() - 0.01).abs() < 1e-6, "{state}");
+    assert_eq!(state["data"]["target_views"], 2);
     // The trained checkpoint reconstructs a procedural dataset written by the CLI.
     let scene = dir.join("scene");
     let o = studio(&["procedural", "--out", s(&scene), "--views", "6", "--resolution", "32x48"]);
@@ -410,6 +426,6 @@ fn train_resume_and_model_card_from_the_command_line() {
     let o = studio(&["model-card", "--dir", s(&ckpt), "--scenes", "3", "--refine", "2", "--beside", s(&ckpt)]);
     assert!(o.status.success(), "{}", stderr(&o));
     let card = std::fs::read_to_string(ckpt.join("MODEL_CARD.md")).unwrap();
-    assert!(card.contains("## Metrics at step 3") && card.contains("Predict&Merge"), "{card}");
+    assert!(card.contains("## Metrics at step 4") && card.contains("Predict&Merge"), "{card}");
     assert!(card.contains("| feed-forward, objects (2) | feed-forward, rooms (1) |"), "{card}");
 }

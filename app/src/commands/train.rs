@@ -15,7 +15,8 @@ use ttt_raster::RenderSettings;
 use ttt_train::data::TrainData;
 use ttt_train::losses::LossWeights;
 use ttt_train::lrm::Objective;
-use ttt_train::recipe::{ScheduleRecipe, TrainRecipe};
+use ttt_train::procedural::ProceduralSet;
+use ttt_train::recipe::{DataRecipe, ScheduleRecipe, TrainRecipe};
 use ttt_train::trainer::{RunRecord, TrainOptions, Trainer};
 
 use super::args::ProceduralArg;
@@ -66,18 +67,22 @@ pub struct TrainArgs {
     /// Model config for a new run (default: the bundled small model's shape).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Train on this posed dataset instead of procedural scenes.
+    /// Train on this posed dataset instead of procedural scenes (on --resume: the run's own unless given).
     #[arg(long)]
     pub data: Option<PathBuf>,
-    /// Which procedural scenes to train on (without --data).
-    #[arg(long, value_enum, default_value_t = ProceduralArg::Classic, conflicts_with = "data")]
-    pub procedural: ProceduralArg,
-    #[arg(long, default_value_t = 8)]
-    pub input_views: usize,
-    #[arg(long, default_value_t = 4)]
-    pub target_views: usize,
-    #[arg(long, value_enum, default_value_t = TrainScheduleArg::Mixed)]
-    pub schedule: TrainScheduleArg,
+    /// Which procedural scenes to train on, without --data (default: classic for a new run, the
+    /// run's own on --resume).
+    #[arg(long, value_enum, conflicts_with = "data")]
+    pub procedural: Option<ProceduralArg>,
+    /// Input views a step sees (default 8; on --resume the run's own).
+    #[arg(long)]
+    pub input_views: Option<usize>,
+    /// Target views a step renders (default 4; on --resume the run's own).
+    #[arg(long)]
+    pub target_views: Option<usize>,
+    /// The fast-weight schedule of the steps (default mixed; on --resume the run's own).
+    #[arg(long, value_enum)]
+    pub schedule: Option<TrainScheduleArg>,
     /// Save a checkpoint every this many steps.
     #[arg(long, default_value_t = 100)]
     pub save_every: usize,
@@ -90,9 +95,10 @@ pub struct TrainArgs {
     #[arg(long)]
     pub total_steps: Option<usize>,
     /// Weight of the point loss on procedural scenes (each input pixel's Gaussian
-    /// against the surface point it sees; not in the paper); 0 turns it off.
-    #[arg(long, default_value_t = 0.0)]
-    pub point_loss: f32,
+    /// against the surface point it sees; not in the paper); 0 turns it off (default 0 for a
+    /// new run, the run's own on --resume).
+    #[arg(long)]
+    pub point_loss: Option<f32>,
     /// What the steps optimise: the Gaussians' renders, the novel-view head's
     /// direct renders (TTT-LVSM pretraining), or both (default: gaussians for a
     /// new run, the checkpoint's own on --resume).
@@ -272,8 +278,9 @@ impl TrainArgs {
         }
         let resolution =
             ttt_scene::Resolution::from_hw(trainer.model.config.image_size.context("the config gives no image size")?);
-        let data = match &c.data {
-            None => TrainData::Procedural { seed: trainer.state.options.seed, set: c.procedural.into() },
+        let data_recipe = self.data_recipe(&trainer);
+        let data = match &data_recipe.dataset {
+            None => TrainData::Procedural { seed: trainer.state.options.seed, set: data_recipe.procedural },
             Some(dir) => {
                 let ds = super::support::open(dir)?;
                 let opts = ttt_datasets::prepare::PrepareOptions { resolution, holdout: false, ..Default::default() };
@@ -281,8 +288,8 @@ impl TrainArgs {
             }
         };
         let recipe = TrainRecipe {
-            schedule: c.schedule.into(),
-            input_views: c.input_views,
+            schedule: data_recipe.schedule,
+            input_views: data_recipe.input_views,
             chunk: trainer.model.config.miniupdate_views.max(1),
         };
         let start_step = trainer.state.step;
@@ -298,10 +305,10 @@ impl TrainArgs {
             });
         }
         // The classic set keeps the recipe's old wording, so earlier rows read the same.
-        let data_name = match (&c.data, c.procedural) {
+        let data_name = match (&data_recipe.dataset, data_recipe.procedural) {
             (Some(d), _) => d.display().to_string(),
-            (None, ProceduralArg::Classic) => "procedural".into(),
-            (None, set) => format!("procedural {}", ttt_train::procedural::ProceduralSet::from(set).name()),
+            (None, ProceduralSet::Classic) => "procedural".into(),
+            (None, set) => format!("procedural {}", set.name()),
         };
         trainer.state.runs.push(RunRecord {
             from_step: start_step,
@@ -324,10 +331,10 @@ impl TrainArgs {
                     .as_ref()
                     .map_or(String::new(), |p| format!("only {} trained, ", p.join(" "))),
                 recipe_label(&recipe),
-                c.input_views,
-                c.target_views,
-                if c.point_loss > 0.0 && c.data.is_none() {
-                    format!(", point loss {}", c.point_loss)
+                data_recipe.input_views,
+                data_recipe.target_views,
+                if data_recipe.point_loss > 0.0 && data_recipe.dataset.is_none() {
+                    format!(", point loss {}", data_recipe.point_loss)
                 } else {
                     String::new()
                 }
@@ -338,13 +345,15 @@ impl TrainArgs {
         eprintln!(
             "training {} parameters ({resolution}, {} views in, {} targets, objective {}) from step {start_step} for {} steps",
             trainer.model.parameter_count(),
-            c.input_views,
-            c.target_views,
+            data_recipe.input_views,
+            data_recipe.target_views,
             trainer.state.objective.name(),
             c.steps
         );
         let renderer = CpuDiffRenderer { settings: RenderSettings::WHITE };
-        let loss = LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0, points: c.point_loss };
+        let loss = LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0, points: data_recipe.point_loss };
+        let target_views = data_recipe.target_views;
+        trainer.state.data = Some(data_recipe);
         let pb = bar(c.steps as u64, "training");
         let cancel = AtomicBool::new(false);
         let started = Instant::now();
@@ -355,7 +364,7 @@ impl TrainArgs {
             trainer.train(
                 n,
                 &mut |step| recipe.schedule_at(step),
-                &mut |step| data.sample(step, recipe.input_views_at(step), c.target_views, resolution, patch),
+                &mut |step| data.sample(step, recipe.input_views_at(step), target_views, resolution, patch),
                 &renderer,
                 &loss,
                 &mut |e| {
@@ -392,6 +401,37 @@ impl TrainArgs {
             c.out.display()
         );
         Ok(())
+    }
+}
+
+impl TrainArgs {
+    /// The run's data and losses: each option given, else (on --resume) the checkpoint's own,
+    /// else the default. A checkpoint from before recipes were kept resumes on the defaults,
+    /// and says so.
+    fn data_recipe(&self, trainer: &Trainer) -> DataRecipe {
+        let stored = trainer.state.data.clone().filter(|_| self.resume);
+        if self.resume && stored.is_none() {
+            eprintln!(
+                "{}: the checkpoint does not record its data recipe (it predates that); unless told otherwise \
+                 (--procedural, --data, --point-loss, --input-views, --target-views, --schedule) it resumes on \
+                 the defaults: classic procedural scenes, 8 in, 4 targets, mixed schedule, no point loss",
+                self.out.display()
+            );
+        }
+        let base = stored.unwrap_or_default();
+        let (dataset, procedural) = match (&self.data, self.procedural) {
+            (Some(d), _) => (Some(d.clone()), base.procedural),
+            (None, Some(p)) => (None, p.into()),
+            (None, None) => (base.dataset.clone(), base.procedural),
+        };
+        DataRecipe {
+            dataset,
+            procedural,
+            schedule: self.schedule.map_or(base.schedule, Into::into),
+            input_views: self.input_views.unwrap_or(base.input_views),
+            target_views: self.target_views.unwrap_or(base.target_views),
+            point_loss: self.point_loss.unwrap_or(base.point_loss),
+        }
     }
 }
 

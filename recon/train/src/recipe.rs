@@ -6,10 +6,16 @@
 //! trained at each length. The cycle counts `ar` steps only: counting all
 //! steps would pair odd steps with one length forever.
 
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
 use ttt_model::Schedule;
 
+use crate::procedural::ProceduralSet;
+
 /// The schedule choice of a training run.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum ScheduleRecipe {
     /// Every step uses the `full` schedule with all input views.
     Full,
@@ -26,6 +32,34 @@ impl ScheduleRecipe {
             ScheduleRecipe::Full => "full",
             ScheduleRecipe::Ar => "ar",
             ScheduleRecipe::Mixed => "mixed",
+        }
+    }
+}
+
+/// What a run trains on, kept in the checkpoint so that a resume continues with the same data
+/// and losses unless told otherwise.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DataRecipe {
+    /// A posed dataset's folder; procedural scenes when `None`.
+    pub dataset: Option<PathBuf>,
+    /// The procedural scenes (without a dataset).
+    pub procedural: ProceduralSet,
+    pub schedule: ScheduleRecipe,
+    pub input_views: usize,
+    pub target_views: usize,
+    /// Weight of the point loss (procedural scenes only; 0 is off).
+    pub point_loss: f32,
+}
+
+impl Default for DataRecipe {
+    fn default() -> Self {
+        Self {
+            dataset: None,
+            procedural: ProceduralSet::Classic,
+            schedule: ScheduleRecipe::Mixed,
+            input_views: 8,
+            target_views: 4,
+            point_loss: 0.0,
         }
     }
 }

@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 use super::adam::Adam;
 use super::losses::LossWeights;
 use super::lrm::{sample_loss, Objective, TrainSample, TrainableModel};
+use super::recipe::DataRecipe;
 use super::refine::DifferentiableRenderer;
 use ttt_model::{ModelConfig, Schedule, StateDict};
 
@@ -98,6 +99,9 @@ pub struct TrainState {
     /// Name prefixes of the weights being trained; the others stay fixed (all trained when `None`).
     #[serde(default)]
     pub trainable: Option<Vec<String>>,
+    /// The data and losses of the latest run (checkpoints from before it was kept: `None`).
+    #[serde(default)]
+    pub data: Option<DataRecipe>,
 }
 
 /// A model being trained.
@@ -140,6 +144,7 @@ impl Trainer {
                 runs: Vec::new(),
                 objective: Objective::Gaussians,
                 trainable,
+                data: None,
             },
             names,
             opt,

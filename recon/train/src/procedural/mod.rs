@@ -62,7 +62,8 @@ impl SceneKind {
 }
 
 /// Which scenes a sequence of procedural scenes cycles through.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum ProceduralSet {
     /// The classic scenes: two objects scenes, then a room.
     #[default]
