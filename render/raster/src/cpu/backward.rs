@@ -246,36 +246,48 @@ fn tile_backward(
             }
         })
         .collect();
-    for n in (0..c.len()).rev() {
-        let (l, si, alpha, tr) = (c.pixel[n] as usize, c.splat[n], c.alpha[n], trs[n]);
-        let (px, py) = (ox + (l % tile) as u32, oy + (l / tile) as u32);
-        let dpix = dpixels[l];
+    // The walk is splat-major, so each splat's contributions are one run: its gradient sums
+    // in registers over the run (the same additions in the same order) and is stored once.
+    let mut n = c.len();
+    while n > 0 {
+        let si = c.splat[n - 1];
         let s = &list[si as usize];
-        let gs = &mut g[si as usize];
-        let suffix = &mut suffix[l];
-        let mut d_alpha = 0.0;
-        // One division for the three channels' S_i / (1 - alpha).
-        let (vis_t, inv_rest) = (alpha * tr, 1.0 / (1.0 - alpha));
-        for ch in 0..3 {
-            gs.color[ch] += vis_t * dpix[ch];
-            d_alpha += dpix[ch] * (s.color[ch] * tr - suffix[ch] * inv_rest);
-            suffix[ch] += s.color[ch] * vis_t;
+        let mut gs = SplatGrad::default();
+        while n > 0 && c.splat[n - 1] == si {
+            n -= 1;
+            let (l, alpha, tr) = (c.pixel[n] as usize, c.alpha[n], trs[n]);
+            let (px, py) = (ox + (l % tile) as u32, oy + (l / tile) as u32);
+            let dpix = dpixels[l];
+            let suffix = &mut suffix[l];
+            let mut d_alpha = 0.0;
+            // One division for the three channels' S_i / (1 - alpha).
+            let (vis_t, inv_rest) = (alpha * tr, 1.0 / (1.0 - alpha));
+            for ch in 0..3 {
+                gs.color[ch] += vis_t * dpix[ch];
+                d_alpha += dpix[ch] * (s.color[ch] * tr - suffix[ch] * inv_rest);
+                suffix[ch] += s.color[ch] * vis_t;
+            }
+            // alpha = min(0.999, opacity * vis): at the clamp no gradient flows through it,
+            // below it vis is alpha / opacity (to a rounding), which saves the exp.
+            if alpha >= ALPHA_MAX {
+                continue;
+            }
+            let vis = alpha / s.opacity;
+            let dx = s.mean[0] - (px as f32 + 0.5);
+            let dy = s.mean[1] - (py as f32 + 0.5);
+            gs.opacity += d_alpha * vis;
+            let d_sigma = -d_alpha * alpha;
+            gs.conic[0] += d_sigma * 0.5 * dx * dx;
+            gs.conic[1] += d_sigma * dx * dy;
+            gs.conic[2] += d_sigma * 0.5 * dy * dy;
+            gs.mean[0] += d_sigma * (s.conic[0] * dx + s.conic[1] * dy);
+            gs.mean[1] += d_sigma * (s.conic[2] * dy + s.conic[1] * dx);
         }
-        // alpha = min(0.999, opacity * vis): at the clamp no gradient flows through it,
-        // below it vis is alpha / opacity (to a rounding), which saves the exp.
-        if alpha >= ALPHA_MAX {
-            continue;
-        }
-        let vis = alpha / s.opacity;
-        let dx = s.mean[0] - (px as f32 + 0.5);
-        let dy = s.mean[1] - (py as f32 + 0.5);
-        gs.opacity += d_alpha * vis;
-        let d_sigma = -d_alpha * alpha;
-        gs.conic[0] += d_sigma * 0.5 * dx * dx;
-        gs.conic[1] += d_sigma * dx * dy;
-        gs.conic[2] += d_sigma * 0.5 * dy * dy;
-        gs.mean[0] += d_sigma * (s.conic[0] * dx + s.conic[1] * dy);
-        gs.mean[1] += d_sigma * (s.conic[2] * dy + s.conic[1] * dx);
+        let o = &mut g[si as usize];
+        o.mean = [o.mean[0] + gs.mean[0], o.mean[1] + gs.mean[1]];
+        o.conic = [0, 1, 2].map(|k| o.conic[k] + gs.conic[k]);
+        o.opacity += gs.opacity;
+        o.color = [0, 1, 2].map(|k| o.color[k] + gs.color[k]);
     }
     g
 }
