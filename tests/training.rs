@@ -49,7 +49,7 @@ fn every_weight_gets_a_gradient_in_both_schedules() {
     let config = tiny_config();
     let weights = random_state_dict(&config, 1, &candle_core::Device::Cpu).unwrap();
     let model = TrainableModel::from_state_dict(config, &weights).unwrap();
-    let data = TrainData::Procedural { seed: 5, set: ProceduralSet::Classic };
+    let data = TrainData::Procedural { seed: 5, set: ProceduralSet::Classic, points: true };
     let sample = data.sample(0, 4, 2, ttt_scene::Resolution::new(24, 16), 8).unwrap();
     let head = ["novel_view.0.weight", "novel_view.1.weight"];
     let decoder = ["decoder.0.weight", "decoder.1.weight"];
@@ -68,7 +68,7 @@ fn novel_view_pretraining_learns() {
     let options = TrainOptions { total_steps: 30, peak_lr: 3e-3, warmup_steps: 3, ..TrainOptions::default() };
     let renderer = CpuDiffRenderer { settings: RenderSettings::WHITE };
     let loss = LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0, points: 0.0 };
-    let data = TrainData::Procedural { seed: 4, set: ProceduralSet::Classic };
+    let data = TrainData::Procedural { seed: 4, set: ProceduralSet::Classic, points: true };
     let mut sample = |_step: usize| data.sample(0, 4, 2, ttt_scene::Resolution::new(24, 16), 8);
     let cancel = AtomicBool::new(false);
     let mut t = Trainer::new(config, &weights, options).unwrap();
@@ -90,7 +90,7 @@ fn a_short_run_learns_and_resumes_exactly() {
     let renderer = CpuDiffRenderer { settings: RenderSettings::WHITE };
     let loss = LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0, points: 0.0 };
     // The same scene every step, so the loss must fall.
-    let data = TrainData::Procedural { seed: 9, set: ProceduralSet::Classic };
+    let data = TrainData::Procedural { seed: 9, set: ProceduralSet::Classic, points: true };
     let mut sample = |_step: usize| data.sample(0, 4, 2, ttt_scene::Resolution::new(24, 16), 8);
     let cancel = AtomicBool::new(false);
     let mut a = Trainer::new(config, &weights, options).unwrap();
@@ -115,7 +115,7 @@ fn a_short_run_learns_and_resumes_exactly() {
 
 #[test]
 fn procedural_samples_know_the_surface_each_input_pixel_sees() {
-    let data = TrainData::Procedural { seed: 5, set: ProceduralSet::Classic };
+    let data = TrainData::Procedural { seed: 5, set: ProceduralSet::Classic, points: true };
     let sample = data.sample(0, 4, 2, ttt_scene::Resolution::new(24, 16), 8).unwrap();
     let t = sample.points.clone().expect("procedural samples carry their geometry");
     let (o, d, k) =
@@ -178,7 +178,7 @@ fn a_head_added_on_resume_trains_alone() {
     let options = TrainOptions { total_steps: 20, peak_lr: 3e-3, warmup_steps: 2, ..TrainOptions::default() };
     let renderer = CpuDiffRenderer { settings: RenderSettings::WHITE };
     let loss = LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0, points: 0.0 };
-    let data = TrainData::Procedural { seed: 9, set: ProceduralSet::Classic };
+    let data = TrainData::Procedural { seed: 9, set: ProceduralSet::Classic, points: true };
     let mut sample = |_step: usize| data.sample(0, 4, 2, ttt_scene::Resolution::new(24, 16), 8);
     let cancel = AtomicBool::new(false);
     // A checkpoint without the head, as the bundled model was.
@@ -227,7 +227,7 @@ fn the_triplane_objective_trains_the_backbone_and_the_triplane_decoder() {
     tensors.insert("triplane.detail.2.weight".into(), down);
     let weights = ttt_model::StateDict::from_tensors("<test>".into(), tensors);
     let model = TrainableModel::from_state_dict(config.clone(), &weights).unwrap();
-    let data = TrainData::Procedural { seed: 5, set: ProceduralSet::Classic };
+    let data = TrainData::Procedural { seed: 5, set: ProceduralSet::Classic, points: true };
     let sample = data.sample(0, 4, 2, ttt_scene::Resolution::new(24, 16), 8).unwrap();
     for schedule in [Schedule::Full, Schedule::Ar] {
         let dead = dead_weights(&model, &sample, schedule, Objective::Triplane);

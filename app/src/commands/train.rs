@@ -280,7 +280,11 @@ impl TrainArgs {
             ttt_scene::Resolution::from_hw(trainer.model.config.image_size.context("the config gives no image size")?);
         let data_recipe = self.data_recipe(&trainer);
         let data = match &data_recipe.dataset {
-            None => TrainData::Procedural { seed: trainer.state.options.seed, set: data_recipe.procedural },
+            None => TrainData::Procedural {
+                seed: trainer.state.options.seed,
+                set: data_recipe.procedural,
+                points: data_recipe.point_loss > 0.0,
+            },
             Some(dir) => {
                 let ds = super::support::open(dir)?;
                 let opts = ttt_datasets::prepare::PrepareOptions { resolution, holdout: false, ..Default::default() };

@@ -16,8 +16,9 @@ use ttt_scene::Resolution;
 
 /// Where samples come from.
 pub enum TrainData {
-    /// Procedural scenes of `set`; seed of scene `i` is `seed * 1_000_003 + i`.
-    Procedural { seed: u64, set: ProceduralSet },
+    /// Procedural scenes of `set`; seed of scene `i` is `seed * 1_000_003 + i`. With
+    /// `points`, samples carry the surface their input pixels see (for the point loss).
+    Procedural { seed: u64, set: ProceduralSet, points: bool },
     /// Views of a real dataset, prepared once at the model resolution.
     Views(Vec<PreparedView>),
 }
@@ -38,20 +39,22 @@ pub fn procedural_views(
     views: usize,
     resolution: Resolution,
 ) -> Vec<PreparedView> {
-    procedural_views_with_geometry(seed, index, set, views, resolution).into_iter().map(|(v, _)| v).collect()
+    procedural_views_with_geometry(seed, index, set, views, resolution, &[]).into_iter().map(|(v, _)| v).collect()
 }
 
-/// `procedural_views` with each view's geometry (for the point loss). Views of the
-/// capture-like kinds are rendered at their own size and lens and resized and centre-cropped
-/// to `resolution` as a real capture is prepared (`CropPlan`); their geometry is rendered at
-/// the cropped camera.
+/// `procedural_views` with the geometry of the views in `geometry_of` (for the point loss;
+/// `None` for the others). Views of the capture-like kinds are rendered at their own size and
+/// lens and resized and centre-cropped to `resolution` as a real capture is prepared
+/// (`CropPlan`); their geometry is a second render at the cropped camera, so it is made only
+/// where asked for.
 pub fn procedural_views_with_geometry(
     seed: u64,
     index: u64,
     set: ProceduralSet,
     views: usize,
     resolution: Resolution,
-) -> Vec<(PreparedView, ViewGeometry)> {
+    geometry_of: &[usize],
+) -> Vec<(PreparedView, Option<ViewGeometry>)> {
     let kind = set.kind(index);
     let scene =
         generate(seed.wrapping_mul(1_000_003).wrapping_add(index), kind, views, resolution.width, resolution.height);
@@ -72,7 +75,11 @@ pub fn procedural_views_with_geometry(
             Some((plan, camera))
         })
         .collect();
-    let crop_cameras: Vec<Camera> = crops.iter().flatten().map(|&(_, c)| c).collect();
+    let crop_cameras: Vec<Camera> = crops
+        .iter()
+        .enumerate()
+        .filter_map(|(i, c)| c.as_ref().filter(|_| geometry_of.contains(&i)).map(|&(_, cam)| cam))
+        .collect();
     let mut at_crops = ttt_raster::cpu::render_views(&scene.gaussians, &crop_cameras, &settings).into_iter();
     scene
         .cameras
@@ -83,12 +90,16 @@ pub fn procedural_views_with_geometry(
         .map(|(i, ((native, img), crop))| {
             let rgb = Rgb32FImage::from_raw(native.width, native.height, img.rgb.into_iter().flatten().collect())
                 .expect("image size");
+            let wanted = geometry_of.contains(&i);
             let (camera, rgb, geometry) = match crop {
-                None => (*native, rgb, ViewGeometry { depth: img.depth, alpha: img.alpha }),
+                None => (*native, rgb, wanted.then_some(ViewGeometry { depth: img.depth, alpha: img.alpha })),
                 Some((plan, camera)) => {
-                    // The cropped cameras were rendered in view order, so this is view i's.
-                    let at = at_crops.next().expect("one render per cropped view");
-                    (camera, plan.image(&rgb), ViewGeometry { depth: at.depth, alpha: at.alpha })
+                    // The cropped cameras wanted were rendered in view order, so this is view i's.
+                    let geometry = wanted.then(|| {
+                        let at = at_crops.next().expect("one render per cropped view asked for");
+                        ViewGeometry { depth: at.depth, alpha: at.alpha }
+                    });
+                    (camera, plan.image(&rgb), geometry)
                 }
             };
             (PreparedView { frame: i, image_path: format!("procedural-{index}-{i}").into(), camera, rgb }, geometry)
@@ -144,7 +155,7 @@ pub fn sample_from(
     views: &[PreparedView],
     inputs: &[usize],
     targets: &[usize],
-    geometry: Option<(&[ViewGeometry], usize)>,
+    geometry: Option<(&[Option<ViewGeometry>], usize)>,
 ) -> Result<TrainSample> {
     let input_views: Vec<PreparedView> = inputs.iter().map(|&i| views[i].clone()).collect();
     let cams: Vec<Camera> = input_views.iter().map(|v| v.camera).collect();
@@ -158,7 +169,12 @@ pub fn sample_from(
         .collect::<Result<Vec<_>>>()?;
     let points = match geometry {
         Some((geo, patch)) => {
-            Some(surface_targets(&inputs.iter().map(|&i| (&views[i], &geo[i])).collect::<Vec<_>>(), &t, patch)?)
+            let seen = inputs
+                .iter()
+                .map(|&i| geo[i].as_ref().map(|g| (&views[i], g)))
+                .collect::<Option<Vec<_>>>()
+                .ok_or_else(|| candle_core::Error::Msg("an input view's geometry was not rendered".into()))?;
+            Some(surface_targets(&seen, &t, patch)?)
         }
         None => None,
     };
@@ -185,13 +201,16 @@ impl TrainData {
         patch: usize,
     ) -> Result<TrainSample> {
         match self {
-            Self::Procedural { seed, set } => {
-                let (views, geometry): (Vec<PreparedView>, Vec<ViewGeometry>) =
-                    procedural_views_with_geometry(*seed, step as u64, *set, inputs + targets, resolution)
+            Self::Procedural { seed, set, points } => {
+                let n = inputs + targets;
+                let (inp, rest) = split_even(n, inputs);
+                // Only the inputs' geometry is read, and only by the point loss.
+                let geometry_of = if *points { inp.clone() } else { Vec::new() };
+                let (views, geometry): (Vec<PreparedView>, Vec<Option<ViewGeometry>>) =
+                    procedural_views_with_geometry(*seed, step as u64, *set, n, resolution, &geometry_of)
                         .into_iter()
                         .unzip();
-                let (inp, rest) = split_even(views.len(), inputs);
-                sample_from(&views, &inp, &rest, Some((&geometry, patch)))
+                sample_from(&views, &inp, &rest, points.then_some((geometry.as_slice(), patch)))
             }
             Self::Views(all) => {
                 let mut rng = SplitMix64::new(step as u64 ^ 0xA5A5);
@@ -221,7 +240,7 @@ mod tests {
         let res = Resolution::new(96, 64);
         let mut focals = Vec::new();
         for index in 0..6 {
-            let views = procedural_views_with_geometry(3, index, ProceduralSet::Captures, 6, res);
+            let views = procedural_views_with_geometry(3, index, ProceduralSet::Captures, 6, res, &[0, 1, 2, 3, 4, 5]);
             assert_eq!(views.len(), 6);
             let scene = generate(
                 3u64.wrapping_mul(1_000_003).wrapping_add(index),
@@ -231,6 +250,7 @@ mod tests {
                 64,
             );
             for (v, geo) in &views {
+                let geo = geo.as_ref().expect("asked for");
                 assert_eq!((v.camera.width, v.camera.height), (96, 64));
                 assert_eq!(v.rgb.dimensions(), (96, 64));
                 assert_eq!((geo.depth.len(), geo.alpha.len()), (96 * 64, 96 * 64));
@@ -250,7 +270,7 @@ mod tests {
     #[test]
     fn every_set_gives_training_samples_with_surface_points() {
         for set in [ProceduralSet::Classic, ProceduralSet::Captures, ProceduralSet::Mixed] {
-            let data = TrainData::Procedural { seed: 1, set };
+            let data = TrainData::Procedural { seed: 1, set, points: true };
             for step in 0..3 {
                 let s = data.sample(step, 4, 2, Resolution::new(48, 32), 8).unwrap();
                 assert_eq!(s.images.dims(), &[4, 3, 32, 48]);
@@ -259,5 +279,18 @@ mod tests {
                 assert!(known > 0.0, "{set:?} step {step}: no input pixel sees a surface");
             }
         }
+        // Without the point loss the same images come without the geometry renders.
+        let with = TrainData::Procedural { seed: 1, set: ProceduralSet::Captures, points: true };
+        let without = TrainData::Procedural { seed: 1, set: ProceduralSet::Captures, points: false };
+        let (a, b) = (
+            with.sample(1, 4, 2, Resolution::new(48, 32), 8).unwrap(),
+            without.sample(1, 4, 2, Resolution::new(48, 32), 8).unwrap(),
+        );
+        assert!(b.points.is_none());
+        let diff: f32 = (a.images - b.images).unwrap().abs().unwrap().sum_all().unwrap().to_scalar().unwrap();
+        assert_eq!(diff, 0.0);
+        let views = procedural_views_with_geometry(1, 1, ProceduralSet::Captures, 4, Resolution::new(48, 32), &[2]);
+        let asked: Vec<bool> = views.iter().map(|(_, g)| g.is_some()).collect();
+        assert_eq!(asked, [false, false, true, false]);
     }
 }
