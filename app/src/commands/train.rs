@@ -15,6 +15,7 @@ use ttt_raster::RenderSettings;
 use ttt_train::data::TrainData;
 use ttt_train::losses::LossWeights;
 use ttt_train::lrm::Objective;
+use ttt_train::prefetch::Prefetch;
 use ttt_train::procedural::ProceduralSet;
 use ttt_train::recipe::{DataRecipe, ScheduleRecipe, TrainRecipe};
 use ttt_train::trainer::{RunRecord, TrainOptions, Trainer};
@@ -358,17 +359,20 @@ impl TrainArgs {
         let loss = LossWeights { l1: 0.0, l2: 1.0, ssim: 0.0, points: data_recipe.point_loss };
         let target_views = data_recipe.target_views;
         trainer.state.data = Some(data_recipe);
+        let patch = trainer.model.config.patch;
+        // The next step's scene renders while this one trains (the same samples either way).
+        let mut samples =
+            Prefetch::new(move |step| data.sample(step, recipe.input_views_at(step), target_views, resolution, patch));
         let pb = bar(c.steps as u64, "training");
         let cancel = AtomicBool::new(false);
         let started = Instant::now();
-        let patch = trainer.model.config.patch;
         let mut done = 0;
         while done < c.steps {
             let n = c.save_every.max(1).min(c.steps - done);
             trainer.train(
                 n,
                 &mut |step| recipe.schedule_at(step),
-                &mut |step| data.sample(step, recipe.input_views_at(step), target_views, resolution, patch),
+                &mut |step| samples.sample(step),
                 &renderer,
                 &loss,
                 &mut |e| {

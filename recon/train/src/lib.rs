@@ -15,6 +15,7 @@ pub mod init;
 pub mod losses;
 pub mod lrm;
 pub mod model_eval;
+pub mod prefetch;
 pub mod procedural;
 pub mod recipe;
 pub mod refine;
