@@ -393,6 +393,9 @@ fn train_resume_and_model_card_from_the_command_line() {
     let card = std::fs::read_to_string(ckpt.join("MODEL_CARD.md")).unwrap();
     assert!(card.contains("| 0 | 2 |") && card.contains("| 2 | 3 |"), "{card}");
     assert_eq!(card.matches("4 in, 2 targets, procedural captures, point loss 0.01").count(), 2, "{card}");
+    // The card names its own folder, and how to continue it.
+    assert!(card.starts_with("# tttLRM (ckpt)"), "{card}");
+    assert!(card.contains(&format!("--out {} --resume --steps N", ckpt.display())), "{card}");
     let state: serde_json::Value =
         serde_json::from_slice(&std::fs::read(ckpt.join("train_state.json")).unwrap()).unwrap();
     assert_eq!(state["step"], 3);

@@ -121,8 +121,16 @@ pub(crate) fn write_card(dir: &Path, t: &Trainer) -> Result<()> {
             + 4 * cfg.d * cfg.d
             + 2 * cfg.mlp_inter_multi * cfg.d * cfg.d
             + 3 * cfg.d * cfg.lact_hidden());
+    // The bundled model's folder keeps its name in the card wherever the tree is.
+    let bundled = dir.ends_with("assets/models/tttlrm-small");
+    let title = if bundled {
+        "tttLRM small (ttt-studio bundled model)".to_string()
+    } else {
+        format!("tttLRM ({})", dir.file_name().map_or(dir.display().to_string(), |n| n.to_string_lossy().into()))
+    };
+    let out = if bundled { "assets/models/tttlrm-small".to_string() } else { dir.display().to_string() };
     let mut text = format!(
-        "# tttLRM small (ttt-studio bundled model)\n\n\
+        "# {title}\n\n\
          - Architecture: tttLRM as the official code (`recon/model`), d {}, {} layers, attention head {}, \
          LaCT head {} (x{} hidden), patch {}, SH degree {}, {}x{} images ({tokens} tokens per view).\n\
          - Parameters: {} ({:.1} MB as float32).\n\
@@ -137,7 +145,7 @@ pub(crate) fn write_card(dir: &Path, t: &Trainer) -> Result<()> {
          - Loss: L2 on the target renders; runs whose recipe says \"point loss W\" add W times the point loss (`recon/train/src/lrm.rs`: the L1 error of the log distance of each input pixel's Gaussian to the surface it sees, from the generator's exact geometry; an auxiliary signal that is not in the paper). Optimiser: AdamW (peak lr {}, {} warm-up steps, cosine to {}x over {} steps, \
          weight decay {}, global-norm clip {}). Schedules: `mixed` alternates `full` steps and `ar` steps, which cycle through 4 and 8 input views in 4-view chunks. Runs whose recipe reads plain `mixed` (every run to step 11200) used an earlier recipe in which every `ar` step took all 8 input views, so `ar` never trained with 4.\n\
          - Novel-view head (TTT-LVSM, the paper's pretraining; `recon/model/src/novel_view.rs`): target views enter as their rays alone, apply-only, and a linear head makes each token's patch of RGB. Runs whose recipe starts with `novel-view` trained only it (L2 against the target images, no rasterizer); `gaussians + novel-view` runs sum both losses.\n\
-         - Continue training: `ttt-studio train --out assets/models/tttlrm-small --resume --train-all --objective gaussians --steps N --point-loss 0.01` from the source tree (appends a row below; `--total-steps` sets a new cosine length; `--train-all` and `--objective` matter after a run that trained one head, which a resume otherwise continues).\n\n\
+         - Continue training: `ttt-studio train --out {out} --resume --steps N` from the source tree (appends a row below and keeps the last run's data, views and point loss; `--total-steps` sets a new cosine length; after a run that trained one head, which a resume otherwise continues, add `--train-all --objective gaussians` and the Gaussian runs' `--point-loss`).\n\n\
          {}\
          ## Runs\n\n| from step | to step | recipe | wall | hardware | train PSNR (last 50 steps) |\n| ---: | ---: | --- | ---: | --- | ---: |\n",
         cfg.d, cfg.n_layer, cfg.attn_head_dim, cfg.lact_head_dim, cfg.lact_inter_multi, cfg.patch, cfg.sh_degree, w, h,
