@@ -83,7 +83,6 @@ pub(crate) struct Contributions {
 }
 
 const _: () = assert!(TILE * TILE <= 256, "a tile's pixel index must fit a u8");
-const _: () = assert!(TILE < 32, "a tile row must fit a u32 mask");
 
 impl Contributions {
     fn push(&mut self, pixel: usize, splat: usize, alpha: f32) {
@@ -241,12 +240,13 @@ pub(crate) fn walk_tile(
     let t = TILE as usize;
     let m = t * t;
     let mut transmittance = vec![1.0f32; m];
-    // Done pixels (saturated, or outside the image) as one bit mask per row, so a splat's
-    // row whose pixels are all done costs one test: behind an opaque surface most are.
-    let mut done = [0u32; TILE as usize];
+    let mut done = vec![false; m];
+    // Pixels outside the image count as done.
     let (w_in, h_in) = ((width - ox).min(TILE) as usize, (height - oy).min(TILE) as usize);
-    for (ly, row) in done.iter_mut().enumerate() {
-        *row = if ly < h_in { !((1u32 << w_in) - 1) } else { u32::MAX };
+    for ly in 0..t {
+        for lx in 0..t {
+            done[ly * t + lx] = lx >= w_in || ly >= h_in;
+        }
     }
     let mut remaining = w_in * h_in;
     let (fx0, fy0) = (ox as f32, oy as f32);
@@ -259,28 +259,21 @@ pub(crate) fn walk_tile(
         let local = |v: i32, o: u32, n: usize| (v - o as i32).clamp(0, n as i32) as usize;
         let (x0, x1) = (local(bx0, ox, t), local(bx1, ox, w_in));
         let (y0, y1) = (local(by0, oy, t), local(by1, oy, h_in));
-        if x0 >= x1 {
-            continue;
-        }
-        let span = (1u32 << x1) - (1u32 << x0);
         // alpha < 1/255 exactly where sigma > ln(255 opacity): past that level (with a margin
         // far above float rounding) the pixel is skipped without its exponential; at or
         // below it the exact test decides, so the image is unchanged.
         let sigma_cut = s.sigma_cut;
         for ly in y0..y1 {
-            if done[ly] & span == span {
-                continue;
-            }
             let py = fy0 + ly as f32 + 0.5;
             let dy = s.mean[1] - py;
             if dy.abs() > s.extent[1] {
                 continue;
             }
             for lx in x0..x1 {
-                if done[ly] & (1 << lx) != 0 {
+                let l = ly * t + lx;
+                if done[l] {
                     continue;
                 }
-                let l = ly * t + lx;
                 let dx = s.mean[0] - (fx0 + lx as f32 + 0.5);
                 if dx.abs() > s.extent[0] {
                     continue;
@@ -296,7 +289,7 @@ pub(crate) fn walk_tile(
                 let tr = transmittance[l];
                 let next_t = tr * (1.0 - alpha);
                 if next_t <= T_MIN {
-                    done[ly] |= 1 << lx;
+                    done[l] = true;
                     remaining -= 1;
                     continue;
                 }
