@@ -123,12 +123,12 @@ pub(crate) fn write_card(dir: &Path, t: &Trainer) -> Result<()> {
             + 3 * cfg.d * cfg.lact_hidden());
     // The bundled model's folder keeps its name in the card wherever the tree is.
     let bundled = dir.ends_with("assets/models/tttlrm-small");
-    let title = if bundled {
-        "tttLRM small (ttt-studio bundled model)".to_string()
+    let (title, out) = if bundled {
+        ("tttLRM small (ttt-studio bundled model)".to_string(), "assets/models/tttlrm-small".to_string())
     } else {
-        format!("tttLRM ({})", dir.file_name().map_or(dir.display().to_string(), |n| n.to_string_lossy().into()))
+        let name = dir.file_name().map_or(dir.display().to_string(), |n| n.to_string_lossy().into());
+        (format!("tttLRM ({name})"), dir.display().to_string())
     };
-    let out = if bundled { "assets/models/tttlrm-small".to_string() } else { dir.display().to_string() };
     let mut text = format!(
         "# {title}\n\n\
          - Architecture: tttLRM as the official code (`recon/model`), d {}, {} layers, attention head {}, \

@@ -32,6 +32,16 @@ pub struct SplatGrad {
     pub color: [f32; 3],
 }
 
+impl std::ops::AddAssign for SplatGrad {
+    /// Field by field, in the order the tile sums have always used.
+    fn add_assign(&mut self, g: SplatGrad) {
+        self.mean = [self.mean[0] + g.mean[0], self.mean[1] + g.mean[1]];
+        self.conic = [0, 1, 2].map(|k| self.conic[k] + g.conic[k]);
+        self.opacity += g.opacity;
+        self.color = [0, 1, 2].map(|k| self.color[k] + g.color[k]);
+    }
+}
+
 /// Renders like `cpu::render` and, given dL/d(rgb) per pixel (row-major, like
 /// `Image::rgb`), returns the image and dL/d(parameters) laid out as a
 /// `GaussianSet` (means, log-scales, raw quaternions, opacity logits, SH).
@@ -198,11 +208,7 @@ fn composite_backward(
                 if !range.contains(&i) {
                     continue;
                 }
-                let o = &mut part[i - range.start];
-                o.mean = [o.mean[0] + g.mean[0], o.mean[1] + g.mean[1]];
-                o.conic = [0, 1, 2].map(|k| o.conic[k] + g.conic[k]);
-                o.opacity += g.opacity;
-                o.color = [0, 1, 2].map(|k| o.color[k] + g.color[k]);
+                part[i - range.start] += *g;
             }
         }
     });
@@ -283,11 +289,7 @@ fn tile_backward(
             gs.mean[0] += d_sigma * (s.conic[0] * dx + s.conic[1] * dy);
             gs.mean[1] += d_sigma * (s.conic[2] * dy + s.conic[1] * dx);
         }
-        let o = &mut g[si as usize];
-        o.mean = [o.mean[0] + gs.mean[0], o.mean[1] + gs.mean[1]];
-        o.conic = [0, 1, 2].map(|k| o.conic[k] + gs.conic[k]);
-        o.opacity += gs.opacity;
-        o.color = [0, 1, 2].map(|k| o.color[k] + gs.color[k]);
+        g[si as usize] += gs;
     }
     g
 }
