@@ -410,6 +410,33 @@ fn train_resume_and_model_card_from_the_command_line() {
     assert_eq!(state["data"]["procedural"], "classic");
     assert!((state["data"]["point_loss"].as_f64().unwrap() - 0.01).abs() < 1e-6, "{state}");
     assert_eq!(state["data"]["target_views"], 2);
+    // A checkpoint from before recipes were kept: the notice names the parts that fall back
+    // to the defaults, and only those.
+    let mut old = state.clone();
+    old.as_object_mut().unwrap().remove("data");
+    std::fs::write(ckpt.join("train_state.json"), serde_json::to_vec(&old).unwrap()).unwrap();
+    let o = studio(&[
+        "train",
+        "--out",
+        s(&ckpt),
+        "--resume",
+        "--steps",
+        "1",
+        "--input-views",
+        "4",
+        "--target-views",
+        "2",
+        "--point-loss",
+        "0.02",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(err.contains("resume on the defaults: --procedural classic --schedule mixed\n"), "{err}");
+    let state: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(ckpt.join("train_state.json")).unwrap()).unwrap();
+    assert_eq!(state["step"], 5);
+    assert_eq!(state["data"]["procedural"], "classic");
+    assert!((state["data"]["point_loss"].as_f64().unwrap() - 0.02).abs() < 1e-6, "{state}");
     // The trained checkpoint reconstructs a procedural dataset written by the CLI.
     let scene = dir.join("scene");
     let o = studio(&["procedural", "--out", s(&scene), "--views", "6", "--resolution", "32x48"]);
@@ -429,6 +456,6 @@ fn train_resume_and_model_card_from_the_command_line() {
     let o = studio(&["model-card", "--dir", s(&ckpt), "--scenes", "3", "--refine", "2", "--beside", s(&ckpt)]);
     assert!(o.status.success(), "{}", stderr(&o));
     let card = std::fs::read_to_string(ckpt.join("MODEL_CARD.md")).unwrap();
-    assert!(card.contains("## Metrics at step 4") && card.contains("Predict&Merge"), "{card}");
+    assert!(card.contains("## Metrics at step 5") && card.contains("Predict&Merge"), "{card}");
     assert!(card.contains("| feed-forward, objects (2) | feed-forward, rooms (1) |"), "{card}");
 }

@@ -419,12 +419,32 @@ impl TrainArgs {
     fn data_recipe(&self, trainer: &Trainer) -> DataRecipe {
         let stored = trainer.state.data.clone().filter(|_| self.resume);
         if self.resume && stored.is_none() {
-            eprintln!(
-                "{}: the checkpoint does not record its data recipe (it predates that); unless told otherwise \
-                 (--procedural, --data, --point-loss, --input-views, --target-views, --schedule) it resumes on \
-                 the defaults: classic procedural scenes, 8 in, 4 targets, mixed schedule, no point loss",
-                self.out.display()
-            );
+            // Name the parts that fall back to the defaults: those the options did not give.
+            let d = DataRecipe::default();
+            let defaulted: Vec<String> = [
+                (self.data.is_none() && self.procedural.is_none())
+                    .then(|| format!("--procedural {}", d.procedural.name())),
+                self.input_views.is_none().then(|| format!("--input-views {}", d.input_views)),
+                self.target_views.is_none().then(|| format!("--target-views {}", d.target_views)),
+                self.schedule.is_none().then(|| format!("--schedule {}", d.schedule.name())),
+                self.point_loss.is_none().then(|| format!("--point-loss {}", d.point_loss)),
+            ]
+            .into_iter()
+            .flatten()
+            .collect();
+            if defaulted.is_empty() {
+                eprintln!(
+                    "{}: the checkpoint does not record its data recipe (it predates that); every part of it is given",
+                    self.out.display()
+                );
+            } else {
+                eprintln!(
+                    "{}: the checkpoint does not record its data recipe (it predates that); the parts not given \
+                     resume on the defaults: {}",
+                    self.out.display(),
+                    defaulted.join(" ")
+                );
+            }
         }
         let base = stored.unwrap_or_default();
         let (dataset, procedural) = match (&self.data, self.procedural) {
